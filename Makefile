@@ -1,0 +1,15 @@
+# The README's two set-up commands, spelled out. CI runs `make test` (see .ci/run).
+PYTHON ?= python
+# The CPU build of torch comes first: a bare "torch" requirement may pull a multi-GB CUDA build.
+INSTALL = $(PYTHON) -m pip install torch==2.13.0 -e
+
+.PHONY: demo test lint format
+
+demo:
+	$(INSTALL) . && s2p-gym demo --out runs/demo
+
+test:
+	$(INSTALL) ".[dev]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
+
+format:
+	ruff format . && ruff check --fix .

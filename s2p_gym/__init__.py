@@ -1,0 +1,15 @@
+"""s2p-gym: S2P (State-to-Pixel) data augmentation for pixel-based offline RL.
+
+``import s2p_gym`` registers the ``S2P/...`` Gymnasium ids and nothing heavier: dm_control
+loads when an environment is made, torch only with the generative models.
+"""
+
+from __future__ import annotations
+
+from s2p_gym.envs import register_envs
+from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
+
+__version__ = "0.1.0"
+__all__ = ["TASKS", "TaskSpec", "get_task", "normalized_score", "register_envs", "__version__"]
+
+register_envs()

@@ -1,0 +1,68 @@
+"""The ``s2p-gym`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Sequence
+
+
+def _add_dataclass_arguments(parser: argparse.ArgumentParser, config_class: type) -> None:
+    """Turns each field of a config dataclass into a ``--flag`` (field docs become help)."""
+    defaults = config_class()
+    for field in dataclasses.fields(config_class):
+        default = getattr(defaults, field.name)
+        flag = "--" + field.name.replace("_", "-")
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+        else:
+            parser.add_argument(flag, type=type(default), default=default)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``s2p-gym`` and its subcommands."""
+    from s2p_gym.demo import DemoConfig
+
+    parser = argparse.ArgumentParser(
+        prog="s2p-gym", description="S2P data augmentation for pixel-based offline RL."
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    demo = commands.add_parser("demo", help="Roll a real S2P pixel env and save its frames.")
+    _add_dataclass_arguments(demo, DemoConfig)
+    commands.add_parser("tasks", help="List the tasks and their registered env ids.")
+    return parser
+
+
+def _print_tasks() -> None:
+    from s2p_gym.tasks import TASKS
+
+    print(f"{'task':<20}{'env id':<26}{'repeat':>7}{'steps':>7}{'state':>7}{'expert':>8}")
+    for spec in TASKS.values():
+        expert = "-" if spec.expert_score is None else f"{spec.expert_score:g}"
+        print(
+            f"{spec.name:<20}{spec.env_id:<26}{spec.action_repeat:>7}"
+            f"{spec.episode_steps:>7}{spec.state_dim:>7}{expert:>8}"
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``s2p-gym`` script."""
+    arguments = vars(build_parser().parse_args(argv))
+    command = arguments.pop("command")
+    if command == "demo":
+        from s2p_gym.demo import DemoConfig, run_demo
+
+        report = run_demo(DemoConfig(**arguments))
+        print(
+            f"{report['env_id']}: {report['config']['steps']} steps at "
+            f"{report['real_steps_per_s']:.0f} steps/s; wrote {report['config']['out']}/"
+            "{rollout.gif,strip.png,report.json}"
+        )
+    elif command == "tasks":
+        _print_tasks()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,26 @@
+"""Registration of the S2P environments.
+
+One flat list, read from the task table, with string entry points: registering imports
+neither dm_control nor torch; they load when an environment is made.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from s2p_gym.tasks import TASKS
+
+PIXEL_ENV_ENTRY_POINT = "s2p_gym.envs.pixel_env:S2PPixelEnv"
+
+
+def register_envs() -> None:
+    """Registers every task of :data:`s2p_gym.tasks.TASKS` (idempotent)."""
+    for spec in TASKS.values():
+        if spec.env_id in registry:
+            continue
+        register(
+            id=spec.env_id,
+            entry_point=PIXEL_ENV_ENTRY_POINT,
+            kwargs={"task": spec.name},
+            max_episode_steps=spec.episode_steps,
+        )

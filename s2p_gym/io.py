@@ -1,0 +1,103 @@
+"""Small file-writing helpers: atomic writes and the pictures people look at."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["atomic_path", "write_json", "save_gif", "save_strip", "frame_strip"]
+
+
+class atomic_path:
+    """Context manager giving a temporary path beside ``path``, renamed onto it on success.
+
+    Nothing is left at ``path`` if the block raises; an existing ``path`` is refused unless
+    ``overwrite`` is True.
+    """
+
+    def __init__(self, path: str | os.PathLike, overwrite: bool = False) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise FileExistsError(f"{self.path} exists; pass overwrite/--force to replace it.")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def __enter__(self) -> Path:
+        handle, name = tempfile.mkstemp(
+            prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent
+        )
+        os.close(handle)
+        self._temp = Path(name)
+        return self._temp
+
+    def __exit__(self, exc_type, exc, traceback) -> None:
+        if exc_type is None:
+            os.replace(self._temp, self.path)
+        else:
+            self._temp.unlink(missing_ok=True)
+
+
+def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) -> Path:
+    """Writes ``payload`` as indented JSON, atomically."""
+    with atomic_path(path, overwrite=overwrite) as temp:
+        temp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    return Path(path)
+
+
+def _as_frames(frames: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+    array = np.asarray(frames)
+    if array.ndim != 4 or array.shape[-1] != 3 or array.dtype != np.uint8:
+        raise ValueError(
+            f"Expected uint8 frames of shape (T, H, W, 3), got {array.dtype} {array.shape}."
+        )
+    if len(array) == 0:
+        raise ValueError("Expected at least one frame.")
+    return array
+
+
+def frame_strip(frames: Sequence[np.ndarray] | np.ndarray, max_frames: int = 8) -> np.ndarray:
+    """Picks up to ``max_frames`` evenly spaced frames and lays them side by side."""
+    array = _as_frames(frames)
+    picks = np.linspace(0, len(array) - 1, min(max_frames, len(array))).round().astype(int)
+    return np.concatenate(list(array[picks]), axis=1)
+
+
+def save_strip(
+    path: str | os.PathLike, frames: Sequence[np.ndarray] | np.ndarray, max_frames: int = 8
+) -> Path:
+    """Saves :func:`frame_strip` of ``frames`` as a PNG, atomically."""
+    from PIL import Image
+
+    with atomic_path(path, overwrite=True) as temp:
+        Image.fromarray(frame_strip(frames, max_frames)).save(temp, format="PNG")
+    return Path(path)
+
+
+def save_gif(
+    path: str | os.PathLike,
+    frames: Sequence[np.ndarray] | np.ndarray,
+    fps: int = 25,
+    scale: int = 1,
+) -> Path:
+    """Saves ``frames`` as a looping GIF, optionally upscaled ``scale`` times, atomically."""
+    from PIL import Image
+
+    array = _as_frames(frames)
+    if scale > 1:
+        array = array.repeat(scale, axis=1).repeat(scale, axis=2)
+    images = [Image.fromarray(frame) for frame in array]
+    with atomic_path(path, overwrite=True) as temp:
+        images[0].save(
+            temp,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=max(20, round(1000 / fps)),
+            loop=0,
+        )
+    return Path(path)
