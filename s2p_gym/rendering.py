@@ -26,6 +26,7 @@ _BACKEND_LIBRARIES: dict[str, tuple[str, ...]] = {
     "egl": ("libEGL.so.1", "libEGL.so"),
     "osmesa": ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so"),
 }
+_LLVMPIPE_THREADS = "LP_NUM_THREADS"
 _DEBIAN_PACKAGES = "libegl1 libgl1-mesa-dri (for EGL) or libosmesa6 (for OSMesa)"
 
 # "fast" turns off the two passes that dominate software rendering: the shadow map (the suite
@@ -78,13 +79,24 @@ def choose_gl_backend(
 def ensure_gl_backend(environ: MutableMapping[str, str] = os.environ) -> str | None:
     """Sets ``MUJOCO_GL`` (and PyOpenGL's platform) for headless rendering when needed.
 
-    Must run before dm_control's renderer is imported; the environments call it at import.
-    Returns the backend chosen, or ``None`` when the environment was left unchanged.
+    Must run before dm_control's renderer is imported: ``s2p_gym.envs`` calls it on import.
+    Returns the backend chosen, or ``None`` when the environment was left unchanged. Finding
+    no backend is not an error here (state-only envs need none); the first render then fails
+    with :func:`render_failure_message`, which names the packages to install.
     """
-    backend = choose_gl_backend(environ)
+    try:
+        backend = choose_gl_backend(environ)
+    except HeadlessRenderingError:
+        return None
     if backend is not None:
         environ["MUJOCO_GL"] = backend
         environ.setdefault("PYOPENGL_PLATFORM", backend)
+    if environ.get("MUJOCO_GL") in _BACKEND_LIBRARIES:
+        # Mesa's llvmpipe renders on worker threads that a fork() does not copy, so a
+        # process forked after its first frame (AsyncVectorEnv's default) would hang at its
+        # first render. Rendering on the calling thread costs nothing measurable at 64-128 px
+        # (cheetah 64 px: 145 vs 144 frames/s) and makes forking safe. No effect on GPU drivers.
+        environ.setdefault(_LLVMPIPE_THREADS, "0")
     return backend
 
 

@@ -8,7 +8,12 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
+from s2p_gym.rendering import ensure_gl_backend
 from s2p_gym.tasks import TASKS
+
+# MuJoCo reads MUJOCO_GL once, when dm_control's renderer is first imported; every module
+# under s2p_gym.envs imports dm_control, so the backend is chosen here, before any of them.
+ensure_gl_backend()
 
 PIXEL_ENV_ENTRY_POINT = "s2p_gym.envs.pixel_env:S2PPixelEnv"
 

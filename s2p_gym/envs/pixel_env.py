@@ -7,29 +7,19 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from dm_control import suite  # s2p_gym.envs chose the headless GL backend before this import.
 from gymnasium import spaces
 
-from s2p_gym.rendering import (
-    HeadlessRenderingError,
-    ensure_gl_backend,
-    render_failure_message,
-    scene_callback_for,
-)
-from s2p_gym.tasks import TaskSpec, get_task
-
-# MuJoCo reads MUJOCO_GL when dm_control's renderer is imported: choose before importing it.
-ensure_gl_backend()
-
-from dm_control import suite  # noqa: E402
-
-from s2p_gym.envs.conversions import (  # noqa: E402
+from s2p_gym.envs.conversions import (
     OBS_TYPES,
     flatten_state,
     observation_space_for,
     to_physics_action,
     validate_action,
 )
-from s2p_gym.envs.reward_terms import REWARD_TERMS  # noqa: E402
+from s2p_gym.envs.reward_terms import REWARD_TERMS
+from s2p_gym.rendering import HeadlessRenderingError, render_failure_message, scene_callback_for
+from s2p_gym.tasks import TaskSpec, get_task
 
 __all__ = ["S2PPixelEnv", "load_dm_control_env"]
 
