@@ -31,6 +31,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="Roll a real S2P pixel env and save its frames.")
     _add_dataclass_arguments(demo, DemoConfig)
     commands.add_parser("tasks", help="List the tasks and their registered env ids.")
+    train = commands.add_parser("train", help="Train a model.").add_subparsers(
+        dest="model", required=True
+    )
+    from s2p_gym.policies.sac import SACConfig
+
+    _add_dataclass_arguments(
+        train.add_parser("sac", help="State-based SAC: the behaviour policies."), SACConfig
+    )
     return parser
 
 
@@ -61,6 +69,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     elif command == "tasks":
         _print_tasks()
+    elif command == "train":
+        model = arguments.pop("model")
+        if model == "sac":
+            from s2p_gym.policies.sac import SACConfig, train
+
+            summary = train(SACConfig(**arguments))
+            print(
+                f"{summary['task']}: expert return {summary['expert_return_mean']:.1f} "
+                f"+- {summary['expert_return_std']:.1f} (paper {summary['paper_expert_score']})"
+            )
     return 0
 
 

@@ -1,0 +1,68 @@
+"""Checkpoints as a folder: ``<name>.safetensors`` (tensors) beside ``<name>.json`` (config).
+
+No pickle anywhere: a checkpoint a user hands us is only ever parsed as safetensors and JSON.
+Both files are written atomically, so an interrupted save keeps the previous checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from s2p_gym.io import atomic_path, write_json
+
+__all__ = ["save_tensors", "load_tensors", "optimizer_to_tensors", "optimizer_from_tensors"]
+
+
+def save_tensors(directory: str | os.PathLike, name: str, tensors: dict, config: dict) -> Path:
+    """Writes ``directory/name.safetensors`` and ``directory/name.json``."""
+    from safetensors.torch import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    contiguous = {key: value.detach().contiguous().cpu() for key, value in tensors.items()}
+    with atomic_path(directory / f"{name}.safetensors", overwrite=True) as temp:
+        save_file(contiguous, str(temp))
+    write_json(directory / f"{name}.json", config)
+    return directory / f"{name}.safetensors"
+
+
+def load_tensors(directory: str | os.PathLike, name: str) -> tuple[dict, dict[str, Any]]:
+    """Reads what :func:`save_tensors` wrote; a clear error names a missing file."""
+    from safetensors.torch import load_file
+
+    directory = Path(directory)
+    weights, config = directory / f"{name}.safetensors", directory / f"{name}.json"
+    for path in (weights, config):
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"Checkpoint file {path} is missing; expected {name}.safetensors and "
+                f"{name}.json in {directory}."
+            )
+    return load_file(str(weights)), json.loads(config.read_text())
+
+
+def optimizer_to_tensors(optimizer, prefix: str) -> tuple[dict, dict]:
+    """Flattens an optimizer's state into named tensors plus its JSON-able hyperparameters."""
+    import torch
+
+    state_dict = optimizer.state_dict()
+    tensors = {}
+    for index, state in state_dict["state"].items():
+        for key, value in state.items():
+            tensor = value if torch.is_tensor(value) else torch.tensor(value)
+            tensors[f"{prefix}.{index}.{key}"] = tensor
+    return tensors, {"param_groups": state_dict["param_groups"]}
+
+
+def optimizer_from_tensors(optimizer, prefix: str, tensors: dict, meta: dict) -> None:
+    """Restores what :func:`optimizer_to_tensors` flattened."""
+    state: dict[int, dict] = {}
+    for name, tensor in tensors.items():
+        if not name.startswith(prefix + "."):
+            continue
+        index, key = name[len(prefix) + 1 :].split(".", 1)
+        state.setdefault(int(index), {})[key] = tensor
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})

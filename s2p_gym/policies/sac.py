@@ -1,0 +1,429 @@
+"""Soft Actor-Critic on the state observations of an S2P task: the behaviour policies.
+
+Read top to bottom: the config, the networks, the replay buffer, then :func:`train`. The
+policies it leaves are what the expert and mixed datasets are sampled from:
+
+- ``policy/expert.safetensors``: the final actor (the "converged SAC policy" of the paper);
+- ``policy/snapshot_<step>.safetensors``: the actor at evenly spaced points of training. The
+  mixed datasets draw each episode's policy with the probability of the share of the replay
+  buffer it filled (see :func:`snapshot_weights`), a faithful stand-in for sampling a stored
+  replay buffer (paper, section 4.1).
+
+Resuming (``resume=True``) reloads networks, optimisers, the replay buffer and the counters of
+the last checkpoint and starts a fresh episode.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from s2p_gym.checkpoint import (
+    load_tensors,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    save_tensors,
+)
+from s2p_gym.tasks import get_task
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual SAC bounds on the policy's log-std
+
+
+@dataclass
+class SACConfig:
+    """Arguments of ``s2p-gym train sac``."""
+
+    task: str = "reacher-easy"
+    """Task of the table to train on (state observations, the table's action repeat)."""
+    out: str = "runs/sac/reacher-easy"
+    """Training folder: checkpoints, replay buffer, logs and ``policy/``."""
+    total_steps: int = 100_000
+    """Environment (policy) steps; the paper's mixed recipe: 100k, 500k for cheetah/finger."""
+    learning_starts: int = 5_000
+    """Uniform random steps that fill the buffer before learning starts."""
+    batch_size: int = 256
+    """Transitions per gradient step (one gradient step per environment step)."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    lr: float = 3e-4
+    """Adam learning rate of actor, critics and temperature."""
+    hidden_size: int = 256
+    """Width of the two hidden layers of actor and critics."""
+    initial_alpha: float = 0.1
+    """Initial entropy temperature (tuned towards entropy -|A|)."""
+    snapshots: int = 10
+    """Actor snapshots kept along training, for the mixed datasets."""
+    checkpoint_every: int = 10_000
+    """Steps between resumable checkpoints."""
+    eval_every: int = 10_000
+    """Steps between evaluations (deterministic actions), logged to ``eval.csv``."""
+    eval_episodes: int = 5
+    """Episodes per evaluation."""
+    seed: int = 0
+    """Seed of the env resets, the exploration and the network initialisation."""
+    threads: int = 1
+    """Torch CPU threads (one per training run leaves the other cores to other runs)."""
+    resume: bool = False
+    """Continue from the checkpoint in ``out`` instead of refusing to overwrite it."""
+
+
+def mlp(in_size: int, out_size: int, hidden_size: int) -> nn.Sequential:
+    """Two hidden ReLU layers."""
+    return nn.Sequential(
+        nn.Linear(in_size, hidden_size),
+        nn.ReLU(),
+        nn.Linear(hidden_size, hidden_size),
+        nn.ReLU(),
+        nn.Linear(hidden_size, out_size),
+    )
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy over actions in ``[-1, 1]``."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden_size: int = 256) -> None:
+        super().__init__()
+        self.state_dim, self.action_dim, self.hidden_size = state_dim, action_dim, hidden_size
+        self.net = mlp(state_dim, 2 * action_dim, hidden_size)
+
+    def forward(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(state).chunk(2, dim=-1)
+        # Squash log-std smoothly into its bounds (keeps gradients, unlike a hard clamp).
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        return mean, log_std
+
+    def sample(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log-probability under the squashed Gaussian."""
+        mean, log_std = self(state)
+        normal = torch.distributions.Normal(mean, log_std.exp())
+        pre_tanh = normal.rsample()
+        action = torch.tanh(pre_tanh)
+        # log pi(a) = log N(u) - sum log(1 - tanh(u)^2), written in the stable softplus form.
+        correction = 2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))
+        log_prob = (normal.log_prob(pre_tanh) - correction).sum(-1)
+        return action, log_prob
+
+    @torch.no_grad()
+    def act(self, state: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """One action for a numpy state (float32 in, float32 out)."""
+        tensor = torch.as_tensor(state, dtype=torch.float32).unsqueeze(0)
+        action = torch.tanh(self(tensor)[0]) if deterministic else self.sample(tensor)[0]
+        return action.squeeze(0).numpy()
+
+    def config(self) -> dict:
+        """Constructor arguments, stored beside the weights."""
+        return {
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "hidden_size": self.hidden_size,
+        }
+
+
+class TwinCritic(nn.Module):
+    """Two Q-functions; the minimum fights over-estimation."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden_size: int = 256) -> None:
+        super().__init__()
+        self.q1 = mlp(state_dim + action_dim, 1, hidden_size)
+        self.q2 = mlp(state_dim + action_dim, 1, hidden_size)
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor):
+        joint = torch.cat([state, action], dim=-1)
+        return self.q1(joint).squeeze(-1), self.q2(joint).squeeze(-1)
+
+
+def save_actor(actor: Actor, path_stem: Path, extra: dict | None = None) -> None:
+    """Writes an actor as ``<stem>.safetensors`` + ``<stem>.json``."""
+    save_tensors(
+        path_stem.parent, path_stem.name, actor.state_dict(), {**actor.config(), **(extra or {})}
+    )
+
+
+def load_actor(path_stem: str | Path) -> tuple[Actor, dict]:
+    """Reads an actor written by :func:`save_actor` (``path/expert`` for ``expert.*``)."""
+    path_stem = Path(path_stem)
+    tensors, config = load_tensors(path_stem.parent, path_stem.name)
+    actor = Actor(config["state_dim"], config["action_dim"], config["hidden_size"])
+    actor.load_state_dict(tensors)
+    actor.eval()
+    return actor, config
+
+
+def snapshot_weights(snapshot_steps: list[int], learning_starts: int, total_steps: int):
+    """The share of the final replay buffer that each behaviour policy filled.
+
+    The buffer of a run holds every step; steps ``[0, learning_starts)`` were uniform random,
+    and from then on the policy of step t is approximated by the latest snapshot at or before t
+    (the first snapshot before it exists). Returns ``(random_share, snapshot_shares)``.
+    """
+    boundaries = [learning_starts] + [max(s, learning_starts) for s in snapshot_steps[1:]]
+    boundaries.append(total_steps)
+    shares = np.diff(np.asarray(boundaries, dtype=np.float64)).clip(min=0) / total_steps
+    return learning_starts / total_steps, shares
+
+
+class ReplayBuffer:
+    """Fixed-size arrays of state transitions."""
+
+    FIELDS = ("state", "action", "reward", "next_state", "terminal")
+
+    def __init__(self, capacity: int, state_dim: int, action_dim: int) -> None:
+        self.capacity, self.size, self.position = capacity, 0, 0
+        self.state = np.zeros((capacity, state_dim), np.float32)
+        self.action = np.zeros((capacity, action_dim), np.float32)
+        self.reward = np.zeros(capacity, np.float32)
+        self.next_state = np.zeros((capacity, state_dim), np.float32)
+        self.terminal = np.zeros(capacity, np.float32)
+
+    def add(self, state, action, reward, next_state, terminal) -> None:
+        """Stores one transition (the oldest goes once the buffer is full)."""
+        i = self.position
+        self.state[i], self.action[i], self.reward[i] = state, action, reward
+        self.next_state[i], self.terminal[i] = next_state, terminal
+        self.position = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> list[torch.Tensor]:
+        """A uniform batch, as tensors in :attr:`FIELDS` order."""
+        index = rng.integers(0, self.size, batch_size)
+        return [torch.from_numpy(getattr(self, field)[index]) for field in self.FIELDS]
+
+    def save(self, path: Path) -> None:
+        """Writes the filled part as an ``.npz`` (read back without pickle)."""
+        arrays = {field: getattr(self, field)[: self.size] for field in self.FIELDS}
+        with open(path, "wb") as handle:
+            np.savez(handle, position=np.int64(self.position), **arrays)
+
+    def load(self, path: Path) -> None:
+        """Reads what :meth:`save` wrote."""
+        with np.load(path, allow_pickle=False) as data:
+            self.size = len(data["reward"])
+            self.position = int(data["position"])
+            for field in self.FIELDS:
+                getattr(self, field)[: self.size] = data[field]
+
+
+def evaluate(actor: Actor, env_id: str, episodes: int, seed: int) -> list[float]:
+    """Returns of ``episodes`` episodes with the actor's deterministic actions."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, obs_type="state")
+    returns = []
+    for episode in range(episodes):
+        state, _ = env.reset(seed=seed + episode)
+        done, episode_return = False, 0.0
+        while not done:
+            state, reward, terminated, truncated, _ = env.step(actor.act(state, True))
+            episode_return += reward
+            done = terminated or truncated
+        returns.append(episode_return)
+    env.close()
+    return returns
+
+
+class _Learner:
+    """The networks, their optimisers and one SAC gradient step."""
+
+    def __init__(self, config: SACConfig, state_dim: int, action_dim: int) -> None:
+        hidden = config.hidden_size
+        self.config = config
+        self.actor = Actor(state_dim, action_dim, hidden)
+        self.critic = TwinCritic(state_dim, action_dim, hidden)
+        self.critic_target = TwinCritic(state_dim, action_dim, hidden)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.log_alpha = torch.tensor(math.log(config.initial_alpha), requires_grad=True)
+        self.target_entropy = -float(action_dim)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.lr)
+
+    def update(self, batch: list[torch.Tensor]) -> dict[str, float]:
+        state, action, reward, next_state, terminal = batch
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(next_state)
+            target_q = torch.min(*self.critic_target(next_state, next_action))
+            # Soft Bellman target: r + gamma * (1 - d) * (min Q' - alpha log pi').
+            target = reward + self.config.gamma * (1 - terminal) * (
+                target_q - alpha * next_log_prob
+            )
+        q1, q2 = self.critic(state, action)
+        critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        new_action, log_prob = self.actor.sample(state)
+        actor_q = torch.min(*self.critic(state, new_action))
+        actor_loss = (alpha * log_prob - actor_q).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+
+        alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+
+        with torch.no_grad():
+            for target_param, param in zip(
+                self.critic_target.parameters(), self.critic.parameters(), strict=True
+            ):
+                target_param.lerp_(param, self.config.tau)
+        return {"critic": critic_loss.item(), "actor": actor_loss.item(), "alpha": alpha.item()}
+
+    def tensors(self) -> tuple[dict, dict]:
+        """Everything to resume from, as named tensors plus optimiser metadata."""
+        tensors = {f"actor.{k}": v for k, v in self.actor.state_dict().items()}
+        tensors |= {f"critic.{k}": v for k, v in self.critic.state_dict().items()}
+        tensors |= {f"critic_target.{k}": v for k, v in self.critic_target.state_dict().items()}
+        tensors["log_alpha"] = self.log_alpha.detach()
+        meta = {}
+        for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
+            optimizer_tensors, meta[name] = optimizer_to_tensors(getattr(self, name), name)
+            tensors |= optimizer_tensors
+        return tensors, meta
+
+    def load(self, tensors: dict, meta: dict) -> None:
+        for name in ("actor", "critic", "critic_target"):
+            prefix = name + "."
+            getattr(self, name).load_state_dict(
+                {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+            )
+        with torch.no_grad():
+            self.log_alpha.copy_(tensors["log_alpha"])
+        for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
+            optimizer_from_tensors(getattr(self, name), name, tensors, meta[name])
+
+
+def snapshot_schedule(config: SACConfig) -> list[int]:
+    """Steps at which actor snapshots are taken: evenly from ``learning_starts`` to the end."""
+    if config.snapshots < 1:
+        return []
+    points = np.linspace(config.learning_starts, config.total_steps, config.snapshots + 1)
+    return sorted({int(round(p)) for p in points[:-1]})
+
+
+def train(config: SACConfig) -> dict:
+    """Trains SAC and writes checkpoints, ``eval.csv`` and ``policy/``; returns the summary."""
+    import gymnasium as gym
+
+    import s2p_gym  # noqa: F401  (registers the ids)
+
+    if config.total_steps <= config.learning_starts:
+        raise ValueError(
+            f"total_steps ({config.total_steps}) must exceed learning_starts "
+            f"({config.learning_starts})."
+        )
+    torch.set_num_threads(config.threads)
+    spec = get_task(config.task)
+    out = Path(config.out)
+    checkpoint_dir = out / "checkpoint"
+    if (checkpoint_dir / "learner.json").exists() and not config.resume:
+        raise FileExistsError(f"{out} holds a training run; pass --resume to continue it.")
+    (out / "policy").mkdir(parents=True, exist_ok=True)
+    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+
+    env = gym.make(spec.env_id, obs_type="state")
+    state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
+    torch.manual_seed(config.seed)
+    learner = _Learner(config, state_dim, action_dim)
+    buffer = ReplayBuffer(config.total_steps, state_dim, action_dim)
+    rng = np.random.default_rng(config.seed)
+    step, episodes = 0, 0
+    if config.resume and (checkpoint_dir / "learner.json").exists():
+        tensors, saved = load_tensors(checkpoint_dir, "learner")
+        learner.load(tensors, saved["optimizers"])
+        buffer.load(checkpoint_dir / "replay.npz")
+        step, episodes = saved["step"], saved["episodes"]
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(tensors["torch_rng"])
+
+    schedule = snapshot_schedule(config)
+    eval_log = out / "eval.csv"
+    state, _ = env.reset(seed=config.seed + episodes)
+    episode_return, last_return = 0.0, float("nan")
+    losses: dict[str, float] = {}
+    start, start_step = time.perf_counter(), step
+    progress = tqdm(total=config.total_steps, initial=step, desc=f"SAC {spec.name}", unit="step")
+    while step < config.total_steps:
+        if step in schedule:
+            save_actor(learner.actor, out / "policy" / f"snapshot_{step:07d}", {"step": step})
+        if step < config.learning_starts:
+            action = rng.uniform(-1, 1, action_dim).astype(np.float32)
+        else:
+            action = learner.actor.act(state)
+        next_state, reward, terminated, truncated, _ = env.step(action)
+        # Time-limit truncation is not a terminal: the critic bootstraps through it.
+        buffer.add(state, action, reward, next_state, float(terminated))
+        episode_return += reward
+        state = next_state
+        step += 1
+        if terminated or truncated:
+            episodes += 1
+            last_return, episode_return = episode_return, 0.0
+            state, _ = env.reset(seed=config.seed + episodes)
+        if step >= config.learning_starts:
+            losses = learner.update(buffer.sample(config.batch_size, rng))
+        progress.update(1)
+        if step % 1000 == 0:
+            rate = (step - start_step) / (time.perf_counter() - start)
+            progress.set_postfix(
+                ret=f"{last_return:.0f}",
+                sps=f"{rate:.0f}",
+                **{k: f"{v:.3g}" for k, v in losses.items()},
+            )
+        if step % config.eval_every == 0 or step == config.total_steps:
+            returns = evaluate(learner.actor, spec.env_id, config.eval_episodes, 10_000 + step)
+            new_file = not eval_log.exists()
+            with open(eval_log, "a", newline="") as handle:
+                writer = csv.writer(handle)
+                if new_file:
+                    writer.writerow(["step", "return_mean", "return_std", "train_return"])
+                writer.writerow([step, np.mean(returns), np.std(returns), last_return])
+        if step % config.checkpoint_every == 0 or step == config.total_steps:
+            tensors, optimizers = learner.tensors()
+            tensors["torch_rng"] = torch.get_rng_state()
+            buffer.save(checkpoint_dir / "replay.npz.tmp")
+            (checkpoint_dir / "replay.npz.tmp").replace(checkpoint_dir / "replay.npz")
+            save_tensors(
+                checkpoint_dir,
+                "learner",
+                tensors,
+                {
+                    "config": asdict(config),
+                    "step": step,
+                    "episodes": episodes,
+                    "rng": rng.bit_generator.state,
+                    "optimizers": optimizers,
+                },
+            )
+    progress.close()
+    env.close()
+
+    final_returns = evaluate(learner.actor, spec.env_id, max(10, config.eval_episodes), 99_999)
+    summary = {
+        "task": spec.name,
+        "total_steps": config.total_steps,
+        "learning_starts": config.learning_starts,
+        "snapshot_steps": schedule,
+        "expert_return_mean": float(np.mean(final_returns)),
+        "expert_return_std": float(np.std(final_returns)),
+        "paper_expert_score": spec.expert_score,
+        "config": asdict(config),
+    }
+    save_actor(learner.actor, out / "policy" / "expert", {"step": step})
+    (out / "policy" / "card.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
