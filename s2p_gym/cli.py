@@ -8,10 +8,14 @@ import sys
 from collections.abc import Sequence
 
 
-def _add_dataclass_arguments(parser: argparse.ArgumentParser, config_class: type) -> None:
-    """Turns each field of a config dataclass into a ``--flag`` (field docs become help)."""
+def _add_dataclass_arguments(
+    parser: argparse.ArgumentParser, config_class: type, skip: tuple[str, ...] = ()
+) -> None:
+    """Turns each field of a config dataclass into a ``--flag`` with its default."""
     defaults = config_class()
     for field in dataclasses.fields(config_class):
+        if field.name in skip:
+            continue
         default = getattr(defaults, field.name)
         flag = "--" + field.name.replace("_", "-")
         if isinstance(default, bool):
@@ -31,6 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="Roll a real S2P pixel env and save its frames.")
     _add_dataclass_arguments(demo, DemoConfig)
     commands.add_parser("tasks", help="List the tasks and their registered env ids.")
+    datasets = commands.add_parser("datasets", help="Build and list offline datasets.")
+    dataset_commands = datasets.add_subparsers(dest="action", required=True)
+    from s2p_gym.data.build import BuildConfig
+
+    build = dataset_commands.add_parser("build", help="Build s2p/<task>-<kind> (Minari).")
+    build.add_argument("name", help="<task>-<kind>, e.g. walker-walk-mixed")
+    _add_dataclass_arguments(build, BuildConfig, skip=("name",))
+    dataset_commands.add_parser("list", help="Show the s2p datasets built here, with sizes.")
     train = commands.add_parser("train", help="Train a model.").add_subparsers(
         dest="model", required=True
     )
@@ -54,6 +66,28 @@ def _print_tasks() -> None:
         )
 
 
+def _datasets(arguments: dict) -> None:
+    from s2p_gym.data.build import BuildConfig, build_dataset, datasets_root, list_datasets
+
+    action = arguments.pop("action")
+    if action == "build":
+        card = build_dataset(BuildConfig(**arguments))
+        print(
+            f"{card['dataset_id']}: {card['steps']} steps, {card['episodes']} episodes, return "
+            f"{card['return_mean']:.1f} +- {card['return_std']:.1f}, "
+            f"{card['size_bytes'] / 2**20:.1f} MiB, built in {card['build_seconds']:.0f} s"
+        )
+        return
+    cards = list_datasets()
+    if not cards:
+        print(f"No s2p datasets under {datasets_root()}.")
+    for card in cards:
+        print(
+            f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes  "
+            f"return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``s2p-gym`` script."""
     arguments = vars(build_parser().parse_args(argv))
@@ -69,6 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     elif command == "tasks":
         _print_tasks()
+    elif command == "datasets":
+        _datasets(arguments)
     elif command == "train":
         model = arguments.pop("model")
         if model == "sac":

@@ -1,0 +1,1 @@
+"""Offline datasets: building them as local Minari datasets and reading them fast."""

@@ -1,0 +1,76 @@
+"""Behaviour policies of the datasets: random, expert and mixed (the replay-buffer stand-in).
+
+A policy folder is what ``s2p-gym train sac`` leaves in ``<out>/policy`` (and what ships in
+``datasets/policies/<task>``): ``expert.*``, ``snapshot_<step>.*`` and ``card.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+KINDS = ("random", "mixed", "expert")
+
+# The shipped policies live beside the package in a source checkout.
+SHIPPED_POLICIES = Path(__file__).resolve().parents[2] / "datasets" / "policies"
+
+Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+
+
+def policy_folder(task: str, policies_root: str | Path | None = None) -> Path:
+    """The folder holding ``task``'s trained policies, with a clear error when it is missing."""
+    root = Path(policies_root) if policies_root is not None else SHIPPED_POLICIES
+    folder = root / task
+    if not (folder / "card.json").is_file():
+        raise FileNotFoundError(
+            f"No trained behaviour policy for {task!r} in {folder} (expected card.json, "
+            f"expert.safetensors and snapshot_*.safetensors). Train one with "
+            f"`s2p-gym train sac --task {task} --out runs/sac/{task}` and pass "
+            f"--policies runs/sac/{task}/.. with the policy folder named {task}, or copy "
+            f"runs/sac/{task}/policy to {folder}."
+        )
+    return folder
+
+
+def uniform_random_policy(action_dim: int) -> Policy:
+    """Uniform actions in ``[-1, 1]``."""
+    return lambda state, rng: rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+
+
+def actor_policy(path_stem: Path) -> Policy:
+    """The stochastic SAC actor stored at ``path_stem`` (``.../expert``)."""
+    import torch
+
+    from s2p_gym.policies.sac import load_actor
+
+    actor, _ = load_actor(path_stem)
+
+    def act(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        with torch.no_grad():
+            mean, log_std = actor(torch.as_tensor(state, dtype=torch.float32))
+        # The exploration noise comes from the episode's numpy rng, so an episode is a
+        # function of its seed alone (not of torch's global generator or the worker).
+        noise = rng.standard_normal(mean.shape[-1]).astype(np.float32)
+        return np.tanh(mean.numpy() + log_std.exp().numpy() * noise)
+
+    return act
+
+
+def mixed_components(folder: Path) -> tuple[list[str | None], np.ndarray]:
+    """The behaviour policies of a mixed dataset and the probability of each.
+
+    Entry ``None`` is the uniform random policy of the warm-up steps; the others are the
+    snapshot stems. The probabilities are each policy's share of the training run's replay
+    buffer (:func:`s2p_gym.policies.sac.snapshot_weights`).
+    """
+    from s2p_gym.policies.sac import snapshot_weights
+
+    card = json.loads((folder / "card.json").read_text())
+    steps = card["snapshot_steps"]
+    random_share, shares = snapshot_weights(steps, card["learning_starts"], card["total_steps"])
+    names: list[str | None] = [None] + [f"snapshot_{step:07d}" for step in steps]
+    weights = np.concatenate([[random_share], shares])
+    return names, weights / weights.sum()

@@ -1,0 +1,386 @@
+"""``s2p-gym datasets build <task>-<kind>``: the paper's offline pixel datasets, built locally.
+
+Each dataset is a Minari dataset ``s2p/<task>-<kind>-v0`` under ``MINARI_DATASETS_PATH``
+(Minari's default ``~/.minari/datasets`` when unset), plus a version-less alias
+``s2p/<task>-<kind>`` so that ``minari.load_dataset("s2p/walker-walk-mixed")`` works as written.
+
+- Pixels are stored losslessly (Minari's JPEG encoding is off); every step's
+  ``infos["physics"]`` and ``infos["scene"]`` are stored too, so any frame renders again.
+- Episodes are collected in parallel (``workers``) but each one is a function of its index and
+  the build seed only, so the bytes do not depend on the number of workers.
+- The dataset is written in a hidden staging folder and moved into place at the end: an
+  interrupted or failed build leaves nothing behind, and an existing dataset is only replaced
+  with ``force``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import tempfile
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from s2p_gym.data.behaviour import (
+    KINDS,
+    actor_policy,
+    mixed_components,
+    policy_folder,
+    uniform_random_policy,
+)
+from s2p_gym.io import write_json
+from s2p_gym.tasks import TASKS, TaskSpec, get_task
+
+NAMESPACE = "s2p"
+DATASET_VERSION = 0
+CODE_URL = "https://github.com/s2p-gym/s2p-gym"
+CARD_FILE = "card.json"
+
+
+@dataclass
+class BuildConfig:
+    """Arguments of ``s2p-gym datasets build``."""
+
+    name: str = "reacher-easy-random"
+    """``<task>-<kind>``: a task of the table and one of random, mixed, expert."""
+    steps: int = 50_000
+    """Transitions to collect (rounded up to whole episodes), 50k as in the paper."""
+    image_size: int = 64
+    """Side of the stored frames."""
+    seed: int = 0
+    """Build seed: with the same seed, the same bytes."""
+    workers: int = 1
+    """Processes collecting episodes in parallel (one per core is the most useful)."""
+    states_only: bool = False
+    """Store state observations only (no pixels): id ``s2p/<task>-<kind>-states-v0``."""
+    policies: str = ""
+    """Folder of ``<task>/`` policy folders (default: the shipped ``datasets/policies``)."""
+    force: bool = False
+    """Replace an existing dataset of the same id."""
+
+
+def parse_dataset_name(name: str) -> tuple[TaskSpec, str]:
+    """Splits ``"walker-walk-mixed"`` into the task and the kind, with clear errors."""
+    task, _, kind = name.rpartition("-")
+    if kind not in KINDS or task not in TASKS:
+        raise ValueError(
+            f"Dataset name {name!r} is not <task>-<kind>: tasks are {', '.join(TASKS)}; "
+            f"kinds are {', '.join(KINDS)} (e.g. walker-walk-mixed)."
+        )
+    return get_task(task), kind
+
+
+def dataset_name(task: str, kind: str, states_only: bool = False) -> str:
+    """The version-less dataset name, ``s2p/<task>-<kind>[-states]``."""
+    return f"{NAMESPACE}/{task}-{kind}" + ("-states" if states_only else "")
+
+
+def datasets_root() -> Path:
+    """``MINARI_DATASETS_PATH``, or Minari's default, as Minari itself resolves it."""
+    root = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(root) if root else Path.home() / ".minari" / "datasets"
+
+
+# -- collection (runs in the workers) -----------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(task: str, image_size: int, obs_type: str, folder: str | None) -> None:
+    import gymnasium as gym
+
+    import s2p_gym  # noqa: F401  (registers the ids)
+
+    env = gym.make(get_task(task).env_id, image_size=image_size, obs_type=obs_type)
+    _WORKER.update(env=env, folder=folder, policies={})
+
+
+def _policy(name: str | None):
+    """Loads (once per worker) the behaviour policy ``name``; ``None`` is uniform random."""
+    policies = _WORKER["policies"]
+    if name not in policies:
+        env = _WORKER["env"]
+        if name is None:
+            policies[name] = uniform_random_policy(env.action_space.shape[0])
+        else:
+            policies[name] = actor_policy(Path(_WORKER["folder"]) / name)
+    return policies[name]
+
+
+def _stack(items: list) -> object:
+    """Stacks a list of (possibly nested dict) step values into arrays."""
+    if isinstance(items[0], dict):
+        return {key: _stack([item[key] for item in items]) for key in items[0]}
+    return np.stack([np.asarray(item) for item in items])
+
+
+def collect_episode(job: tuple[int, int, str | None]) -> dict:
+    """One whole episode of behaviour ``job = (index, seed, policy name)`` as arrays."""
+    index, seed, policy_name = job
+    env = _WORKER["env"]
+    policy = _policy(policy_name)
+    rng = np.random.default_rng(seed)
+    observation, info = env.reset(seed=seed)
+    policy_input = observation["state"] if isinstance(observation, dict) else observation
+    observations, infos = [observation], [info]
+    actions, rewards, terminations, truncations = [], [], [], []
+    done = False
+    while not done:
+        action = np.asarray(policy(policy_input, rng), dtype=np.float32)
+        observation, reward, terminated, truncated, info = env.step(action)
+        policy_input = observation["state"] if isinstance(observation, dict) else observation
+        observations.append(observation)
+        infos.append(info)
+        actions.append(action)
+        rewards.append(reward)
+        terminations.append(terminated)
+        truncations.append(truncated)
+        done = terminated or truncated
+    return {
+        "id": index,
+        "seed": seed,
+        "observations": _stack(observations),
+        "actions": np.stack(actions),
+        "rewards": np.asarray(rewards, dtype=np.float64),
+        "terminations": np.asarray(terminations, dtype=bool),
+        "truncations": np.asarray(truncations, dtype=bool),
+        "infos": _stack(infos),
+    }
+
+
+# -- the build ------------------------------------------------------------------------------
+
+
+def episode_plan(
+    spec: TaskSpec, kind: str, steps: int, seed: int, folder: Path | None
+) -> list[tuple[int, int, str | None]]:
+    """``(index, seed, policy)`` of every episode: whole episodes covering ``steps``."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}.")
+    episodes = math.ceil(steps / spec.episode_steps)
+    rng = np.random.default_rng([seed, 0x5325])
+    seeds = rng.integers(0, 2**31 - 1, episodes)
+    if kind == "random":
+        names: list[str | None] = [None] * episodes
+    elif kind == "expert":
+        names = ["expert"] * episodes
+    else:
+        assert folder is not None
+        components, weights = mixed_components(folder)
+        picks = rng.choice(len(components), size=episodes, p=weights)
+        names = [components[i] for i in picks]
+    return [(i, int(s), n) for i, (s, n) in enumerate(zip(seeds, names, strict=True))]
+
+
+def _episode_buffer(episode: dict):
+    from minari.data_collector import EpisodeBuffer
+
+    return EpisodeBuffer(
+        id=episode["id"],
+        seed=episode["seed"],
+        observations=episode["observations"],
+        actions=episode["actions"],
+        rewards=episode["rewards"],
+        terminations=episode["terminations"],
+        truncations=episode["truncations"],
+        infos=episode["infos"],
+    )
+
+
+@contextlib.contextmanager
+def _minari_root(root: Path) -> Iterator[None]:
+    """Points Minari at ``root`` for the duration of the block."""
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+
+
+def _ensure_namespace(root: Path) -> None:
+    from minari.namespace import create_namespace, list_local_namespaces
+
+    with _minari_root(root):
+        if NAMESPACE not in list_local_namespaces():
+            create_namespace(
+                NAMESPACE,
+                description="S2P pixel datasets of the DeepMind Control Suite, built by s2p-gym.",
+            )
+
+
+def folder_size(path: Path) -> int:
+    """Bytes of the files under ``path``."""
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+
+
+def _env_spec(spec: TaskSpec, image_size: int, obs_type: str):
+    import gymnasium as gym
+
+    import s2p_gym  # noqa: F401
+
+    registered = gym.spec(spec.env_id)
+    kwargs = {**registered.kwargs, "image_size": image_size, "obs_type": obs_type}
+    return dataclasses.replace(registered, kwargs=kwargs)
+
+
+def build_dataset(config: BuildConfig) -> dict:
+    """Builds the dataset of ``config`` and returns its card (also written as card.json)."""
+    import minari
+
+    spec, kind = parse_dataset_name(config.name)
+    if config.workers < 1:
+        raise ValueError(f"workers must be >= 1, got {config.workers}.")
+    name = dataset_name(spec.name, kind, config.states_only)
+    dataset_id = f"{name}-v{DATASET_VERSION}"
+    root = datasets_root()
+    final = root / dataset_id
+    if final.exists() and not config.force:
+        raise FileExistsError(
+            f"Dataset {dataset_id} already exists at {final}; pass --force to rebuild it."
+        )
+    folder = None
+    if kind != "random":
+        folder = policy_folder(spec.name, config.policies or None)
+    plan = episode_plan(spec, kind, config.steps, config.seed, folder)
+    obs_type = "state" if config.states_only else "pixels_state"
+    env_spec = _env_spec(spec, config.image_size, obs_type)
+
+    root.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".s2p-staging-", dir=root))
+    start = time.perf_counter()
+    try:
+        context = multiprocessing.get_context("forkserver")
+        initargs = (spec.name, config.image_size, obs_type, str(folder) if folder else None)
+        returns: list[float] = []
+        with (
+            context.Pool(config.workers, _init_worker, initargs) as pool,
+            tqdm(total=len(plan) * spec.episode_steps, desc=dataset_id, unit="step") as bar,
+        ):
+
+            def episodes():
+                for episode in pool.imap(collect_episode, plan):
+                    returns.append(float(episode["rewards"].sum()))
+                    bar.update(len(episode["rewards"]))
+                    bar.set_postfix(ret=f"{np.mean(returns):.1f}")
+                    yield _episode_buffer(episode)
+
+            stream = episodes()
+            with _minari_root(staging), warnings.catch_warnings():
+                # The datasets are the project's, with no personal contact address to give.
+                warnings.filterwarnings("ignore", message=".*author_email.*")
+                dataset = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    [next(stream)],
+                    env=env_spec,
+                    eval_env=env_spec,
+                    algorithm_name=_ALGORITHMS[kind],
+                    author="s2p-gym",
+                    code_permalink=CODE_URL,
+                    ref_min_score=spec.random_score,
+                    ref_max_score=spec.expert_score,
+                    description=_description(spec, kind, config),
+                    requirements=["s2p-gym", "dm-control>=1.0.20", "mujoco>=3.1"],
+                    data_format="hdf5",
+                    jpeg_encoding=False,
+                )
+                dataset.storage.update_episodes(stream)
+        seconds = time.perf_counter() - start
+        staged = staging / dataset_id
+        card = _card(spec, kind, config, dataset_id, plan, returns, seconds, folder)
+        card["size_bytes"] = folder_size(staged)
+        write_json(staged / CARD_FILE, card)
+        _ensure_namespace(root)
+        _move_into_place(staged, final)
+        _link_alias(root / name, final)
+        return card
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+_ALGORITHMS = {
+    "random": "uniform random policy",
+    "mixed": "state-based SAC, replay distribution (policy snapshots along training)",
+    "expert": "state-based SAC, converged policy",
+}
+
+
+def _description(spec: TaskSpec, kind: str, config: BuildConfig) -> str:
+    return (
+        f"S2P {kind} dataset of {spec.domain}/{spec.task} ({spec.env_id}): "
+        f"{config.image_size}px lossless pixels and {spec.state_dim}-d states, action repeat "
+        f"{spec.action_repeat}, physics states in infos. Built by s2p-gym with seed {config.seed}."
+    )
+
+
+def _card(spec, kind, config, dataset_id, plan, returns, seconds, folder) -> dict:
+    behaviour: dict[str, int] = {}
+    for _, _, policy in plan:
+        key = policy or "random"
+        behaviour[key] = behaviour.get(key, 0) + 1
+    return {
+        "dataset_id": dataset_id,
+        "task": spec.name,
+        "kind": kind,
+        "steps": len(plan) * spec.episode_steps,
+        "episodes": len(plan),
+        "image_size": None if config.states_only else config.image_size,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "return_min": float(np.min(returns)),
+        "return_max": float(np.max(returns)),
+        "episode_returns": returns,
+        "behaviour_episodes": behaviour,
+        "policy_folder": str(folder) if folder else None,
+        "build_seconds": seconds,
+        "config": asdict(config),
+    }
+
+
+def _move_into_place(staged: Path, final: Path) -> None:
+    """Renames the finished dataset onto its id; a replaced one is removed only afterwards."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    old = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.replaced-{os.getpid()}")
+        final.rename(old)
+    staged.rename(final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _link_alias(alias: Path, final: Path) -> None:
+    """Makes the version-less id resolve: ``s2p/<name>`` -> ``s2p/<name>-v0``."""
+    if alias.is_symlink() or not alias.exists():
+        alias.unlink(missing_ok=True)
+        alias.symlink_to(final.name, target_is_directory=True)
+
+
+def list_datasets(root: Path | None = None) -> list[dict]:
+    """The cards of the s2p datasets built under ``root`` (default: Minari's root)."""
+    namespace = (root or datasets_root()) / NAMESPACE
+    if not namespace.is_dir():
+        return []
+    cards = []
+    for path in sorted(namespace.iterdir()):
+        card_path = path / CARD_FILE
+        if path.is_symlink() or not card_path.is_file():
+            continue
+        card = json.loads(card_path.read_text())
+        card["path"] = str(path)
+        cards.append(card)
+    return cards

@@ -1,0 +1,159 @@
+"""Reading an s2p (or any Dict pixels+state) Minari dataset as transition arrays, fast.
+
+Each episode of T steps stores T+1 observations. :class:`OfflineData` keeps every frame
+exactly once, in episode order, and indexes transitions into it: transition ``i`` goes from
+frame ``obs_index[i]`` to frame ``obs_index[i] + 1``. Frame stacks are gathered at sampling
+time, clamped at the episode's first frame, so memory stays at the raw pixel bytes (plus
+T+1/T for the final observations) instead of ``frame_stack`` times them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+__all__ = ["OfflineData", "load_offline_data"]
+
+
+@dataclass
+class OfflineData:
+    """Transitions of an offline pixel dataset.
+
+    Attributes:
+        frames: ``(F, H, W, 3)`` uint8, every observation of every episode (None if the
+            dataset stores states only).
+        states: ``(F, ns)`` float32, the state of each frame.
+        episode_start: ``(F,)`` int64, index of the first frame of each frame's episode.
+        obs_index: ``(N,)`` int64, the frame of each transition's observation.
+        actions: ``(N, na)`` float32.
+        rewards: ``(N,)`` float32.
+        terminals: ``(N,)`` bool, the episode ended by the task (no bootstrapping).
+        timeouts: ``(N,)`` bool, the episode was truncated after this transition.
+    """
+
+    frames: np.ndarray | None
+    states: np.ndarray
+    episode_start: np.ndarray
+    obs_index: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminals: np.ndarray
+    timeouts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs_index)
+
+    @property
+    def next_obs_index(self) -> np.ndarray:
+        """The frame of each transition's next observation."""
+        return self.obs_index + 1
+
+    def stack_frames(self, frame_index: np.ndarray, frame_stack: int) -> np.ndarray:
+        """``(B, 3 * k, H, W)`` uint8: frames ``t-k+1 .. t`` (oldest first), channel-first,
+        repeating the episode's first frame where the history is shorter than ``k``."""
+        if self.frames is None:
+            raise ValueError("This dataset stores states only; it has no frames to stack.")
+        if frame_stack < 1:
+            raise ValueError(f"frame_stack must be >= 1, got {frame_stack}.")
+        offsets = np.arange(frame_stack - 1, -1, -1)
+        history = frame_index[:, None] - offsets[None, :]
+        history = np.maximum(history, self.episode_start[frame_index][:, None])
+        stacked = self.frames[history]  # (B, k, H, W, 3)
+        batch, _, height, width, _ = stacked.shape
+        return stacked.transpose(0, 1, 4, 2, 3).reshape(batch, 3 * frame_stack, height, width)
+
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, frame_stack: int = 3
+    ) -> dict[str, np.ndarray]:
+        """A uniform batch of transitions.
+
+        Returns ``pixels``/``next_pixels`` ``(B, 3k, H, W)`` uint8 (absent for state-only
+        data), ``state``/``next_state`` ``(B, ns)``, ``action``, ``reward``, ``terminal``,
+        ``timeout``.
+        """
+        index = rng.integers(0, len(self), batch_size)
+        return self.batch(index, frame_stack)
+
+    def batch(self, index: np.ndarray, frame_stack: int = 3) -> dict[str, np.ndarray]:
+        """The transitions at ``index``, in the layout of :meth:`sample`."""
+        frame, next_frame = self.obs_index[index], self.obs_index[index] + 1
+        batch = {
+            "state": self.states[frame],
+            "next_state": self.states[next_frame],
+            "action": self.actions[index],
+            "reward": self.rewards[index],
+            "terminal": self.terminals[index],
+            "timeout": self.timeouts[index],
+        }
+        if self.frames is not None:
+            batch["pixels"] = self.stack_frames(frame, frame_stack)
+            batch["next_pixels"] = self.stack_frames(next_frame, frame_stack)
+        return batch
+
+
+def load_offline_data(dataset, progress: bool = True) -> OfflineData:
+    """Reads a Minari dataset (object or id) whose observations are ``{"pixels", "state"}``
+    dicts or plain state vectors into :class:`OfflineData`."""
+    import minari
+
+    if isinstance(dataset, str):
+        dataset = minari.load_dataset(dataset)
+    total_steps, total_episodes = dataset.total_steps, dataset.total_episodes
+    total_frames = total_steps + total_episodes
+    frames = states = None
+    actions = rewards = terminals = timeouts = None
+    episode_start = np.empty(total_frames, np.int64)
+    obs_index = np.empty(total_steps, np.int64)
+    frame_cursor = step_cursor = 0
+    episodes = dataset.iterate_episodes()
+    for episode in tqdm(episodes, total=total_episodes, desc="loading", disable=not progress):
+        observations = episode.observations
+        if isinstance(observations, dict):
+            if "state" not in observations:
+                raise ValueError(
+                    f"Expected observations with a 'state' entry, got keys {list(observations)}."
+                )
+            episode_states, episode_pixels = observations["state"], observations.get("pixels")
+        else:
+            episode_states, episode_pixels = observations, None
+        steps = len(episode.rewards)
+        if len(episode_states) != steps + 1:
+            raise ValueError(
+                f"Episode {episode.id} has {len(episode_states)} observations for {steps} "
+                "steps; expected steps + 1 (the final observation included)."
+            )
+        if states is None:
+            states = np.empty((total_frames, episode_states.shape[-1]), np.float32)
+            actions = np.empty((total_steps, *episode.actions.shape[1:]), np.float32)
+            rewards = np.empty(total_steps, np.float32)
+            terminals = np.empty(total_steps, bool)
+            timeouts = np.empty(total_steps, bool)
+            if episode_pixels is not None:
+                frames = np.empty((total_frames, *episode_pixels.shape[1:]), np.uint8)
+        frame_slice = slice(frame_cursor, frame_cursor + steps + 1)
+        step_slice = slice(step_cursor, step_cursor + steps)
+        states[frame_slice] = episode_states
+        if frames is not None:
+            frames[frame_slice] = episode_pixels
+        episode_start[frame_slice] = frame_cursor
+        obs_index[step_slice] = np.arange(frame_cursor, frame_cursor + steps)
+        actions[step_slice] = episode.actions
+        rewards[step_slice] = episode.rewards
+        terminals[step_slice] = episode.terminations
+        timeouts[step_slice] = episode.truncations
+        frame_cursor += steps + 1
+        step_cursor += steps
+    if states is None:
+        raise ValueError("The dataset has no episodes.")
+    return OfflineData(
+        frames=frames,
+        states=states,
+        episode_start=episode_start,
+        obs_index=obs_index,
+        actions=actions,
+        rewards=rewards,
+        terminals=terminals,
+        timeouts=timeouts,
+    )

@@ -1,0 +1,173 @@
+import json
+
+import minari
+import numpy as np
+import pytest
+import torch
+
+from s2p_gym.data import build as build_module
+from s2p_gym.data.behaviour import mixed_components
+from s2p_gym.data.build import (
+    BuildConfig,
+    build_dataset,
+    list_datasets,
+    parse_dataset_name,
+)
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.policies.sac import Actor, save_actor, snapshot_weights
+from s2p_gym.tasks import get_task
+
+
+@pytest.fixture(autouse=True)
+def minari_root(tmp_path, monkeypatch):
+    """Every test builds into its own MINARI_DATASETS_PATH."""
+    root = tmp_path / "minari"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    return root
+
+
+@pytest.fixture
+def policies(tmp_path):
+    """A policy folder for cartpole-swingup shaped like `s2p-gym train sac` leaves it."""
+    spec = get_task("cartpole-swingup")
+    folder = tmp_path / "policies" / spec.name
+    torch.manual_seed(0)
+    snapshot_steps = [100, 200, 300]
+    for step in snapshot_steps:
+        save_actor(Actor(spec.state_dim, 1, 16), folder / f"snapshot_{step:07d}", {"step": step})
+    save_actor(Actor(spec.state_dim, 1, 16), folder / "expert", {"step": 400})
+    card = {"snapshot_steps": snapshot_steps, "learning_starts": 100, "total_steps": 400}
+    (folder / "card.json").write_text(json.dumps(card))
+    return folder.parent
+
+
+def tiny(name: str, **overrides) -> BuildConfig:
+    return BuildConfig(name=name, steps=overrides.pop("steps", 200), **overrides)
+
+
+def test_versioned_and_versionless_ids_load(minari_root):
+    card = build_dataset(tiny("cartpole-swingup-random"))
+    assert card["steps"] == 250 and card["episodes"] == 2  # rounded up to whole episodes
+    versioned = minari.load_dataset("s2p/cartpole-swingup-random-v0")
+    plain = minari.load_dataset("s2p/cartpole-swingup-random")
+    assert versioned.total_steps == plain.total_steps == 250
+    assert plain.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
+    episode = next(plain.iterate_episodes())
+    assert episode.observations["pixels"].dtype == np.uint8
+    assert episode.observations["pixels"].shape == (126, 64, 64, 3)
+    assert [c["dataset_id"] for c in list_datasets()] == ["s2p/cartpole-swingup-random-v0"]
+
+
+def test_pixels_are_lossless_renders_of_the_stored_physics():
+    build_dataset(tiny("reacher-easy-random", steps=250))
+    dataset = minari.load_dataset("s2p/reacher-easy-random")
+    env = dataset.recover_environment()
+    episode = next(dataset.iterate_episodes())
+    for t in range(0, 251, 25):
+        frame = env.unwrapped.render_physics_state(
+            episode.infos["physics"][t], episode.infos["scene"][t]
+        )
+        assert frame.tobytes() == episode.observations["pixels"][t].tobytes()
+
+
+def test_normalised_score_uses_the_paper_reference():
+    build_dataset(tiny("cartpole-swingup-random"))
+    dataset = minari.load_dataset("s2p/cartpole-swingup-random")
+    spec = get_task("cartpole-swingup")
+    scores = minari.get_normalized_score(dataset, np.array([spec.random_score, spec.expert_score]))
+    np.testing.assert_allclose(scores, [0.0, 1.0])
+
+
+def test_failed_build_leaves_nothing(minari_root, monkeypatch):
+    calls = []
+    original = build_module._episode_buffer
+
+    def fail_on_second(episode):
+        calls.append(episode["id"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(episode)
+
+    monkeypatch.setattr(build_module, "_episode_buffer", fail_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        build_dataset(tiny("cartpole-swingup-random"))
+    assert list(minari_root.iterdir()) == []  # no dataset, no staging folder
+    with pytest.raises(FileNotFoundError):
+        minari.load_dataset("s2p/cartpole-swingup-random")
+
+
+def test_existing_dataset_needs_force_and_builds_are_reproducible(tmp_path, monkeypatch):
+    build_dataset(tiny("cartpole-swingup-random", seed=3))
+    first = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    with pytest.raises(FileExistsError, match="--force"):
+        build_dataset(tiny("cartpole-swingup-random", seed=3))
+    build_dataset(tiny("cartpole-swingup-random", seed=3, force=True))
+    again = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    # Two workers elsewhere, same seed: the same bytes.
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "other"))
+    build_dataset(tiny("cartpole-swingup-random", seed=3, workers=2))
+    parallel = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    build_dataset(tiny("cartpole-swingup-random", seed=4, steps=1, force=True))
+    other_seed = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    for episode in (again, parallel):
+        assert episode.observations["pixels"].tobytes() == first.observations["pixels"].tobytes()
+        np.testing.assert_array_equal(episode.actions, first.actions)
+    assert not np.array_equal(other_seed.actions, first.actions)
+
+
+def test_loader_transitions_line_up():
+    build_dataset(tiny("cartpole-swingup-random"))
+    data = load_offline_data("s2p/cartpole-swingup-random", progress=False)
+    assert len(data) == 250 and data.frames.shape == (252, 64, 64, 3)
+    # Every frame is stored once: the raw pixel bytes of the T+1 observations per episode.
+    assert data.frames.nbytes == 252 * 64 * 64 * 3
+    batch = data.batch(np.arange(len(data)), frame_stack=3)
+    inside = ~data.timeouts[:-1]
+    np.testing.assert_array_equal(batch["next_state"][:-1][inside], batch["state"][1:][inside])
+    np.testing.assert_array_equal(batch["next_pixels"][:-1][inside], batch["pixels"][1:][inside])
+    # Newest frame last in the stack; the history repeats the first frame at episode start.
+    np.testing.assert_array_equal(
+        batch["pixels"][:, 6:].transpose(0, 2, 3, 1), data.frames[data.obs_index]
+    )
+    second_episode_start = 125
+    first_stack = batch["pixels"][second_episode_start]
+    for k in range(3):
+        np.testing.assert_array_equal(
+            first_stack[3 * k : 3 * k + 3].transpose(1, 2, 0), data.frames[126]
+        )
+    sampled = data.sample(32, np.random.default_rng(0))
+    assert sampled["pixels"].shape == (32, 9, 64, 64)
+
+
+def test_mixed_and_expert_builds(policies):
+    mixed = build_dataset(tiny("cartpole-swingup-mixed", steps=500, policies=str(policies)))
+    components, weights = mixed_components(policies / "cartpole-swingup")
+    assert set(mixed["behaviour_episodes"]) <= {c or "random" for c in components}
+    assert weights.sum() == pytest.approx(1.0)
+    expert = build_dataset(tiny("cartpole-swingup-expert", policies=str(policies)))
+    assert expert["behaviour_episodes"] == {"expert": 2}
+    assert minari.load_dataset("s2p/cartpole-swingup-expert").total_steps == 250
+
+
+def test_missing_policies_say_how_to_train(tmp_path):
+    with pytest.raises(FileNotFoundError, match="s2p-gym train sac"):
+        build_dataset(tiny("cartpole-swingup-expert", policies=str(tmp_path / "none")))
+
+
+def test_states_only_dataset():
+    build_dataset(tiny("cartpole-swingup-random", states_only=True))
+    data = load_offline_data("s2p/cartpole-swingup-random-states", progress=False)
+    assert data.frames is None and data.states.shape == (252, 5)
+    assert "pixels" not in data.sample(4, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("name", ["cheetah-walk-random", "reacher-easy-best", "random"])
+def test_bad_names(name):
+    with pytest.raises(ValueError, match="<task>-<kind>"):
+        parse_dataset_name(name)
+
+
+def test_snapshot_weights_follow_the_replay_buffer():
+    random_share, shares = snapshot_weights([1000, 4000, 7000], 1000, 10_000)
+    assert random_share == pytest.approx(0.1)
+    np.testing.assert_allclose(shares, [0.3, 0.3, 0.3])
