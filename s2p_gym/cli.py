@@ -51,6 +51,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dataclass_arguments(
         train.add_parser("sac", help="State-based SAC: the behaviour policies."), SACConfig
     )
+    export = commands.add_parser(
+        "export-policy", help="Copy a SAC run's policies (float16) to datasets/policies/<task>."
+    )
+    export.add_argument("run", help="the --out folder of `s2p-gym train sac`")
+    export.add_argument("destination", help="e.g. datasets/policies/reacher-easy")
+    export.add_argument("--force", action="store_true", help="replace an existing folder")
+    from s2p_gym.training.generator import GeneratorTrainConfig
+
+    _add_dataclass_arguments(
+        train.add_parser("generator", help="The S2P generator I_t = G(s_t, I_t-1)."),
+        GeneratorTrainConfig,
+    )
+    evaluate = commands.add_parser("evaluate", help="Evaluate a model.").add_subparsers(
+        dest="model", required=True
+    )
+    from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig
+
+    _add_dataclass_arguments(
+        evaluate.add_parser("generator", help="PSNR/SSIM of recurrent generation."),
+        EvaluateGeneratorConfig,
+    )
     return parser
 
 
@@ -114,6 +135,35 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(
                 f"{summary['task']}: expert return {summary['expert_return_mean']:.1f} "
                 f"+- {summary['expert_return_std']:.1f} (paper {summary['paper_expert_score']})"
+            )
+        elif model == "generator":
+            from s2p_gym.training.generator import GeneratorTrainConfig
+            from s2p_gym.training.generator import train as train_generator
+
+            summary = train_generator(GeneratorTrainConfig(**arguments))
+            print(
+                f"generator: {summary['steps']} steps, {summary['images_per_s']:.0f} images/s "
+                f"on {summary['device']}, losses {summary['losses']}"
+            )
+    elif command == "export-policy":
+        from s2p_gym.policies.sac import export_policy
+
+        written = export_policy(arguments["run"], arguments["destination"], arguments["force"])
+        print(f"wrote {written}")
+    elif command == "evaluate":
+        arguments.pop("model")
+        from s2p_gym.evaluation.generator_quality import (
+            EvaluateGeneratorConfig,
+            evaluate_generator,
+        )
+
+        report = evaluate_generator(EvaluateGeneratorConfig(**arguments))
+        for group in ("episode", *(k for k in report if k.startswith("horizon_"))):
+            figures = report[group]
+            print(
+                f"{group:>12}: PSNR {figures['psnr']:.2f} "
+                f"(copy prev {figures['copy_prev_psnr']:.2f}, "
+                f"copy first {figures['copy_first_psnr']:.2f})  SSIM {figures['ssim']:.3f}"
             )
     return 0
 

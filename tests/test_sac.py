@@ -7,6 +7,7 @@ from s2p_gym.policies.sac import (
     Actor,
     ReplayBuffer,
     SACConfig,
+    export_policy,
     load_actor,
     save_actor,
     snapshot_schedule,
@@ -45,6 +46,15 @@ def test_train_writes_policies_and_resumes(tmp_path):
     assert saved["step"] == 400 and resumed["total_steps"] == 400
     rows = (out / "eval.csv").read_text().splitlines()
     assert [row.split(",")[0] for row in rows[1:]] == ["250", "300", "400"]
+
+    shipped = export_policy(out, tmp_path / "shipped" / "cartpole-swingup")
+    original, _ = load_actor(out / "policy" / "expert")
+    half, _ = load_actor(shipped / "expert")
+    state = np.linspace(-1, 1, 5).astype(np.float32)
+    np.testing.assert_allclose(half.act(state, True), original.act(state, True), atol=1e-2)
+    assert (shipped / "card.json").read_text() == (out / "policy" / "card.json").read_text()
+    with pytest.raises(FileExistsError, match="--force"):
+        export_policy(out, shipped)
 
 
 def test_actor_round_trip_and_bounds(tmp_path):

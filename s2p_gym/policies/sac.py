@@ -156,9 +156,28 @@ def load_actor(path_stem: str | Path) -> tuple[Actor, dict]:
     path_stem = Path(path_stem)
     tensors, config = load_tensors(path_stem.parent, path_stem.name)
     actor = Actor(config["state_dim"], config["action_dim"], config["hidden_size"])
-    actor.load_state_dict(tensors)
+    # Shipped copies are float16 (half the bytes in git); compute in float32 regardless.
+    actor.load_state_dict({key: value.float() for key, value in tensors.items()})
     actor.eval()
     return actor, config
+
+
+def export_policy(run_dir: str | Path, destination: str | Path, overwrite: bool = False) -> Path:
+    """Copies a run's ``policy/`` (card, expert, snapshots) to ``destination`` in float16.
+
+    This is how the policies shipped in ``datasets/policies/<task>`` are made.
+    """
+    source, destination = Path(run_dir) / "policy", Path(destination)
+    if not (source / "card.json").is_file():
+        raise FileNotFoundError(f"{source} has no card.json: is {run_dir} a finished SAC run?")
+    if destination.exists() and not overwrite:
+        raise FileExistsError(f"{destination} exists; pass --force to replace it.")
+    destination.mkdir(parents=True, exist_ok=True)
+    for weights in sorted(source.glob("*.safetensors")):
+        tensors, config = load_tensors(source, weights.stem)
+        save_tensors(destination, weights.stem, {k: v.half() for k, v in tensors.items()}, config)
+    (destination / "card.json").write_text((source / "card.json").read_text())
+    return destination
 
 
 def snapshot_weights(snapshot_steps: list[int], learning_starts: int, total_steps: int):

@@ -1,0 +1,1 @@
+"""Evaluation: image quality of the generator (and, later, offline RL scores)."""

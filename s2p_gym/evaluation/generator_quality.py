@@ -1,0 +1,135 @@
+"""``s2p-gym evaluate generator``: recurrent image quality on held-out episodes.
+
+For each held-out episode (those in the checkpoint's ``split.json`` when it was trained on the
+same dataset, otherwise every episode):
+
+- **episode**: frames 1..T generated recurrently from the real I_0 and the states;
+- **horizon h** (1, 5, 25 by default): from every ``stride``-th real frame I_t0, h recurrent
+  steps; the h-th generated frame is compared with the real I_{t0+h}.
+
+Two baselines are scored on the same target frames: ``copy_prev`` (the real previous frame
+I_{t-1}, an oracle that knows the true past) and ``copy_first`` (the start frame I_0 or
+I_t0). PSNR and SSIM need no weights; LPIPS and FID are not computed (their backbone weights
+cannot be fetched here) and the JSON says so.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from s2p_gym.data.loader import OfflineData, load_offline_data
+from s2p_gym.evaluation.metrics import psnr, ssim
+from s2p_gym.io import save_gif, save_strip, write_json
+
+
+@dataclass
+class EvaluateGeneratorConfig:
+    """Arguments of ``s2p-gym evaluate generator``."""
+
+    checkpoint: str = "runs/generator/reacher-easy-random"
+    """Folder of a trained generator (``S2PGenerator.load``)."""
+    dataset: str = "s2p/reacher-easy-random"
+    """Dataset whose held-out episodes are generated."""
+    horizons: str = "1,5,25"
+    """Fixed horizons, comma-separated."""
+    stride: int = 10
+    """Start a fixed-horizon rollout at every stride-th frame."""
+    max_episodes: int = 10
+    """Held-out episodes to use at most."""
+    zero_image: bool = False
+    """Feed a black previous image at every step (the paper's ablation)."""
+    json: str = ""
+    """Write the figures here (default: ``<checkpoint>/evaluation.json``)."""
+    gif: str = ""
+    """Write the real | generated | error GIF here (default: beside the JSON)."""
+
+
+def _scores(predicted: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return psnr(predicted, target), ssim(predicted, target)
+
+
+def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit: int):
+    """Episode start frames to evaluate, and whether they were held out from training."""
+    split_path = checkpoint / "split.json"
+    if split_path.is_file():
+        split = json.loads(split_path.read_text())
+        if split["dataset"] == dataset:
+            return np.asarray(split["holdout_episode_starts"][:limit]), True
+    return np.unique(data.episode_start)[:limit], False
+
+
+def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
+    """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
+    from s2p_gym.models.generator import S2PGenerator
+    from s2p_gym.training.generator import resize_frames
+
+    checkpoint = Path(config.checkpoint)
+    generator = S2PGenerator.load(checkpoint)
+    data = load_offline_data(config.dataset)
+    if data.frames is None:
+        raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
+    data.frames = resize_frames(data.frames, generator.config.image_size)
+    horizons = [int(h) for h in config.horizons.split(",") if h]
+    starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
+
+    sums: dict[str, dict[str, list]] = {}
+
+    def record(group: str, name: str, predicted: np.ndarray, target: np.ndarray) -> None:
+        p, s = _scores(predicted, target)
+        sums.setdefault(group, {}).setdefault(f"{name}psnr", []).append(p)
+        sums[group].setdefault(f"{name}ssim", []).append(s)
+
+    gif_frames = None
+    for start in tqdm(starts, desc="evaluating", unit="episode"):
+        length = int(np.sum(data.episode_start == start))
+        frames = data.frames[start : start + length]
+        states = data.states[start : start + length]
+        generated = generator.generate(states[1:], frames[0], zero_image=config.zero_image)
+        record("episode", "", generated, frames[1:])
+        record("episode", "copy_prev_", frames[:-1], frames[1:])
+        record("episode", "copy_first_", np.broadcast_to(frames[0], frames[1:].shape), frames[1:])
+        if gif_frames is None:
+            error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16))
+            gif_frames = np.concatenate([frames[1:], generated, error.astype(np.uint8)], axis=2)
+        for h in horizons:
+            t0 = np.arange(0, length - h, config.stride)
+            if len(t0) == 0:
+                continue
+            rollout_states = np.stack([states[t + 1 : t + h + 1] for t in t0])
+            rollouts = generator.generate(rollout_states, frames[t0], zero_image=config.zero_image)
+            target = frames[t0 + h]
+            key = f"horizon_{h}"
+            record(key, "", rollouts[:, -1], target)
+            record(key, "copy_prev_", frames[t0 + h - 1], target)
+            record(key, "copy_first_", frames[t0], target)
+
+    report: dict = {
+        "checkpoint": str(checkpoint),
+        "dataset": config.dataset,
+        "episodes": len(starts),
+        "held_out": held_out,
+        "zero_image": config.zero_image,
+        "image_size": generator.config.image_size,
+        "modulation": generator.config.modulation,
+        "positional_encoding": generator.config.positional_encoding,
+        "lpips": None,
+        "fid": None,
+        "not_computed": "LPIPS and FID need pretrained backbone weights that are not available",
+    }
+    for group, values in sums.items():
+        report[group] = {
+            name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
+        }
+        report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
+    json_path = Path(config.json) if config.json else checkpoint / "evaluation.json"
+    write_json(json_path, report)
+    gif_path = Path(config.gif) if config.gif else json_path.with_suffix(".gif")
+    if gif_frames is not None:
+        save_gif(gif_path, gif_frames, fps=10, scale=2)
+        save_strip(gif_path.with_suffix(".png"), gif_frames, max_frames=6)
+    return report
