@@ -41,3 +41,25 @@ def test_metrics_check_inputs():
         psnr(constant(1).astype(np.float32), constant(1))
     with pytest.raises(ValueError, match="Shapes differ"):
         ssim(constant(1), constant(1, (2, 16, 16, 3)))
+
+
+def test_matches_scikit_image_where_installed():
+    metrics = pytest.importorskip("skimage.metrics")
+    rng = np.random.default_rng(1)
+    ramp = np.linspace(0, 255, 48).astype(np.uint8)
+    image = np.broadcast_to(ramp[None, :, None], (48, 48, 3)).copy()
+    noisy = np.clip(image.astype(int) + rng.integers(-30, 31, image.shape), 0, 255)
+    noisy = noisy.astype(np.uint8)
+    expected = metrics.structural_similarity(
+        image,
+        noisy,
+        channel_axis=-1,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=True,
+        data_range=255,
+    )
+    assert ssim(image, noisy)[0] == pytest.approx(expected, abs=1e-9)
+    assert psnr(image, noisy)[0] == pytest.approx(
+        metrics.peak_signal_noise_ratio(image, noisy, data_range=255)
+    )

@@ -1,0 +1,67 @@
+"""The generator's residual block: SPADE's ResnetBlock with SPADE replaced by MAT (appendix A)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
+
+from s2p_gym.models.norm import MAT
+
+__all__ = ["MATResBlock"]
+
+
+class MATResBlock(nn.Module):
+    """Pre-activation residual block modulated by MAT.
+
+    ``dx = conv_1(lrelu(MAT_1(conv_0(lrelu(MAT_0(x))))))`` with 3x3 convs and LeakyReLU 0.2;
+    the shortcut is ``conv_s(MAT_s(x))`` (1x1, no bias) when the channel counts differ, else
+    ``x``; the output is ``shortcut + dx``. As in SPADE the middle width is
+    ``min(in_channels, out_channels)``.
+
+    Args:
+        in_channels, out_channels: feature channels in and out.
+        w_dim: size of the state latent.
+        hidden_channels: width of each MAT's shared feature extractor.
+        use_image: ``False`` gives the SAT ablation.
+        spectral_norm: spectral normalisation on ``conv_0``, ``conv_1``, ``conv_s`` and, since the
+            paper normalises every generator conv, on the MAT convs too.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        w_dim: int,
+        hidden_channels: int = 64,
+        use_image: bool = True,
+        spectral_norm: bool = True,
+    ) -> None:
+        super().__init__()
+        self.in_channels, self.out_channels = int(in_channels), int(out_channels)
+        self.learned_shortcut = in_channels != out_channels
+        middle = min(in_channels, out_channels)
+        sn = _spectral_norm if spectral_norm else (lambda module: module)
+        mat_kwargs = {
+            "w_dim": w_dim,
+            "hidden_channels": hidden_channels,
+            "use_image": use_image,
+            "spectral_norm": spectral_norm,
+        }
+        self.conv_0 = sn(nn.Conv2d(in_channels, middle, 3, padding=1))
+        self.conv_1 = sn(nn.Conv2d(middle, out_channels, 3, padding=1))
+        self.norm_0 = MAT(in_channels, **mat_kwargs)
+        self.norm_1 = MAT(middle, **mat_kwargs)
+        if self.learned_shortcut:
+            self.conv_s = sn(nn.Conv2d(in_channels, out_channels, 1, bias=False))
+            self.norm_s = MAT(in_channels, **mat_kwargs)
+
+    def forward(
+        self, x: torch.Tensor, w: torch.Tensor, image: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``x (B, in, H, W)``, ``w (B, w_dim)``, ``image (B, 3, h, w)`` -> ``(B, out, H, W)``."""
+        shortcut = self.conv_s(self.norm_s(x, w, image)) if self.learned_shortcut else x
+        dx = self.conv_0(F.leaky_relu(self.norm_0(x, w, image), 0.2))
+        dx = self.conv_1(F.leaky_relu(self.norm_1(dx, w, image), 0.2))
+        return shortcut + dx

@@ -1,0 +1,336 @@
+"""The S2P generator ``I_t = G(s_t, I_{t-1})`` (paper section 3.1, appendix A).
+
+Pipeline: raw state -> :class:`StateNormalizer` -> positional encoding (21x the state size) ->
+8-layer mapping network -> latent ``w``; a linear layer of ``w`` gives the first feature map,
+which MAT residual blocks upsample (nearest) to the output size while halving the channels; the
+previous image conditions every MAT; LeakyReLU, a 3x3 conv to RGB and ``tanh`` end it.
+
+Spatial plan for ``image_size = S``: ``n = floor(log2(S / 4))`` blocks, the k-th from the end
+producing ``ceil(S / 2^k)`` pixels, starting from ``ceil(S / 2^n)``: 64 -> 4, 8, 16, 32, 64;
+84 -> 6, 11, 21, 42, 84; 128 -> 4, 8, ..., 128.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
+
+from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.models.blocks import MATResBlock
+from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
+from s2p_gym.models.images import to_model_images, to_uint8_images
+from s2p_gym.models.mapping import MappingNetwork
+from s2p_gym.models.norm import resize_image
+
+__all__ = ["GeneratorConfig", "S2PGenerator", "GENERATOR_FORMAT"]
+
+GENERATOR_FORMAT = "s2p-generator-v1"
+_CHECKPOINT_NAME = "generator"
+_MODULATIONS = ("mat", "sat")
+
+
+@dataclass
+class GeneratorConfig:
+    """Hyper-parameters of :class:`S2PGenerator`; JSON-serialisable with :meth:`to_dict`."""
+
+    state_dim: int
+    """Size ``ns`` of the flattened state (cheetah 17, walker 24, ...)."""
+    image_size: int = 64
+    """Height = width of the generated images (the paper trains at 128)."""
+    w_dim: int = 256
+    """Size of the latent ``w`` the mapping network produces."""
+    mapping_layers: int = 8
+    """Number of layers of the mapping network (8 in the paper, as StyleGAN)."""
+    pe_frequencies: int = 10
+    """Number ``L`` of positional-encoding frequencies ``2^k pi``, ``k = 0..L-1``."""
+    positional_encoding: bool = True
+    """``False`` is the "no PE" ablation: the normalised state goes straight to the mapping."""
+    modulation: str = "mat"
+    """``"mat"`` (state latent and previous image) or ``"sat"`` (state latent only, ablation)."""
+    base_channels: int = 32
+    """Channels of the last residual block; each earlier block has twice as many."""
+    max_channels: int = 256
+    """Cap on the channels of any feature map."""
+    mat_hidden: int = 64
+    """Width of each MAT's shared feature extractor."""
+    spectral_norm: bool = True
+    """Spectral normalisation on every generator conv (paper appendix A)."""
+
+    def __post_init__(self) -> None:
+        ints = {
+            "state_dim": 1,
+            "image_size": 8,
+            "w_dim": 1,
+            "mapping_layers": 1,
+            "pe_frequencies": 0,
+            "base_channels": 1,
+            "max_channels": 1,
+            "mat_hidden": 1,
+        }
+        for name, minimum in ints.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"GeneratorConfig.{name} must be an int, got {value!r}.")
+            if value < minimum:
+                raise ValueError(f"GeneratorConfig.{name} must be >= {minimum}, got {value}.")
+            setattr(self, name, int(value))
+        for name in ("positional_encoding", "spectral_norm"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(
+                    f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
+                )
+            setattr(self, name, bool(getattr(self, name)))
+        if self.modulation not in _MODULATIONS:
+            raise ValueError(
+                f"GeneratorConfig.modulation must be one of {_MODULATIONS}, got "
+                f"{self.modulation!r}."
+            )
+        if self.max_channels < self.base_channels:
+            raise ValueError(
+                f"GeneratorConfig.max_channels ({self.max_channels}) must be >= base_channels "
+                f"({self.base_channels})."
+            )
+
+    # -- derived layout -------------------------------------------------------------------------
+    @property
+    def num_blocks(self) -> int:
+        """``floor(log2(image_size / 4))`` residual blocks."""
+        # Integer arithmetic: the largest n with 4 * 2^n <= image_size.
+        return (self.image_size // 4).bit_length() - 1
+
+    @property
+    def start_size(self) -> int:
+        """Side of the first feature map: ``ceil(image_size / 2^num_blocks)``."""
+        return math.ceil(self.image_size / 2**self.num_blocks)
+
+    @property
+    def block_sizes(self) -> list[int]:
+        """Output side of each block: ``ceil(image_size / 2^k)`` for ``k = n-1 .. 0``."""
+        return [math.ceil(self.image_size / 2**k) for k in range(self.num_blocks - 1, -1, -1)]
+
+    @property
+    def channels(self) -> list[int]:
+        """Channels of the first feature map, then of each block's output."""
+        n = self.num_blocks
+        return [min(self.max_channels, self.base_channels * 2 ** (n - i)) for i in range(n + 1)]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (for JSON)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error, not silently dropped."""
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"Unknown GeneratorConfig keys: {unknown}.")
+        return cls(**data)
+
+
+class S2PGenerator(nn.Module):
+    """State-conditioned image generator ``I_t = G(s_t, I_{t-1})``.
+
+    ``forward`` takes raw states (normalised inside with statistics set by
+    :meth:`set_state_statistics`) and images in ``[-1, 1]``; :meth:`generate` rolls a whole
+    trajectory out recurrently from uint8 images.
+    """
+
+    def __init__(self, config: GeneratorConfig) -> None:
+        super().__init__()
+        if not isinstance(config, GeneratorConfig):
+            raise ValueError(f"Expected a GeneratorConfig, got {type(config).__name__}.")
+        self.config = config
+        self.normalizer = StateNormalizer(config.state_dim)
+        if config.positional_encoding:
+            self.encoding: PositionalEncoding | None = PositionalEncoding(config.pe_frequencies)
+            mapping_in = self.encoding.output_dim(config.state_dim)
+        else:
+            self.encoding = None
+            mapping_in = config.state_dim
+        self.mapping = MappingNetwork(mapping_in, config.w_dim, config.mapping_layers)
+        channels = config.channels
+        # The first feature map is a linear function of w (SPADE's fc; no spectral norm there,
+        # the paper's "all convolution layers" does not cover it).
+        self.fc = nn.Linear(config.w_dim, channels[0] * config.start_size**2)
+        self.blocks = nn.ModuleList(
+            MATResBlock(
+                channels[i],
+                channels[i + 1],
+                config.w_dim,
+                hidden_channels=config.mat_hidden,
+                use_image=config.modulation == "mat",
+                spectral_norm=config.spectral_norm,
+            )
+            for i in range(config.num_blocks)
+        )
+        conv_img = nn.Conv2d(channels[-1], 3, 3, padding=1)
+        self.conv_img = _spectral_norm(conv_img) if config.spectral_norm else conv_img
+
+    # -- properties and statistics --------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        """Device of the parameters."""
+        return next(self.parameters()).device
+
+    def parameter_count(self) -> int:
+        """Number of trainable parameter values."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+    def set_state_statistics(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Sets the dataset's state mean and std used to standardise raw states."""
+        self.normalizer.set_statistics(mean, std)
+
+    # -- model ----------------------------------------------------------------------------------
+    def _check_inputs(self, state: torch.Tensor, prev_image: torch.Tensor) -> None:
+        size, state_dim = self.config.image_size, self.config.state_dim
+        if state.ndim != 2 or state.shape[1] != state_dim:
+            raise ValueError(
+                f"Expected states of shape (B, {state_dim}), got {tuple(state.shape)}."
+            )
+        if prev_image.ndim != 4 or tuple(prev_image.shape[1:]) != (3, size, size):
+            raise ValueError(
+                f"Expected previous images of shape (B, 3, {size}, {size}), got "
+                f"{tuple(prev_image.shape)}."
+            )
+        if state.shape[0] != prev_image.shape[0]:
+            raise ValueError(
+                f"Batch sizes differ: {state.shape[0]} states, {prev_image.shape[0]} images."
+            )
+
+    def latent(self, state: torch.Tensor) -> torch.Tensor:
+        """Raw states ``(B, state_dim)`` -> latent ``w`` ``(B, w_dim)``."""
+        x = self.normalizer(state)
+        if self.encoding is not None:
+            x = self.encoding(x)
+        return self.mapping(x)
+
+    def forward(self, state: torch.Tensor, prev_image: torch.Tensor) -> torch.Tensor:
+        """Raw states ``(B, state_dim)`` and previous images ``(B, 3, S, S)`` in ``[-1, 1]`` ->
+        images ``(B, 3, S, S)`` in ``[-1, 1]``."""
+        self._check_inputs(state, prev_image)
+        config = self.config
+        prev_image = prev_image.to(self.fc.weight.dtype)
+        w = self.latent(state.to(self.fc.weight.dtype))
+        x = self.fc(w).view(-1, config.channels[0], config.start_size, config.start_size)
+        for block, size in zip(self.blocks, config.block_sizes, strict=True):
+            x = F.interpolate(x, size=(size, size), mode="nearest")
+            # Resized once per block, shared by the block's two or three MATs.
+            image = resize_image(prev_image, (size, size)) if config.modulation == "mat" else None
+            x = block(x, w, image)
+        return torch.tanh(self.conv_img(F.leaky_relu(x, 0.2)))
+
+    # -- recurrent generation -------------------------------------------------------------------
+    def _validate_generate(
+        self, states: np.ndarray, first_image: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        size, state_dim = self.config.image_size, self.config.state_dim
+        if not isinstance(states, np.ndarray):
+            raise ValueError(f"states must be a numpy array, got {type(states).__name__}.")
+        if not isinstance(first_image, np.ndarray):
+            raise ValueError(
+                f"first_image must be a numpy array, got {type(first_image).__name__}."
+            )
+        if not (
+            np.issubdtype(states.dtype, np.floating) or np.issubdtype(states.dtype, np.integer)
+        ):
+            raise ValueError(f"states must be real numbers, got dtype {states.dtype}.")
+        if states.ndim not in (2, 3) or states.shape[-1] != state_dim:
+            raise ValueError(
+                f"Expected states of shape (T, {state_dim}) or (B, T, {state_dim}), got "
+                f"{states.shape}."
+            )
+        batched = states.ndim == 3
+        expected = (states.shape[0], size, size, 3) if batched else (size, size, 3)
+        if first_image.shape != expected:
+            raise ValueError(
+                f"Expected first_image of shape {expected} (uint8 HWC) for states of shape "
+                f"{states.shape}, got {first_image.shape}."
+            )
+        if first_image.dtype != np.uint8:
+            raise ValueError(f"first_image must be uint8, got dtype {first_image.dtype}.")
+        states32 = states.astype(np.float32)
+        if not np.isfinite(states32).all():
+            raise ValueError("states contain NaN or inf (or values beyond float32's range).")
+        if not batched:
+            return states32[None], first_image[None], False
+        return states32, first_image, True
+
+    def generate(
+        self,
+        states: np.ndarray,
+        first_image: np.ndarray,
+        zero_image: bool = False,
+        batch_size: int = 256,
+    ) -> np.ndarray:
+        """Recurrently renders trajectories: frame ``t`` is ``G(s_t, frame_{t-1})``.
+
+        Args:
+            states: raw states ``(T, ns)``, or ``(B, T, ns)`` for ``B`` trajectories.
+            first_image: uint8 ``(S, S, 3)`` (or ``(B, S, S, 3)``): frame ``-1``, the image the
+                first state is conditioned on.
+            zero_image: ablation "zero image input at inference": every step is conditioned on a
+                black image (all-zero uint8 pixels, ``-1`` in model space) instead.
+            batch_size: trajectories generated in parallel.
+
+        Returns:
+            uint8 ``(T, S, S, 3)`` or ``(B, T, S, S, 3)``.
+
+        Each step feeds the *float* output of the previous step (not its uint8 rounding) to the
+        next: quantising in the loop would add rounding noise the model never needs to see, and
+        the float output is what a differentiable multi-step rollout would use too.
+        """
+        if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)):
+            raise ValueError(f"batch_size must be an int, got {batch_size!r}.")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}.")
+        states32, first, batched = self._validate_generate(states, first_image)
+        num, horizon = states32.shape[:2]
+        size = self.config.image_size
+        frames = np.empty((num, horizon, size, size, 3), dtype=np.uint8)
+        device, was_training = self.device, self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                for start in range(0, num, batch_size):
+                    stop = min(start + batch_size, num)
+                    chunk = torch.from_numpy(states32[start:stop]).to(device)
+                    prev = to_model_images(first[start:stop]).to(device)
+                    black = torch.full_like(prev, -1.0)
+                    for t in range(horizon):
+                        frame = self(chunk[:, t], black if zero_image else prev)
+                        frames[start:stop, t] = to_uint8_images(frame)
+                        prev = frame
+        finally:
+            self.train(was_training)
+        return frames if batched else frames[0]
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save(self, directory: str | os.PathLike) -> Path:
+        """Writes ``generator.safetensors`` (weights, spectral-norm vectors, state statistics)
+        and ``generator.json`` (format tag and config) into ``directory``."""
+        meta = {"format": GENERATOR_FORMAT, "config": self.config.to_dict()}
+        return save_tensors(directory, _CHECKPOINT_NAME, self.state_dict(), meta)
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike, device: str | torch.device = "cpu") -> S2PGenerator:
+        """Rebuilds a generator saved by :meth:`save`, on ``device``, in eval mode."""
+        tensors, meta = load_tensors(directory, _CHECKPOINT_NAME)
+        if meta.get("format") != GENERATOR_FORMAT:
+            raise ValueError(
+                f"{Path(directory) / (_CHECKPOINT_NAME + '.json')} has format "
+                f"{meta.get('format')!r}, expected {GENERATOR_FORMAT!r}."
+            )
+        model = cls(GeneratorConfig.from_dict(meta["config"]))
+        model.load_state_dict(tensors, strict=True)
+        return model.to(device).eval()

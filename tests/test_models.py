@@ -1,0 +1,250 @@
+"""Fast checks of the S2P generator, discriminators and losses on tiny configurations."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from s2p_gym.models import (
+    MAT,
+    GeneratorConfig,
+    MultiScaleDiscriminator,
+    PerceptualLoss,
+    PositionalEncoding,
+    S2PGenerator,
+    StateNormalizer,
+    VGG19Features,
+    feature_matching_loss,
+    find_vgg19_weights,
+    hinge_d_loss,
+    hinge_g_loss,
+    to_model_images,
+    to_uint8_images,
+)
+
+STATE_DIM = 5
+TINY = {
+    "w_dim": 32,
+    "mapping_layers": 2,
+    "base_channels": 8,
+    "max_channels": 32,
+    "mat_hidden": 8,
+}
+
+
+def tiny_generator(image_size: int = 16, seed: int = 0, **overrides) -> S2PGenerator:
+    torch.manual_seed(seed)
+    config = GeneratorConfig(state_dim=STATE_DIM, image_size=image_size, **{**TINY, **overrides})
+    return S2PGenerator(config).eval()
+
+
+def random_inputs(batch: int, size: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    states = rng.normal(size=(batch, STATE_DIM)).astype(np.float32)
+    images = rng.integers(0, 256, size=(batch, size, size, 3), dtype=np.uint8)
+    return states, images
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def test_image_conversions_round_trip():
+    _, images = random_inputs(2, 6)
+    tensor = to_model_images(images)
+    assert tensor.shape == (2, 3, 6, 6) and tensor.dtype == torch.float32
+    assert tensor.min() >= -1 and tensor.max() <= 1
+    np.testing.assert_array_equal(to_uint8_images(tensor), images)
+    np.testing.assert_array_equal(to_uint8_images(torch.full((1, 3, 2, 2), 5.0)), 255)
+    with pytest.raises(ValueError):
+        to_model_images(images.astype(np.float32))
+
+
+@pytest.mark.parametrize(
+    ("size", "start", "blocks"),
+    [(64, 4, [8, 16, 32, 64]), (84, 6, [11, 21, 42, 84]), (128, 4, [8, 16, 32, 64, 128])],
+)
+def test_generator_shapes(size, start, blocks):
+    config = GeneratorConfig(state_dim=STATE_DIM, image_size=size, **TINY)
+    assert config.start_size == start and config.block_sizes == blocks
+    assert config.channels[-1] == 8 and max(config.channels) <= 32
+    generator = tiny_generator(size)
+    states, images = random_inputs(2, size)
+    with torch.no_grad():
+        out = generator(torch.from_numpy(states), to_model_images(images))
+    assert out.shape == (2, 3, size, size)
+    assert out.min() >= -1 and out.max() <= 1
+    frames = generator.generate(np.stack([states, states]), images, batch_size=1)
+    assert frames.shape == (2, 2, size, size, 3) and frames.dtype == np.uint8
+
+
+@pytest.mark.parametrize("use_image", [True, False])
+def test_mat_exact_trick_matches_plain_conv(use_image):
+    torch.manual_seed(0)
+    mat = MAT(6, 16, hidden_channels=8, use_image=use_image, spectral_norm=True).eval()
+    x, w, image = torch.randn(2, 6, 7, 7), torch.randn(2, 16), torch.rand(2, 3, 12, 12) * 2 - 1
+    fast = mat.shared_features(x, w, image)
+    plain = mat.shared_features_reference(x, w, image)
+    assert fast.shape == (2, 8, 7, 7)
+    torch.testing.assert_close(fast, plain, atol=1e-5, rtol=0)
+    assert mat(x, w, image).shape == x.shape
+
+
+def test_positional_encoding():
+    encoding = PositionalEncoding(10)
+    assert encoding.output_dim(17) == 21 * 17
+    assert encoding(torch.zeros(3, 17)).shape == (3, 357)
+    out = PositionalEncoding(2)(torch.tensor([[0.25, 0.5]]))[0]
+    expected = [0.25, 0.5]
+    for k in range(2):
+        angles = [2**k * math.pi * 0.25, 2**k * math.pi * 0.5]
+        expected += [math.sin(a) for a in angles] + [math.cos(a) for a in angles]
+    torch.testing.assert_close(out, torch.tensor(expected), atol=1e-6, rtol=0)
+
+
+def test_state_normalizer_clamps_std():
+    normalizer = StateNormalizer(2)
+    normalizer.set_statistics(np.array([1.0, 2.0]), np.array([2.0, 0.0]))
+    assert normalizer.std[1] == pytest.approx(1e-6)
+    torch.testing.assert_close(normalizer(torch.tensor([[3.0, 2.0]])), torch.tensor([[1.0, 0.0]]))
+
+
+def test_save_load_round_trip(tmp_path):
+    generator = tiny_generator(16, seed=3)
+    mean, std = np.arange(STATE_DIM, dtype=np.float32), np.full(STATE_DIM, 2.0, np.float32)
+    generator.set_state_statistics(mean, std)
+    # A training-mode forward moves the spectral-norm vectors away from their initial values.
+    states, images = random_inputs(2, 16)
+    generator.train()(torch.from_numpy(states), to_model_images(images))
+    generator.eval()
+    generator.save(tmp_path)
+    assert (tmp_path / "generator.safetensors").is_file() and (
+        tmp_path / "generator.json"
+    ).is_file()
+    loaded = S2PGenerator.load(tmp_path)
+    assert loaded.config == generator.config
+    np.testing.assert_array_equal(loaded.normalizer.mean.numpy(), mean)
+    np.testing.assert_array_equal(loaded.normalizer.std.numpy(), std)
+    with torch.no_grad():
+        a = generator(torch.from_numpy(states), to_model_images(images))
+        b = loaded(torch.from_numpy(states), to_model_images(images))
+    assert torch.equal(a, b)
+    with pytest.raises(FileNotFoundError):
+        S2PGenerator.load(tmp_path / "missing")
+
+
+def test_generate_is_recurrent_batched_and_zero_image():
+    generator = tiny_generator(16, seed=1)
+    rng = np.random.default_rng(1)
+    states = rng.normal(size=(2, 3, STATE_DIM)).astype(np.float32)
+    _, firsts = random_inputs(2, 16, seed=2)
+    frames = generator.generate(states[0], firsts[0])
+    assert frames.shape == (3, 16, 16, 3)
+    # Manual loop of forward, feeding the float output back.
+    with torch.no_grad():
+        prev = to_model_images(firsts[:1])
+        manual = []
+        for t in range(3):
+            prev = generator(torch.from_numpy(states[0, t : t + 1]), prev)
+            manual.append(to_uint8_images(prev)[0])
+    np.testing.assert_array_equal(frames, np.stack(manual))
+    # Frame 1 depends on frame 0: conditioning step 1 on another image changes it.
+    with torch.no_grad():
+        other = generator(torch.from_numpy(states[0, 1:2]), to_model_images(firsts[1:2]))
+    assert not np.array_equal(to_uint8_images(other)[0], frames[1])
+    # Batched trajectories equal one trajectory at a time.
+    batched = generator.generate(states, firsts, batch_size=2)
+    looped = np.stack([generator.generate(states[i], firsts[i]) for i in range(2)])
+    assert np.abs(batched.astype(int) - looped.astype(int)).max() <= 1
+    zero = generator.generate(states[0], firsts[0], zero_image=True)
+    assert not np.array_equal(zero, frames)
+    assert not generator.training
+
+
+def test_generate_rejects_bad_inputs():
+    generator = tiny_generator(16)
+    states = np.zeros((3, STATE_DIM), np.float32)
+    image = np.zeros((16, 16, 3), np.uint8)
+    bad_calls = {
+        "state dim": (np.zeros((3, STATE_DIM + 1), np.float32), image),
+        "nan": (np.full((3, STATE_DIM), np.nan, np.float32), image),
+        "image size": (states, np.zeros((8, 8, 3), np.uint8)),
+        "float image": (states, image.astype(np.float32)),
+        "batch": (np.zeros((2, 3, STATE_DIM), np.float32), np.zeros((3, 16, 16, 3), np.uint8)),
+        "batched image for one trajectory": (states, np.zeros((1, 16, 16, 3), np.uint8)),
+    }
+    for name, (s, i) in bad_calls.items():
+        with pytest.raises(ValueError):
+            generator.generate(s, i)
+            pytest.fail(f"no error for {name}")
+    with pytest.raises(ValueError):
+        generator(torch.zeros(2, STATE_DIM), torch.zeros(3, 3, 16, 16))
+    with pytest.raises(ValueError):
+        GeneratorConfig(state_dim=STATE_DIM, modulation="spade")
+    with pytest.raises(ValueError):
+        GeneratorConfig(state_dim=STATE_DIM, image_size=4)
+
+
+@pytest.mark.parametrize("overrides", [{"modulation": "sat"}, {"positional_encoding": False}])
+def test_ablations_build_and_run(overrides):
+    generator = tiny_generator(16, **overrides)
+    states, images = random_inputs(2, 16)
+    out = generator(torch.from_numpy(states), to_model_images(images))
+    out.mean().backward()
+    assert out.shape == (2, 3, 16, 16)
+    if overrides.get("positional_encoding") is False:
+        assert generator.mapping.in_dim == STATE_DIM
+    else:
+        assert generator.mapping.in_dim == 21 * STATE_DIM
+
+
+def test_discriminator_and_losses():
+    torch.manual_seed(0)
+    discriminator = MultiScaleDiscriminator(STATE_DIM, num_scales=2, base_channels=8, num_layers=2)
+    outputs = discriminator(torch.randn(2, STATE_DIM), torch.rand(2, 3, 32, 32) * 2 - 1)
+    assert len(outputs) == 2 and all(len(scale) == 4 for scale in outputs)
+    assert all(scale[-1].shape[1] == 1 for scale in outputs)
+    assert outputs[1][0].shape[-1] < outputs[0][0].shape[-1]
+
+    real = [[torch.randn(2, 4, 3, 3), torch.full((2, 1, 3, 3), 1.5)] for _ in range(2)]
+    fake = [[torch.randn(2, 4, 3, 3), torch.full((2, 1, 3, 3), -1.0)] for _ in range(2)]
+    assert hinge_d_loss(real, fake).item() == 0.0
+    assert hinge_d_loss(fake, real).item() == pytest.approx(2.0 + 2.5)
+    assert hinge_g_loss(fake).item() == pytest.approx(1.0)
+    assert feature_matching_loss(real, real).item() == 0.0
+    assert feature_matching_loss(real, fake).item() > 0
+
+
+def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
+    from safetensors.torch import save_file
+
+    torch.manual_seed(0)
+    source = VGG19Features()
+    state = source.state_dict()
+    assert "features.0.weight" in state and "features.28.weight" in state
+    path = tmp_path / "vgg19.safetensors"
+    save_file({key: value.contiguous() for key, value in state.items()}, str(path))
+    assert find_vgg19_weights(path) == path
+    loss = PerceptualLoss.from_local(path)
+    assert loss is not None
+    assert torch.equal(loss.vgg.features[28].weight, source.features[28].weight)
+    images = torch.rand(1, 3, 16, 16) * 2 - 1
+    assert loss(images, images).item() == 0.0
+    assert loss(images, -images).item() > 0
+    assert all(not p.requires_grad for p in loss.parameters())
+    with pytest.raises(FileNotFoundError):
+        find_vgg19_weights(tmp_path / "absent.pth")
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty_torch_home"))
+    assert find_vgg19_weights() is None
+    with caplog.at_level(logging.WARNING, logger="s2p_gym.models.losses"):
+        assert PerceptualLoss.from_local() is None
+    assert "feature matching" in caplog.text and "downloaded" in caplog.text
