@@ -4,6 +4,10 @@ Read top to bottom: the config, the data split (whole episodes held out), then :
 Each step trains on teacher-forced pairs (the real previous frame in, the real frame as
 target); recurrent generation is what ``s2p-gym evaluate generator`` measures.
 
+The default model is the paper's architecture made narrower for CPUs (w 128 wide, 16 to 128
+channels, MAT hidden 32: 1.7M parameters at 64 px); ``--w-dim 512 --base-channels 32
+--max-channels 256 --mat-hidden 64`` gives the wider one for a GPU.
+
 Loss (paper, section 3.1): ``l1 * L1 + perceptual * L_VGG + adversarial * L_hinge``; without
 local VGG19 weights the perceptual term is replaced by pix2pixHD's discriminator feature
 matching (logged). Defaults differ from the paper's (Adam 2e-4, batch 16, 30 epochs, 128 px
@@ -66,12 +70,14 @@ class GeneratorTrainConfig:
     """Path of VGG19 ImageNet weights (.safetensors or .pth); empty: torchvision's cache."""
     holdout_fraction: float = 0.1
     """Share of whole episodes held out for evaluation (at least one)."""
-    w_dim: int = 256
-    """Width of the latent w of the mapping network."""
-    base_channels: int = 32
+    w_dim: int = 128
+    """Width of the latent w of the mapping network (StyleGAN: 512)."""
+    base_channels: int = 16
     """Channels of the last generator block (doubling towards the first)."""
-    mat_hidden: int = 64
-    """Hidden channels of MAT's shared feature extractor."""
+    max_channels: int = 128
+    """Cap on the channels of the first blocks."""
+    mat_hidden: int = 32
+    """Hidden channels of MAT's shared feature extractor (SPADE: 128)."""
     modulation: str = "mat"
     """``mat`` (state + previous image) or ``sat`` (state only, ablation)."""
     positional_encoding: bool = True
@@ -191,6 +197,7 @@ def train(config: GeneratorTrainConfig) -> dict:
             image_size=image_size,
             w_dim=config.w_dim,
             base_channels=config.base_channels,
+            max_channels=config.max_channels,
             mat_hidden=config.mat_hidden,
             modulation=config.modulation,
             positional_encoding=config.positional_encoding,
@@ -200,8 +207,6 @@ def train(config: GeneratorTrainConfig) -> dict:
     state_mean, state_std = train_states.mean(axis=0), train_states.std(axis=0)
     generator.set_state_statistics(state_mean, state_std)
     generator.to(device)
-    mean_t = torch.from_numpy(state_mean).to(device)
-    std_t = torch.from_numpy(np.maximum(state_std, 1e-6)).to(device)
     generator_optimizer = torch.optim.Adam(generator.parameters(), config.lr, betas=(0.5, 0.999))
 
     adversarial = config.adversarial_weight > 0
@@ -210,7 +215,9 @@ def train(config: GeneratorTrainConfig) -> dict:
         perceptual = perceptual.to(device)
     discriminator = discriminator_optimizer = None
     if adversarial:
-        discriminator = MultiScaleDiscriminator(data.states.shape[1], base_channels=32).to(device)
+        discriminator = MultiScaleDiscriminator(data.states.shape[1], base_channels=32)
+        discriminator.set_state_statistics(state_mean, state_std)
+        discriminator.to(device)
         discriminator_optimizer = torch.optim.Adam(
             discriminator.parameters(), config.lr, betas=(0.5, 0.999)
         )
@@ -239,14 +246,13 @@ def train(config: GeneratorTrainConfig) -> dict:
         state = torch.from_numpy(data.states[index]).to(device)
         real = to_model_images(data.frames[index]).to(device)
         prev = to_model_images(data.frames[index - 1]).to(device)
-        state_normalised = (state - mean_t) / std_t
         fake = generator(state, prev)
 
         if discriminator is not None:
             # Discriminator: hinge loss on real vs detached generated frames.
             d_loss = hinge_d_loss(
-                discriminator(state_normalised, real),
-                discriminator(state_normalised, fake.detach()),
+                discriminator(state, real),
+                discriminator(state, fake.detach()),
             )
             discriminator_optimizer.zero_grad(set_to_none=True)
             d_loss.backward()
@@ -257,13 +263,13 @@ def train(config: GeneratorTrainConfig) -> dict:
         g_loss = config.l1_weight * l1
         losses["l1"] = l1.item()
         if discriminator is not None:
-            fake_outputs = discriminator(state_normalised, fake)
+            fake_outputs = discriminator(state, fake)
             adversarial_loss = hinge_g_loss(fake_outputs)
             g_loss = g_loss + config.adversarial_weight * adversarial_loss
             losses["adv"] = adversarial_loss.item()
             if perceptual is None:
                 with torch.no_grad():
-                    real_outputs = discriminator(state_normalised, real)
+                    real_outputs = discriminator(state, real)
                 matching = feature_matching_loss(real_outputs, fake_outputs)
                 g_loss = g_loss + config.feature_matching_weight * matching
                 losses["fm"] = matching.item()

@@ -1,0 +1,104 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
+from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.models.images import to_model_images
+from s2p_gym.training.generator import (
+    GeneratorTrainConfig,
+    pair_targets,
+    split_episodes,
+    train,
+)
+
+DATASET = "s2p/cartpole-swingup-random"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A 3-episode cartpole dataset at 32 px, shared by the tests of this module."""
+    root = tmp_path_factory.mktemp("minari")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MINARI_DATASETS_PATH", str(root))
+        build_dataset(BuildConfig(name="cartpole-swingup-random", steps=375, image_size=32))
+        yield load_offline_data(DATASET, progress=False), root
+
+
+def tiny(out, **overrides) -> GeneratorTrainConfig:
+    values = dict(
+        dataset=DATASET,
+        out=str(out),
+        steps=40,
+        batch_size=8,
+        w_dim=16,
+        base_channels=8,
+        max_channels=16,
+        mat_hidden=8,
+        checkpoint_every=20,
+        sample_every=40,
+        holdout_fraction=0.34,
+        threads=1,
+    )
+    values.update(overrides)
+    return GeneratorTrainConfig(**values)
+
+
+def training_l1(generator: S2PGenerator, data, targets) -> float:
+    with torch.inference_mode():
+        state = torch.from_numpy(data.states[targets])
+        fake = generator(state, to_model_images(data.frames[targets - 1]))
+        return (fake - to_model_images(data.frames[targets])).abs().mean().item()
+
+
+def test_split_holds_out_whole_episodes(dataset):
+    data, _ = dataset
+    train_starts, holdout = split_episodes(data, 0.34, seed=0)
+    assert len(holdout) == 1 and len(train_starts) == 2
+    targets = pair_targets(data, holdout)
+    assert len(targets) == 125  # every frame of the episode but its first
+    assert set(data.episode_start[targets]) == set(holdout)
+
+
+def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
+    data, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    summary = train(tiny(out, steps=1, adversarial_weight=0.0))
+    train_starts, _ = split_episodes(data, 0.34, seed=0)
+    targets = pair_targets(data, train_starts)[::10]
+    before = training_l1(S2PGenerator.load(out), data, targets)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(tiny(out))
+    summary = train(tiny(out, steps=60, adversarial_weight=0.0, resume=True))
+    after = training_l1(S2PGenerator.load(out), data, targets)
+    assert summary["steps"] == 60 and after < before
+    assert json.loads((out / "trainer.json").read_text())["step"] == 60
+    assert (out / "samples" / "step_0000060.png").is_file()
+    assert (out / "log.csv").read_text().startswith("step,images_per_s")
+
+
+def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, monkeypatch):
+    data, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    summary = train(tiny(out, steps=4))
+    assert np.isfinite(list(summary["losses"].values())).all()
+    assert {"d", "adv", "l1"} <= set(summary["losses"])
+    report = evaluate_generator(
+        EvaluateGeneratorConfig(checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20)
+    )
+    assert report["held_out"] and report["episodes"] == 1
+    for group in ("episode", "horizon_1", "horizon_5"):
+        figures = report[group]
+        assert {"psnr", "ssim", "copy_prev_psnr", "copy_first_psnr"} <= set(figures)
+        assert 0 < figures["psnr"] < 100 and -1 <= figures["ssim"] <= 1
+    assert report["episode"]["frames"] == 125
+    assert (out / "evaluation.json").is_file() and (out / "evaluation.gif").is_file()
+    # At horizon 1 the previous frame is the start frame: both baselines coincide.
+    horizon_1 = report["horizon_1"]
+    assert horizon_1["copy_prev_psnr"] == pytest.approx(horizon_1["copy_first_psnr"])
