@@ -1,11 +1,13 @@
 """s2p-gym: S2P (State-to-Pixel) data augmentation for pixel-based offline RL.
 
-``import s2p_gym`` registers the ``S2P/...`` Gymnasium ids and nothing heavier: dm_control
-loads when an environment is made, torch only with the generative models.
+``import s2p_gym`` registers the ``S2P/...`` Gymnasium ids and lets Minari load the ``s2p/``
+datasets without a version suffix, and imports nothing heavier: dm_control loads when an
+environment is made, torch only with the models.
 """
 
 from __future__ import annotations
 
+from s2p_gym.data.minari_ids import install_versionless_ids
 from s2p_gym.envs import register_envs
 from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
 
@@ -13,3 +15,5 @@ __version__ = "0.1.0"
 __all__ = ["TASKS", "TaskSpec", "get_task", "normalized_score", "register_envs", "__version__"]
 
 register_envs()
+# minari.load_dataset("s2p/walker-walk-mixed") resolves to the newest local version.
+install_versionless_ids()

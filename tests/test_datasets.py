@@ -14,6 +14,7 @@ from s2p_gym.data.build import (
     parse_dataset_name,
 )
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.minari_ids import resolve_dataset_id
 from s2p_gym.policies.sac import Actor, save_actor, snapshot_weights
 from s2p_gym.tasks import get_task
 
@@ -56,6 +57,19 @@ def test_versioned_and_versionless_ids_load(minari_root):
     assert episode.observations["pixels"].dtype == np.uint8
     assert episode.observations["pixels"].shape == (126, 64, 64, 3)
     assert [c["dataset_id"] for c in list_datasets()] == ["s2p/cartpole-swingup-random-v0"]
+    # Minari's own listing still works (a version-less folder would crash it).
+    assert list(minari.list_local_datasets()) == ["s2p/cartpole-swingup-random-v0"]
+
+
+def test_versionless_ids_resolve_to_the_newest_version(tmp_path):
+    for version in (0, 2, 1):
+        (tmp_path / "s2p" / f"walker-walk-mixed-v{version}" / "data").mkdir(parents=True)
+    (tmp_path / "s2p" / "walker-walk-mixed-expert-v7" / "data").mkdir(parents=True)
+    assert resolve_dataset_id("s2p/walker-walk-mixed", tmp_path) == "s2p/walker-walk-mixed-v2"
+    assert resolve_dataset_id("s2p/walker-walk-mixed-v1", tmp_path) == "s2p/walker-walk-mixed-v1"
+    assert resolve_dataset_id("D4RL/door/human", tmp_path) == "D4RL/door/human"
+    with pytest.raises(FileNotFoundError, match="s2p-gym datasets build reacher-easy-random"):
+        resolve_dataset_id("s2p/reacher-easy-random", tmp_path)
 
 
 def test_pixels_are_lossless_renders_of_the_stored_physics():

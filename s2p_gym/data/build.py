@@ -1,8 +1,9 @@
 """``s2p-gym datasets build <task>-<kind>``: the paper's offline pixel datasets, built locally.
 
 Each dataset is a Minari dataset ``s2p/<task>-<kind>-v0`` under ``MINARI_DATASETS_PATH``
-(Minari's default ``~/.minari/datasets`` when unset), plus a version-less alias
-``s2p/<task>-<kind>`` so that ``minari.load_dataset("s2p/walker-walk-mixed")`` works as written.
+(Minari's default ``~/.minari/datasets`` when unset); after ``import s2p_gym``,
+``minari.load_dataset("s2p/walker-walk-mixed")`` loads its newest version
+(:mod:`s2p_gym.data.minari_ids`).
 
 - Pixels are stored losslessly (Minari's JPEG encoding is off); every step's
   ``infos["physics"]`` and ``infos["scene"]`` are stored too, so any frame renders again.
@@ -306,7 +307,6 @@ def build_dataset(config: BuildConfig) -> dict:
         write_json(staged / CARD_FILE, card)
         _ensure_namespace(root)
         _move_into_place(staged, final)
-        _link_alias(root / name, final)
         return card
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -363,13 +363,6 @@ def _move_into_place(staged: Path, final: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _link_alias(alias: Path, final: Path) -> None:
-    """Makes the version-less id resolve: ``s2p/<name>`` -> ``s2p/<name>-v0``."""
-    if alias.is_symlink() or not alias.exists():
-        alias.unlink(missing_ok=True)
-        alias.symlink_to(final.name, target_is_directory=True)
-
-
 def list_datasets(root: Path | None = None) -> list[dict]:
     """The cards of the s2p datasets built under ``root`` (default: Minari's root)."""
     namespace = (root or datasets_root()) / NAMESPACE
@@ -378,7 +371,7 @@ def list_datasets(root: Path | None = None) -> list[dict]:
     cards = []
     for path in sorted(namespace.iterdir()):
         card_path = path / CARD_FILE
-        if path.is_symlink() or not card_path.is_file():
+        if not card_path.is_file():
             continue
         card = json.loads(card_path.read_text())
         card["path"] = str(path)
