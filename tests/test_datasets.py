@@ -84,6 +84,25 @@ def test_pixels_are_lossless_renders_of_the_stored_physics():
         assert frame.tobytes() == episode.observations["pixels"][t].tobytes()
 
 
+def test_frames_rerender_in_a_recovered_env_for_every_task(task_name):
+    """A never-reset env from recover_environment() re-renders the stored frames exactly."""
+    if task_name == "cheetah-jump":
+        pytest.skip("cheetah-jump datasets are relabelled cheetah-run ones")
+    name = f"{task_name}-random"
+    build_dataset(tiny(name, steps=1))
+    dataset = minari.load_dataset(f"s2p/{name}")
+    episode = next(dataset.iterate_episodes())
+    env = dataset.recover_environment().unwrapped
+    for t in (0, 7, len(episode.rewards)):
+        frame = env.render_physics_state(episode.infos["physics"][t], episode.infos["scene"][t])
+        assert frame.tobytes() == episode.observations["pixels"][t].tobytes()
+
+
+def test_bad_image_size_fails_before_collection():
+    with pytest.raises(ValueError, match="image_size"):
+        build_dataset(tiny("cartpole-swingup-random", image_size=8))
+
+
 def test_normalised_score_uses_the_paper_reference():
     build_dataset(tiny("cartpole-swingup-random"))
     dataset = minari.load_dataset("s2p/cartpole-swingup-random")
@@ -112,21 +131,28 @@ def test_failed_build_leaves_nothing(minari_root, monkeypatch):
 
 def test_existing_dataset_needs_force_and_builds_are_reproducible(tmp_path, monkeypatch):
     build_dataset(tiny("cartpole-swingup-random", seed=3))
-    first = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    first = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
     with pytest.raises(FileExistsError, match="--force"):
         build_dataset(tiny("cartpole-swingup-random", seed=3))
     build_dataset(tiny("cartpole-swingup-random", seed=3, force=True))
-    again = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    again = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
     # Two workers elsewhere, same seed: the same bytes.
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "other"))
     build_dataset(tiny("cartpole-swingup-random", seed=3, workers=2))
-    parallel = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    parallel = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
     build_dataset(tiny("cartpole-swingup-random", seed=4, steps=1, force=True))
     other_seed = next(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
-    for episode in (again, parallel):
-        assert episode.observations["pixels"].tobytes() == first.observations["pixels"].tobytes()
-        np.testing.assert_array_equal(episode.actions, first.actions)
-    assert not np.array_equal(other_seed.actions, first.actions)
+    # Every episode (the second ran on the other worker), observations, actions and infos.
+    for episodes in (again, parallel):
+        assert len(episodes) == len(first) == 2
+        for episode, reference in zip(episodes, first, strict=True):
+            assert (
+                episode.observations["pixels"].tobytes()
+                == reference.observations["pixels"].tobytes()
+            )
+            np.testing.assert_array_equal(episode.actions, reference.actions)
+            np.testing.assert_array_equal(episode.infos["physics"], reference.infos["physics"])
+    assert not np.array_equal(other_seed.actions, first[0].actions)
 
 
 def test_loader_transitions_line_up():

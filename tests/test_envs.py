@@ -118,11 +118,16 @@ def test_rerender_from_info_is_exact(task_name):
     np.testing.assert_array_equal(observations[-1]["state"], reference_observations[-1]["state"])
 
 
-def test_rerender_checks_scene_shape():
+def test_rerender_checks_inputs_and_leaves_the_episode_alone():
     env = make("reacher-easy")
     _, info = env.reset(seed=0)
     with pytest.raises(ValueError, match="scene"):
         env.unwrapped.render_physics_state(info["physics"])
+    with pytest.raises(ValueError, match="physics state of shape"):
+        env.unwrapped.render_physics_state(np.stack([info["physics"]] * 2), [0.1, 0.1])
+    with pytest.raises(ValueError, match="NaN"):
+        env.unwrapped.render_physics_state(info["physics"] * np.nan, info["scene"])
+    np.testing.assert_array_equal(env.unwrapped.scene_state(), info["scene"])
 
 
 def test_reacher_scene_is_the_target():

@@ -44,6 +44,11 @@ def test_train_writes_policies_and_resumes(tmp_path):
     resumed = train(tiny_config(tmp_path, total_steps=400, resume=True))
     _, saved = load_tensors(out / "checkpoint", "learner")
     assert saved["step"] == 400 and resumed["total_steps"] == 400
+    # The card names exactly the snapshots on disk, old schedule and new.
+    assert resumed["snapshot_steps"] == [200, 250, 300]
+    for step in resumed["snapshot_steps"]:
+        assert (out / "policy" / f"snapshot_{step:07d}.safetensors").is_file()
+    assert not (out / "checkpoint.tmp").exists() and not (out / "checkpoint.old").exists()
     rows = (out / "eval.csv").read_text().splitlines()
     assert [row.split(",")[0] for row in rows[1:]] == ["250", "300", "400"]
 

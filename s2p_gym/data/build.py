@@ -98,13 +98,17 @@ def datasets_root() -> Path:
 _WORKER: dict = {}
 
 
-def _init_worker(task: str, image_size: int, obs_type: str, folder: str | None) -> None:
-    import gymnasium as gym
+def _init_worker(env_spec, folder: str | None) -> None:
+    # A failing initializer makes multiprocessing respawn the worker forever: keep the error
+    # and raise it from the first job instead.
+    try:
+        import gymnasium as gym
 
-    import s2p_gym  # noqa: F401  (registers the ids)
+        import s2p_gym  # noqa: F401  (registers the ids)
 
-    env = gym.make(get_task(task).env_id, image_size=image_size, obs_type=obs_type)
-    _WORKER.update(env=env, folder=folder, policies={})
+        _WORKER.update(env=gym.make(env_spec), folder=folder, policies={}, error=None)
+    except Exception as error:  # noqa: BLE001  (re-raised in collect_episode)
+        _WORKER["error"] = error
 
 
 def _policy(name: str | None):
@@ -115,6 +119,9 @@ def _policy(name: str | None):
         if name is None:
             policies[name] = uniform_random_policy(env.action_space.shape[0])
         else:
+            import torch
+
+            torch.set_num_threads(1)  # one core per worker: the pool is the parallelism
             policies[name] = actor_policy(Path(_WORKER["folder"]) / name)
     return policies[name]
 
@@ -129,6 +136,8 @@ def _stack(items: list) -> object:
 def collect_episode(job: tuple[int, int, str | None]) -> dict:
     """One whole episode of behaviour ``job = (index, seed, policy name)`` as arrays."""
     index, seed, policy_name = job
+    if _WORKER.get("error") is not None:
+        raise RuntimeError(f"The collection worker failed to start: {_WORKER['error']}")
     env = _WORKER["env"]
     policy = _policy(policy_name)
     rng = np.random.default_rng(seed)
@@ -235,8 +244,17 @@ def _env_spec(spec: TaskSpec, image_size: int, obs_type: str):
     import s2p_gym  # noqa: F401
 
     registered = gym.spec(spec.env_id)
-    kwargs = {**registered.kwargs, "image_size": image_size, "obs_type": obs_type}
-    return dataclasses.replace(registered, kwargs=kwargs)
+    # Every argument that changes the bytes is pinned, so recover_environment() matches the
+    # data even if a default changes later.
+    kwargs = {
+        **registered.kwargs,
+        "image_size": image_size,
+        "obs_type": obs_type,
+        "render_quality": "fast",
+    }
+    env_spec = dataclasses.replace(registered, kwargs=kwargs)
+    gym.make(env_spec).close()  # bad arguments fail here, before any worker starts
+    return env_spec
 
 
 def build_dataset(config: BuildConfig) -> dict:
@@ -266,7 +284,7 @@ def build_dataset(config: BuildConfig) -> dict:
     start = time.perf_counter()
     try:
         context = multiprocessing.get_context("forkserver")
-        initargs = (spec.name, config.image_size, obs_type, str(folder) if folder else None)
+        initargs = (env_spec, str(folder) if folder else None)
         returns: list[float] = []
         with (
             context.Pool(config.workers, _init_worker, initargs) as pool,
@@ -306,7 +324,7 @@ def build_dataset(config: BuildConfig) -> dict:
         card["size_bytes"] = folder_size(staged)
         write_json(staged / CARD_FILE, card)
         _ensure_namespace(root)
-        _move_into_place(staged, final)
+        _move_into_place(staged, final, config.force)
         return card
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -351,11 +369,13 @@ def _card(spec, kind, config, dataset_id, plan, returns, seconds, folder) -> dic
     }
 
 
-def _move_into_place(staged: Path, final: Path) -> None:
+def _move_into_place(staged: Path, final: Path, force: bool) -> None:
     """Renames the finished dataset onto its id; a replaced one is removed only afterwards."""
     final.parent.mkdir(parents=True, exist_ok=True)
     old = None
     if final.exists():
+        if not force:  # another build finished first while this one ran
+            raise FileExistsError(f"{final} appeared during the build; pass --force to replace.")
         old = final.with_name(f".{final.name}.replaced-{os.getpid()}")
         final.rename(old)
     staged.rename(final)

@@ -147,6 +147,11 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
         step_cursor += steps
     if states is None:
         raise ValueError("The dataset has no episodes.")
+    if (frame_cursor, step_cursor) != (total_frames, total_steps):
+        raise ValueError(
+            f"The dataset's metadata announces {total_steps} steps in {total_episodes} episodes "
+            f"but its episodes hold {step_cursor} steps; the dataset is damaged."
+        )
     return OfflineData(
         frames=frames,
         states=states,

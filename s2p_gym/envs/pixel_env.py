@@ -134,8 +134,12 @@ class S2PPixelEnv(gym.Env):
             raise ValueError(f"action_repeat must be >= 1, got {action_repeat!r}.")
         self.camera_id = self.spec_row.camera_id if camera_id is None else int(camera_id)
 
-        self._dm_env = load_dm_control_env(self.spec_row)
+        self._dm_env = load_dm_control_env(self.spec_row, random=0)
         self._physics = self._dm_env.physics
+        # Some tasks change the model once at their first reset (finger-spin hides two sites);
+        # resetting here makes frames re-rendered in a never-reset env, such as a dataset's
+        # recover_environment(), equal to the recorded ones. Episodes still need reset().
+        self._dm_env.reset()
         action_spec = self._dm_env.action_spec()
         self._action_minimum = np.asarray(action_spec.minimum, dtype=np.float64)
         self._action_maximum = np.asarray(action_spec.maximum, dtype=np.float64)
@@ -222,7 +226,12 @@ class S2PPixelEnv(gym.Env):
     def state_from_physics(
         self, physics_state: np.ndarray, scene: np.ndarray | None = None
     ) -> np.ndarray:
-        """The flat state vector of a stored physics state (same layout as the observation)."""
+        """The flat state vector of a stored physics state (same layout as the observation).
+
+        Exact for every task but finger-spin's two ``touch`` entries: MuJoCo computes touch
+        sensors inside the physics step, from the state *before* integration, so they cannot
+        be recomputed from the state after it.
+        """
         with self._at_physics_state(physics_state, scene):
             observation = self._dm_env.task.get_observation(self._physics)
         return flatten_state(observation, self.spec_row.state_layout)
@@ -240,6 +249,14 @@ class S2PPixelEnv(gym.Env):
 
     def _at_physics_state(self, physics_state, scene):
         physics_state = np.asarray(physics_state, dtype=np.float64)
+        expected = self._physics.get_state().shape
+        if physics_state.shape != expected:
+            raise ValueError(
+                f"{self.spec_row.name} expects a physics state of shape {expected} (one step's "
+                f"info['physics']), got shape {physics_state.shape}."
+            )
+        if not np.all(np.isfinite(physics_state)):
+            raise ValueError("The physics state contains NaN or inf.")
         scene = np.zeros(0) if scene is None else np.asarray(scene, dtype=np.float64)
         if scene.shape != (len(self._scene_fields),):
             raise ValueError(

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -327,6 +328,21 @@ class _Learner:
             optimizer_from_tensors(getattr(self, name), name, tensors, meta[name])
 
 
+def _swap_checkpoint(staging: Path, checkpoint_dir: Path) -> None:
+    previous = checkpoint_dir.with_name("checkpoint.old")
+    if checkpoint_dir.exists():
+        checkpoint_dir.rename(previous)
+    staging.rename(checkpoint_dir)
+    shutil.rmtree(previous, ignore_errors=True)
+
+
+def _recover_interrupted_swap(checkpoint_dir: Path) -> None:
+    """After a crash between the two renames of :func:`_swap_checkpoint`, keep the old one."""
+    previous = checkpoint_dir.with_name("checkpoint.old")
+    if not checkpoint_dir.exists() and previous.exists():
+        previous.rename(checkpoint_dir)
+
+
 def snapshot_schedule(config: SACConfig) -> list[int]:
     """Steps at which actor snapshots are taken: evenly from ``learning_starts`` to the end."""
     if config.snapshots < 1:
@@ -353,7 +369,6 @@ def train(config: SACConfig) -> dict:
     if (checkpoint_dir / "learner.json").exists() and not config.resume:
         raise FileExistsError(f"{out} holds a training run; pass --resume to continue it.")
     (out / "policy").mkdir(parents=True, exist_ok=True)
-    checkpoint_dir.mkdir(parents=True, exist_ok=True)
 
     env = gym.make(spec.env_id, obs_type="state")
     state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
@@ -362,6 +377,7 @@ def train(config: SACConfig) -> dict:
     buffer = ReplayBuffer(config.total_steps, state_dim, action_dim)
     rng = np.random.default_rng(config.seed)
     step, episodes = 0, 0
+    _recover_interrupted_swap(checkpoint_dir)
     if config.resume and (checkpoint_dir / "learner.json").exists():
         tensors, saved = load_tensors(checkpoint_dir, "learner")
         learner.load(tensors, saved["optimizers"])
@@ -415,10 +431,14 @@ def train(config: SACConfig) -> dict:
         if step % config.checkpoint_every == 0 or step == config.total_steps:
             tensors, optimizers = learner.tensors()
             tensors["torch_rng"] = torch.get_rng_state()
-            buffer.save(checkpoint_dir / "replay.npz.tmp")
-            (checkpoint_dir / "replay.npz.tmp").replace(checkpoint_dir / "replay.npz")
+            # Buffer, weights and counters go to a fresh folder that replaces the previous
+            # checkpoint in one rename, so they can never be out of step after a crash.
+            staging = checkpoint_dir.with_name("checkpoint.tmp")
+            shutil.rmtree(staging, ignore_errors=True)
+            staging.mkdir()
+            buffer.save(staging / "replay.npz")
             save_tensors(
-                checkpoint_dir,
+                staging,
                 "learner",
                 tensors,
                 {
@@ -429,15 +449,21 @@ def train(config: SACConfig) -> dict:
                     "optimizers": optimizers,
                 },
             )
+            _swap_checkpoint(staging, checkpoint_dir)
     progress.close()
     env.close()
 
     final_returns = evaluate(learner.actor, spec.env_id, max(10, config.eval_episodes), 99_999)
+    # The snapshots actually on disk: a run resumed with another total_steps took some at
+    # points of its old schedule; the mixed datasets weight exactly these.
+    saved_snapshots = sorted(
+        int(path.stem.split("_")[1]) for path in (out / "policy").glob("snapshot_*.safetensors")
+    )
     summary = {
         "task": spec.name,
         "total_steps": config.total_steps,
         "learning_starts": config.learning_starts,
-        "snapshot_steps": schedule,
+        "snapshot_steps": saved_snapshots,
         "expert_return_mean": float(np.mean(final_returns)),
         "expert_return_std": float(np.std(final_returns)),
         "paper_expert_score": spec.expert_score,
