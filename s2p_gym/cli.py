@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     build = dataset_commands.add_parser("build", help="Build s2p/<task>-<kind> (Minari).")
     build.add_argument("name", help="<task>-<kind>, e.g. walker-walk-mixed")
     _add_dataclass_arguments(build, BuildConfig, skip=("name",))
-    dataset_commands.add_parser("list", help="Show the s2p datasets built here, with sizes.")
+    listing = dataset_commands.add_parser("list", help="Show the s2p datasets built here.")
+    listing.add_argument("--markdown", action="store_true", help="print the cards as a table")
     train = commands.add_parser("train", help="Train a model.").add_subparsers(
         dest="model", required=True
     )
@@ -88,7 +89,13 @@ def _print_tasks() -> None:
 
 
 def _datasets(arguments: dict) -> None:
-    from s2p_gym.data.build import BuildConfig, build_dataset, datasets_root, list_datasets
+    from s2p_gym.data.build import (
+        BuildConfig,
+        build_dataset,
+        dataset_cards_markdown,
+        datasets_root,
+        list_datasets,
+    )
 
     action = arguments.pop("action")
     if action == "build":
@@ -102,7 +109,9 @@ def _datasets(arguments: dict) -> None:
     cards = list_datasets()
     if not cards:
         print(f"No s2p datasets under {datasets_root()}.")
-    for card in cards:
+    elif arguments["markdown"]:
+        print(dataset_cards_markdown(cards))
+    for card in [] if arguments["markdown"] else cards:
         print(
             f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes  "
             f"return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"

@@ -10,6 +10,7 @@ from s2p_gym.data.behaviour import mixed_components
 from s2p_gym.data.build import (
     BuildConfig,
     build_dataset,
+    dataset_cards_markdown,
     list_datasets,
     parse_dataset_name,
 )
@@ -57,6 +58,8 @@ def test_versioned_and_versionless_ids_load(minari_root):
     assert episode.observations["pixels"].dtype == np.uint8
     assert episode.observations["pixels"].shape == (126, 64, 64, 3)
     assert [c["dataset_id"] for c in list_datasets()] == ["s2p/cartpole-swingup-random-v0"]
+    table = dataset_cards_markdown(list_datasets())
+    assert "`s2p/cartpole-swingup-random-v0` | 2 | 250 |" in table
     # Minari's own listing still works (a version-less folder would crash it).
     assert list(minari.list_local_datasets()) == ["s2p/cartpole-swingup-random-v0"]
 

@@ -41,7 +41,7 @@ from s2p_gym.data.behaviour import (
     uniform_random_policy,
 )
 from s2p_gym.io import write_json
-from s2p_gym.tasks import TASKS, TaskSpec, get_task
+from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
 
 NAMESPACE = "s2p"
 DATASET_VERSION = 0
@@ -397,3 +397,24 @@ def list_datasets(root: Path | None = None) -> list[dict]:
         card["path"] = str(path)
         cards.append(card)
     return cards
+
+
+def dataset_cards_markdown(cards: list[dict]) -> str:
+    """The dataset table of the README: returns, normalised scores, size, build time."""
+    lines = [
+        "| dataset | episodes | steps | return mean +- std | min / max | normalised score "
+        "| size | build |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for card in cards:
+        spec = get_task(card["task"])
+        score = "-"
+        if spec.has_reference_scores:
+            score = f"{normalized_score(spec, card['return_mean']):.1f}"
+        lines.append(
+            f"| `{card['dataset_id']}` | {card['episodes']} | {card['steps']} | "
+            f"{card['return_mean']:.1f} +- {card['return_std']:.1f} | "
+            f"{card['return_min']:.1f} / {card['return_max']:.1f} | {score} | "
+            f"{card['size_bytes'] / 2**20:.0f} MiB | {card['build_seconds'] / 60:.1f} min |"
+        )
+    return "\n".join(lines)
