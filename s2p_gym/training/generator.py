@@ -140,10 +140,12 @@ def _sample_grid(generator, data, targets, path: Path, device) -> None:
 
     from s2p_gym.models.images import to_model_images, to_uint8_images
 
+    generator.eval()  # no spectral-norm power iteration (nor any state change) for a picture
     with torch.inference_mode():
         states = torch.from_numpy(data.states[targets]).to(device)
         prev = to_model_images(data.frames[targets - 1]).to(device)
         generated = to_uint8_images(generator(states, prev))
+    generator.train()
     rows = [
         np.concatenate([data.frames[t - 1], data.frames[t], g], axis=1)
         for t, g in zip(targets, generated, strict=True)
