@@ -5,10 +5,15 @@ exactly once, in episode order, and indexes transitions into it: transition ``i`
 frame ``obs_index[i]`` to frame ``obs_index[i] + 1``. Frame stacks are gathered at sampling
 time, clamped at the episode's first frame, so memory stays at the raw pixel bytes (plus
 T+1/T for the final observations) instead of ``frame_stack`` times them.
+
+Frames are held channel-first, ``(F, 3, H, W)``: a stack is then one fancy-index gather that
+reshapes to ``(B, 3k, H, W)`` for free. Gathering ``(F, H, W, 3)`` frames and transposing
+them was 10x slower (20 vs 175 batches/s of 256 at 64 px), the transpose being the cost.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,8 +27,8 @@ class OfflineData:
     """Transitions of an offline pixel dataset.
 
     Attributes:
-        frames: ``(F, H, W, 3)`` uint8, every observation of every episode (None if the
-            dataset stores states only).
+        frames_chw: ``(F, 3, H, W)`` uint8, every observation of every episode (None if the
+            dataset stores states only); :attr:`frames` is the same memory as ``(F, H, W, 3)``.
         states: ``(F, ns)`` float32, the state of each frame.
         episode_start: ``(F,)`` int64, index of the first frame of each frame's episode.
         obs_index: ``(N,)`` int64, the frame of each transition's observation.
@@ -33,7 +38,7 @@ class OfflineData:
         timeouts: ``(N,)`` bool, the episode was truncated after this transition.
     """
 
-    frames: np.ndarray | None
+    frames_chw: np.ndarray | None
     states: np.ndarray
     episode_start: np.ndarray
     obs_index: np.ndarray
@@ -46,23 +51,43 @@ class OfflineData:
         return len(self.obs_index)
 
     @property
+    def frames(self) -> np.ndarray | None:
+        """``(F, H, W, 3)`` uint8 view of the frames (no copy)."""
+        return None if self.frames_chw is None else self.frames_chw.transpose(0, 2, 3, 1)
+
+    def resized(self, size: int) -> OfflineData:
+        """The same data with frames resized to ``size`` (bilinear, antialiased)."""
+        if self.frames_chw is None or self.frames_chw.shape[-1] == size:
+            return self
+        import torch
+        import torch.nn.functional as F
+
+        resized = np.empty((len(self.frames_chw), 3, size, size), np.uint8)
+        for start in range(0, len(resized), 512):
+            chunk = torch.from_numpy(self.frames_chw[start : start + 512]).float()
+            chunk = F.interpolate(chunk, size=(size, size), mode="bilinear", antialias=True)
+            resized[start : start + 512] = chunk.round().clamp(0, 255).byte().numpy()
+        return dataclasses.replace(self, frames_chw=resized)
+
+    @property
     def next_obs_index(self) -> np.ndarray:
         """The frame of each transition's next observation."""
         return self.obs_index + 1
 
+    def _history(self, frame_index: np.ndarray, length: int) -> np.ndarray:
+        """Frame indices ``t-length+1 .. t`` per row, clamped at each episode's first frame."""
+        history = frame_index[:, None] - np.arange(length - 1, -1, -1)[None, :]
+        return np.maximum(history, self.episode_start[frame_index][:, None])
+
     def stack_frames(self, frame_index: np.ndarray, frame_stack: int) -> np.ndarray:
         """``(B, 3 * k, H, W)`` uint8: frames ``t-k+1 .. t`` (oldest first), channel-first,
         repeating the episode's first frame where the history is shorter than ``k``."""
-        if self.frames is None:
+        if self.frames_chw is None:
             raise ValueError("This dataset stores states only; it has no frames to stack.")
         if frame_stack < 1:
             raise ValueError(f"frame_stack must be >= 1, got {frame_stack}.")
-        offsets = np.arange(frame_stack - 1, -1, -1)
-        history = frame_index[:, None] - offsets[None, :]
-        history = np.maximum(history, self.episode_start[frame_index][:, None])
-        stacked = self.frames[history]  # (B, k, H, W, 3)
-        batch, _, height, width, _ = stacked.shape
-        return stacked.transpose(0, 1, 4, 2, 3).reshape(batch, 3 * frame_stack, height, width)
+        stacked = self.frames_chw[self._history(frame_index, frame_stack)]
+        return stacked.reshape(len(frame_index), -1, *stacked.shape[-2:])
 
     def sample(
         self, batch_size: int, rng: np.random.Generator, frame_stack: int = 3
@@ -87,9 +112,15 @@ class OfflineData:
             "terminal": self.terminals[index],
             "timeout": self.timeouts[index],
         }
-        if self.frames is not None:
-            batch["pixels"] = self.stack_frames(frame, frame_stack)
-            batch["next_pixels"] = self.stack_frames(next_frame, frame_stack)
+        if self.frames_chw is not None:
+            if frame_stack < 1:
+                raise ValueError(f"frame_stack must be >= 1, got {frame_stack}.")
+            # Observation and next observation share k - 1 frames (and the same episode start,
+            # so the same clamping): gather k + 1 frames once and slice both stacks from it.
+            both = self.frames_chw[self._history(next_frame, frame_stack + 1)]
+            shape = (len(index), 3 * frame_stack, *both.shape[-2:])
+            batch["pixels"] = both[:, :frame_stack].reshape(shape)
+            batch["next_pixels"] = both[:, 1:].reshape(shape)
         return batch
 
 
@@ -131,12 +162,13 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
             terminals = np.empty(total_steps, bool)
             timeouts = np.empty(total_steps, bool)
             if episode_pixels is not None:
-                frames = np.empty((total_frames, *episode_pixels.shape[1:]), np.uint8)
+                height, width, channels = episode_pixels.shape[1:]
+                frames = np.empty((total_frames, channels, height, width), np.uint8)
         frame_slice = slice(frame_cursor, frame_cursor + steps + 1)
         step_slice = slice(step_cursor, step_cursor + steps)
         states[frame_slice] = episode_states
         if frames is not None:
-            frames[frame_slice] = episode_pixels
+            frames[frame_slice] = episode_pixels.transpose(0, 3, 1, 2)
         episode_start[frame_slice] = frame_cursor
         obs_index[step_slice] = np.arange(frame_cursor, frame_cursor + steps)
         actions[step_slice] = episode.actions
@@ -153,7 +185,7 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
             f"but its episodes hold {step_cursor} steps; the dataset is damaged."
         )
     return OfflineData(
-        frames=frames,
+        frames_chw=frames,
         states=states,
         episode_start=episode_start,
         obs_index=obs_index,

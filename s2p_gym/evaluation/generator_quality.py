@@ -66,14 +66,13 @@ def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
     from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.training.generator import resize_frames
 
     checkpoint = Path(config.checkpoint)
     generator = S2PGenerator.load(checkpoint)
     data = load_offline_data(config.dataset)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
-    data.frames = resize_frames(data.frames, generator.config.image_size)
+    data = data.resized(generator.config.image_size)
     horizons = [int(h) for h in config.horizons.split(",") if h]
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 

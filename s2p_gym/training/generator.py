@@ -114,18 +114,6 @@ def pair_targets(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
     return frames[inside]
 
 
-def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
-    """Bilinear (antialiased) resize of uint8 (N, H, W, 3) frames to ``size``."""
-    if frames.shape[1] == size:
-        return frames
-    out = np.empty((len(frames), size, size, 3), np.uint8)
-    for start in range(0, len(frames), 512):
-        chunk = torch.from_numpy(frames[start : start + 512]).permute(0, 3, 1, 2).float()
-        chunk = F.interpolate(chunk, size=(size, size), mode="bilinear", antialias=True)
-        out[start : start + 512] = chunk.round().clamp(0, 255).byte().permute(0, 2, 3, 1)
-    return out
-
-
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -179,7 +167,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; the generator needs pixels.")
     image_size = config.image_size or data.frames.shape[1]
-    data.frames = resize_frames(data.frames, image_size)
+    data = data.resized(image_size)
     train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
     train_targets = pair_targets(data, train_starts)
     holdout_targets = pair_targets(data, holdout_starts)
