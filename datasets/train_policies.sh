@@ -15,8 +15,8 @@ declare -A STEPS=(
   [ball-in-cup-catch]=100000
   [walker-walk]=100000
   [walker-run]=100000
-  [cheetah-run]=200000
-  [finger-spin]=200000
+  [cheetah-run]=120000
+  [finger-spin]=500000
 )
 
 for task in "${@:-${!STEPS[@]}}"; do
