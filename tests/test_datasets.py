@@ -214,3 +214,14 @@ def test_snapshot_weights_follow_the_replay_buffer():
     random_share, shares = snapshot_weights([1000, 4000, 7000], 1000, 10_000)
     assert random_share == pytest.approx(0.1)
     np.testing.assert_allclose(shares, [0.3, 0.3, 0.3])
+
+
+def test_cli_build_and_list(capsys):
+    from s2p_gym.cli import main
+
+    assert main(["datasets", "list"]) == 0
+    assert "No s2p datasets" in capsys.readouterr().out
+    assert main(["datasets", "build", "cartpole-swingup-random", "--steps", "1"]) == 0
+    assert "s2p/cartpole-swingup-random-v0: 125 steps" in capsys.readouterr().out
+    assert main(["datasets", "list", "--markdown"]) == 0
+    assert "| `s2p/cartpole-swingup-random-v0` | 1 | 125 |" in capsys.readouterr().out
