@@ -37,6 +37,10 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, traceback) -> None:
         if exc_type is None:
+            # mkstemp creates 0600 files; give the result the permissions of a plain open().
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self._temp, 0o666 & ~umask)
             os.replace(self._temp, self.path)
         else:
             self._temp.unlink(missing_ok=True)

@@ -82,11 +82,30 @@ def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
     assert (out / "log.csv").read_text().startswith("step,images_per_s")
 
 
+def test_self_conditioning_feeds_generated_frames(dataset):
+    from s2p_gym.models.generator import GeneratorConfig
+    from s2p_gym.training.generator import _self_condition
+
+    data, _ = dataset
+    generator = S2PGenerator(
+        GeneratorConfig(
+            state_dim=5, image_size=32, w_dim=16, base_channels=8, max_channels=16, mat_hidden=8
+        )
+    )
+    index = np.array([1, 2, 50, 127, 128])  # 1 and 127 follow an episode's first frame
+    real = to_model_images(data.frames[index - 1])
+    mixed = _self_condition(generator, data, index, real, 1.0, np.random.default_rng(0))
+    changed = [not torch.equal(mixed[i], real[i]) for i in range(len(index))]
+    assert changed == [False, True, True, False, True]
+    untouched = _self_condition(generator, data, index, real, 0.0, np.random.default_rng(0))
+    assert torch.equal(untouched, real)
+
+
 def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, monkeypatch):
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
-    summary = train(tiny(out, steps=4))
+    summary = train(tiny(out, steps=4, self_conditioning=0.5))
     assert np.isfinite(list(summary["losses"].values())).all()
     assert {"d", "adv", "l1"} <= set(summary["losses"])
     report = evaluate_generator(

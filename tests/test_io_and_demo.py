@@ -1,4 +1,5 @@
 import json
+import os
 
 import numpy as np
 import pytest
@@ -15,6 +16,14 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
         temp.write_bytes(b"half")
         raise RuntimeError("interrupted")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_path_result_has_plain_file_permissions(tmp_path):
+    with atomic_path(tmp_path / "out.bin") as temp:
+        temp.write_bytes(b"data")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "out.bin").stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_atomic_path_refuses_to_overwrite(tmp_path):

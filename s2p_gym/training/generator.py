@@ -68,6 +68,10 @@ class GeneratorTrainConfig:
     """Weight of discriminator feature matching, the perceptual fallback without VGG."""
     vgg_weights: str = ""
     """Path of VGG19 ImageNet weights (.safetensors or .pth); empty: torchvision's cache."""
+    self_conditioning: float = 0.0
+    """Share of each batch conditioned on the generator's own (detached) output for I_{t-1}
+    instead of the real frame: scheduled sampling against the drift of recurrent rollouts.
+    0 is the paper's teacher forcing."""
     holdout_fraction: float = 0.1
     """Share of whole episodes held out for evaluation (at least one)."""
     w_dim: int = 128
@@ -120,6 +124,28 @@ def _device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("device='cuda' but no CUDA device is available; use 'auto' or 'cpu'.")
     return torch.device(name)
+
+
+def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Tensor:
+    """Replaces the real I_{t-1} of a ``share`` of the batch by G(s_{t-1}, I_{t-2}).
+
+    Only pairs whose I_{t-1} has a predecessor in the same episode qualify; the generated
+    frame is detached, so the step still trains one generator application.
+    """
+    from s2p_gym.models.images import to_model_images
+
+    eligible = (index - 1) != data.episode_start[index - 1]
+    chosen = np.flatnonzero(eligible & (rng.random(len(index)) < share))
+    if len(chosen) == 0:
+        return prev
+    previous = index[chosen] - 1
+    with torch.no_grad():
+        states = torch.from_numpy(data.states[previous]).to(prev.device)
+        before = to_model_images(data.frames[previous - 1]).to(prev.device)
+        generated = generator(states, before)
+    prev = prev.clone()
+    prev[torch.from_numpy(chosen).to(prev.device)] = generated
+    return prev
 
 
 def _sample_grid(generator, data, targets, path: Path, device) -> None:
@@ -236,6 +262,8 @@ def train(config: GeneratorTrainConfig) -> dict:
         state = torch.from_numpy(data.states[index]).to(device)
         real = to_model_images(data.frames[index]).to(device)
         prev = to_model_images(data.frames[index - 1]).to(device)
+        if config.self_conditioning > 0:
+            prev = _self_condition(generator, data, index, prev, config.self_conditioning, rng)
         fake = generator(state, prev)
 
         if discriminator is not None:
