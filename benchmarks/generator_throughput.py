@@ -115,6 +115,8 @@ def main() -> None:
         for size in map(int, args.sizes.split(",")):
             row = measure(name, size, args.repeats)
             rows.append(row)
+            if args.json:  # after every row: a long run that is stopped keeps what it measured
+                write_json(args.json, {"threads": torch.get_num_threads(), "rows": rows})
             print(
                 f"{name} {size}px: {row['parameters'] / 1e6:.2f}M params, train "
                 f"{row['train_images_per_s']:.1f} img/s, generate b1 "
@@ -123,8 +125,6 @@ def main() -> None:
                 f"{row['mat_shortcut_speedup']:.2f}x",
                 flush=True,
             )
-    if args.json:
-        write_json(args.json, {"threads": torch.get_num_threads(), "rows": rows})
 
 
 if __name__ == "__main__":
