@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_json", "save_gif", "save_strip", "frame_strip"]
+__all__ = ["append_csv_row", "atomic_path", "write_json", "save_gif", "save_strip", "frame_strip"]
 
 
 class atomic_path:
@@ -51,6 +51,19 @@ def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) ->
     with atomic_path(path, overwrite=overwrite) as temp:
         temp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
     return Path(path)
+
+
+def append_csv_row(path: str | os.PathLike, header: Sequence[str], row: Sequence) -> None:
+    """Appends ``row`` to a CSV log, writing ``header`` first when the file is new."""
+    import csv
+
+    path = Path(path)
+    new_file = not path.exists()
+    with open(path, "a", newline="") as handle:
+        writer = csv.writer(handle)
+        if new_file:
+            writer.writerow(header)
+        writer.writerow(row)
 
 
 def _as_frames(frames: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:

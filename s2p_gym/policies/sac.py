@@ -15,7 +15,6 @@ the last checkpoint and starts a fresh episode.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import shutil
@@ -35,6 +34,7 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
+from s2p_gym.io import append_csv_row
 from s2p_gym.tasks import get_task
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual SAC bounds on the policy's log-std
@@ -422,12 +422,11 @@ def train(config: SACConfig) -> dict:
             )
         if step % config.eval_every == 0 or step == config.total_steps:
             returns = evaluate(learner.actor, spec.env_id, config.eval_episodes, 10_000 + step)
-            new_file = not eval_log.exists()
-            with open(eval_log, "a", newline="") as handle:
-                writer = csv.writer(handle)
-                if new_file:
-                    writer.writerow(["step", "return_mean", "return_std", "train_return"])
-                writer.writerow([step, np.mean(returns), np.std(returns), last_return])
+            append_csv_row(
+                eval_log,
+                ["step", "return_mean", "return_std", "train_return"],
+                [step, np.mean(returns), np.std(returns), last_return],
+            )
         if step % config.checkpoint_every == 0 or step == config.total_steps:
             tensors, optimizers = learner.tensors()
             tensors["torch_rng"] = torch.get_rng_state()

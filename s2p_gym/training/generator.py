@@ -21,7 +21,6 @@ The output folder holds ``generator.safetensors``/``.json`` (load with
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -39,7 +38,7 @@ from s2p_gym.checkpoint import (
     save_tensors,
 )
 from s2p_gym.data.loader import OfflineData, load_offline_data
-from s2p_gym.io import write_json
+from s2p_gym.io import append_csv_row, write_json
 
 
 @dataclass
@@ -240,8 +239,7 @@ def train(config: GeneratorTrainConfig) -> dict:
 
     step = 0
     if config.resume and (out / "trainer.json").exists():
-        loaded = S2PGenerator.load(out, device=str(device))
-        generator.load_state_dict(loaded.state_dict())
+        generator.load_state_dict(load_tensors(out, "generator")[0])  # S2PGenerator.save's file
         tensors, saved = load_tensors(out, "trainer")
         optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
         if discriminator is not None:
@@ -324,12 +322,11 @@ def train(config: GeneratorTrainConfig) -> dict:
                 d_tensors, meta["d_opt"] = optimizer_to_tensors(discriminator_optimizer, "d_opt")
                 tensors |= d_tensors
             save_tensors(out, "trainer", tensors, meta)
-            new_log = not log_path.exists()
-            with open(log_path, "a", newline="") as handle:
-                writer = csv.writer(handle)
-                if new_log:
-                    writer.writerow(["step", "images_per_s", *sorted(losses)])
-                writer.writerow([step, f"{images_per_s:.1f}", *(losses[k] for k in sorted(losses))])
+            append_csv_row(
+                log_path,
+                ["step", "images_per_s", *sorted(losses)],
+                [step, f"{images_per_s:.1f}", *(losses[k] for k in sorted(losses))],
+            )
     progress.close()
     elapsed = time.perf_counter() - start
     summary = {
