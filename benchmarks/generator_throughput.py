@@ -1,10 +1,15 @@
 """Generator speed on this machine (a benchmark, not a test).
 
-Parameter counts; training images/s (one generator + two-scale discriminator step, batch 16,
-hinge + L1 + feature matching, as ``s2p-gym train generator`` runs it); inference images/s of
-recurrent ``generate`` at batch 1 and 256 trajectories; and the exact MAT shortcut against the
-plain concatenated conv it replaces. 64 and 128 px, the CPU default config and the paper-wide
-one (w 512 is StyleGAN's, 32..256 channels, MAT hidden 64).
+Parameter counts; training images/s of ``s2p-gym train generator``'s own step
+(:func:`s2p_gym.training.generator.train_step`: one generator + two-scale discriminator update,
+hinge + L1 + feature matching) for each training recipe; inference images/s of recurrent
+``generate`` at batch 1 and 256 trajectories; and the exact MAT shortcut against the plain
+concatenated conv it replaces. 64 and 128 px, the CPU default config and the paper-wide one
+(w 512 is StyleGAN's, 32..256 channels, MAT hidden 64).
+
+Recipes: ``paper`` (16 teacher-forced pairs, float32), ``default-fp32`` (3 chains of 6
+recurrent steps, float32) and ``default`` (the same in bfloat16 autocast, the CLI's choice on
+CPUs with AMX / AVX-512 BF16).
 
     python benchmarks/generator_throughput.py --json benchmarks/results/generator_throughput.json
 """
@@ -16,17 +21,21 @@ import time
 from unittest import mock
 
 import torch
-import torch.nn.functional as F
 
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import MultiScaleDiscriminator
 from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
-from s2p_gym.models.losses import feature_matching_loss, hinge_d_loss, hinge_g_loss
 from s2p_gym.models.norm import MAT
+from s2p_gym.training.generator import GeneratorTrainConfig, train_step
 
 CONFIGS = {
     "cpu-default": dict(w_dim=128, base_channels=16, max_channels=128, mat_hidden=32),
     "paper-wide": dict(w_dim=512, base_channels=32, max_channels=256, mat_hidden=64),
+}
+RECIPES = {
+    "paper": dict(batch_size=16, unroll=1, precision="fp32"),
+    "default-fp32": dict(batch_size=3, unroll=6, precision="fp32"),
+    "default": dict(batch_size=3, unroll=6, precision="bf16"),
 }
 STATE_DIM = 17  # cheetah
 
@@ -40,41 +49,28 @@ def timed(function, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def training_step(generator, discriminator, g_opt, d_opt, batch: int, size: int):
-    state = torch.randn(batch, STATE_DIM)
-    real = torch.rand(batch, 3, size, size) * 2 - 1
-    prev = torch.rand(batch, 3, size, size) * 2 - 1
-
-    def step():
-        fake = generator(state, prev)
-        d_loss = hinge_d_loss(discriminator(state, real), discriminator(state, fake.detach()))
-        d_opt.zero_grad()
-        d_loss.backward()
-        d_opt.step()
-        fake_out = discriminator(state, fake)
-        with torch.no_grad():
-            real_out = discriminator(state, real)
-        g_loss = (
-            10 * F.l1_loss(fake, real)
-            + hinge_g_loss(fake_out)
-            + 10 * feature_matching_loss(real_out, fake_out)
-        )
-        g_opt.zero_grad()
-        g_loss.backward()
-        g_opt.step()
-
-    return step
-
-
-def measure(name: str, size: int, repeats: int, batch: int = 16) -> dict:
-    """The figures of one config at one image size."""
-    generator = S2PGenerator(GeneratorConfig(state_dim=STATE_DIM, image_size=size, **CONFIGS[name]))
+def training_images_per_s(generator, recipe: str, size: int, repeats: int) -> float:
+    """Frames per second that ``train_step`` trains with ``recipe`` on random data."""
+    config = GeneratorTrainConfig(**RECIPES[recipe])
     discriminator = MultiScaleDiscriminator(STATE_DIM, base_channels=32)
     g_opt = torch.optim.Adam(generator.parameters(), 2e-4)
     d_opt = torch.optim.Adam(discriminator.parameters(), 2e-4)
-    train_seconds = timed(
-        training_step(generator, discriminator, g_opt, d_opt, batch, size), repeats
-    )
+    frames = config.batch_size * config.unroll
+    state = torch.randn(frames, STATE_DIM)
+    real = torch.rand(frames, 3, size, size) * 2 - 1
+    first = torch.rand(config.batch_size, 3, size, size) * 2 - 1
+    args = (config, generator, g_opt, discriminator, d_opt, None, state, real, first)
+    seconds = timed(lambda: train_step(*args, config.precision), repeats)
+    return frames / seconds
+
+
+def measure(name: str, size: int, repeats: int, recipes: list[str], batch: int = 16) -> dict:
+    """The figures of one config at one image size."""
+    generator = S2PGenerator(GeneratorConfig(state_dim=STATE_DIM, image_size=size, **CONFIGS[name]))
+    training = {
+        f"train_images_per_s_{recipe}": training_images_per_s(generator, recipe, size, repeats)
+        for recipe in recipes
+    }
     generator.eval()
     first = (torch.rand(256, size, size, 3) * 255).byte().numpy()
     states = torch.randn(256, 4, STATE_DIM).numpy()
@@ -90,7 +86,7 @@ def measure(name: str, size: int, repeats: int, batch: int = 16) -> dict:
         "config": name,
         "image_size": size,
         "parameters": generator.parameter_count(),
-        "train_images_per_s": batch / train_seconds,
+        **training,
         "generate_batch1_images_per_s": 4 / one,
         "generate_batch256_images_per_s": 256 * 4 / many,
         "forward16_seconds_fast_mat": fast,
@@ -99,10 +95,16 @@ def measure(name: str, size: int, repeats: int, batch: int = 16) -> dict:
     }
 
 
+def training(row: dict) -> list[tuple[str, float]]:
+    """The training figures of a row."""
+    return [(k, v) for k, v in row.items() if k.startswith("train_images_per_s_")]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="64,128")
     parser.add_argument("--configs", default="cpu-default,paper-wide")
+    parser.add_argument("--recipes", default=",".join(RECIPES))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     parser.add_argument("--json", default=None)
@@ -113,13 +115,14 @@ def main() -> None:
     rows = []
     for name in args.configs.split(","):
         for size in map(int, args.sizes.split(",")):
-            row = measure(name, size, args.repeats)
+            row = measure(name, size, args.repeats, args.recipes.split(","))
             rows.append(row)
             if args.json:  # after every row: a long run that is stopped keeps what it measured
                 write_json(args.json, {"threads": torch.get_num_threads(), "rows": rows})
             print(
-                f"{name} {size}px: {row['parameters'] / 1e6:.2f}M params, train "
-                f"{row['train_images_per_s']:.1f} img/s, generate b1 "
+                f"{name} {size}px: {row['parameters'] / 1e6:.2f}M params, train img/s "
+                + ", ".join(f"{k[len('train_images_per_s_') :]} {v:.1f}" for k, v in training(row))
+                + ", generate b1 "
                 f"{row['generate_batch1_images_per_s']:.1f} / b256 "
                 f"{row['generate_batch256_images_per_s']:.1f} img/s, MAT shortcut "
                 f"{row['mat_shortcut_speedup']:.2f}x",

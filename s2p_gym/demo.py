@@ -49,8 +49,8 @@ class DemoConfig:
     """Side of the frames."""
     generator_steps: int = 250
     """Gradient steps of the generator (the README's generators train 1000s)."""
-    generator_batch_size: int = 12
-    """Pairs per generator step."""
+    generator_batch_size: int = 2
+    """Chains per generator step (each of the trainer's default 6 recurrent frames)."""
     generator: str = ""
     """Folder of an already trained generator for this task and size: skips its training.
     The demo's episodes are those of the seed-0 dataset: with a generator trained on that

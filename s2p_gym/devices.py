@@ -1,10 +1,15 @@
-"""Choosing the torch device: one rule for every command."""
+"""Choosing the torch device and the arithmetic precision: one rule for every command."""
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
-__all__ = ["resolve_device"]
+__all__ = ["PRECISIONS", "autocast", "resolve_device", "resolve_precision"]
+
+PRECISIONS = ("fp32", "bf16")
+"""``fp32``: exact float32. ``bf16``: bfloat16 autocast (weights and losses stay float32)."""
 
 
 def resolve_device(name: str | torch.device) -> torch.device:
@@ -22,3 +27,34 @@ def resolve_device(name: str | torch.device) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device={name!r} but no CUDA device is available; use 'auto' or 'cpu'.")
     return device
+
+
+def bf16_is_fast(device: torch.device) -> bool:
+    """Whether bfloat16 has hardware support on ``device``.
+
+    CPUs: oneDNN's bf16 kernels need AVX-512 BF16 or AMX (Intel Sapphire Rapids and later, AMD
+    Zen 4); elsewhere they are emulated and slower than float32. GPUs: Ampere and later.
+    """
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return False
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """``"auto"``: ``bf16`` where :func:`bf16_is_fast`, else ``fp32``; others as given."""
+    if name == "auto":
+        return "bf16" if bf16_is_fast(device) else "fp32"
+    if name not in PRECISIONS:
+        raise ValueError(f"precision must be 'auto' or one of {PRECISIONS}, got {name!r}.")
+    return name
+
+
+def autocast(device: torch.device, precision: str):
+    """The context that runs a forward pass at ``precision`` on ``device``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)

@@ -54,16 +54,35 @@ def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) ->
 
 
 def append_csv_row(path: str | os.PathLike, header: Sequence[str], row: Sequence) -> None:
-    """Appends ``row`` to a CSV log, writing ``header`` first when the file is new."""
+    """Appends ``row`` (values for the columns ``header``) to a CSV log.
+
+    A new file gets ``header`` first. When ``header`` names columns the file lacks (a resumed
+    run that logs more, or other, figures), the file is rewritten once, atomically, with the
+    union of the columns, so that no value ever lands under another column's name; columns
+    a row has no value for stay empty.
+    """
     import csv
 
+    if len(header) != len(row):
+        raise ValueError(f"{len(header)} column names for {len(row)} values.")
     path = Path(path)
-    new_file = not path.exists()
+    values = dict(zip(header, row, strict=True))
+    if not path.exists():
+        with open(path, "w", newline="") as handle:
+            csv.writer(handle).writerow(header)
+    with open(path, newline="") as handle:
+        columns = next(csv.reader(handle), [])
+    missing = [name for name in header if name not in columns]
+    if missing:
+        with open(path, newline="") as handle:
+            records = list(csv.DictReader(handle))
+        columns = columns + missing
+        with atomic_path(path, overwrite=True) as temp, open(temp, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, columns)
+            writer.writeheader()
+            writer.writerows(records)
     with open(path, "a", newline="") as handle:
-        writer = csv.writer(handle)
-        if new_file:
-            writer.writerow(header)
-        writer.writerow(row)
+        csv.writer(handle).writerow([values.get(name, "") for name in columns])
 
 
 def _as_frames(frames: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:

@@ -11,9 +11,11 @@ from s2p_gym.models.generator import S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
     GeneratorTrainConfig,
+    chain_indices,
     pair_targets,
     split_episodes,
     train,
+    unrolled_frames,
 )
 
 DATASET = "s2p/cartpole-swingup-random"
@@ -34,7 +36,8 @@ def tiny(out, **overrides) -> GeneratorTrainConfig:
         dataset=DATASET,
         out=str(out),
         steps=40,
-        batch_size=8,
+        batch_size=4,
+        unroll=2,
         w_dim=16,
         base_channels=8,
         max_channels=16,
@@ -79,7 +82,80 @@ def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
     assert summary["steps"] == 60 and after < before
     assert json.loads((out / "trainer.json").read_text())["step"] == 60
     assert (out / "samples" / "step_0000060.png").is_file()
-    assert (out / "log.csv").read_text().startswith("step,images_per_s")
+    log = (out / "log.csv").read_text().splitlines()
+    assert log[0].startswith("step,images_per_s,lr,l1,holdout_psnr_h25,copy_prev_psnr_h25")
+    assert len(log) == 1 + 4  # checkpoints at 1, then 20, 40, 60 after the resume
+    assert (out / "curve.png").is_file()
+
+
+def test_chains_never_cross_an_episode_start(dataset):
+    data, _ = dataset
+    ends = pair_targets(data, np.unique(data.episode_start), predecessors=6)
+    chains = chain_indices(ends, 6)
+    assert chains.shape == (len(ends), 7)
+    # Each chain lies inside one episode: every frame shares the end's episode start.
+    assert (data.episode_start[chains] == data.episode_start[ends][:, None]).all()
+    assert len(ends) == 3 * (126 - 6)  # 126-frame episodes lose their first 6 frames
+    with pytest.raises(ValueError, match="predecessors"):
+        pair_targets(data, np.unique(data.episode_start), predecessors=0)
+
+
+def test_unrolled_frames_are_the_recurrence_and_train_through_it():
+    from s2p_gym.models.generator import GeneratorConfig
+
+    torch.manual_seed(0)
+    generator = S2PGenerator(
+        GeneratorConfig(
+            state_dim=5, image_size=16, w_dim=16, base_channels=8, max_channels=16, mat_hidden=8
+        )
+    ).eval()
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(2, 4, 5)).astype(np.float32)
+    first = rng.integers(0, 256, size=(2, 16, 16, 3), dtype=np.uint8)
+    with torch.no_grad():
+        chained = unrolled_frames(generator, torch.from_numpy(states), to_model_images(first))
+    assert chained.shape == (2, 4, 3, 16, 16)
+    expected = generator.generate(states, first)
+    from s2p_gym.models.images import to_uint8_images
+
+    for k in range(4):
+        np.testing.assert_array_equal(to_uint8_images(chained[:, k]), expected[:, k])
+    # Backpropagation through time: the last frame's loss reaches the chain's start frame.
+    start = to_model_images(first).requires_grad_()
+    unrolled_frames(generator, torch.from_numpy(states), start)[:, -1].sum().backward()
+    assert start.grad is not None and start.grad.abs().sum() > 0
+
+
+def test_learning_rate_decays_linearly_at_the_end():
+    config = GeneratorTrainConfig(steps=100, lr=1e-3, lr_decay_steps=40)
+    rates = [config.learning_rate(step) for step in (0, 59, 60, 80, 99)]
+    assert rates == pytest.approx([1e-3, 1e-3, 1e-3, 5e-4, 2.5e-5])
+    assert GeneratorTrainConfig(steps=100, lr=1e-3).learning_rate(99) == 1e-3
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"unroll": 0}, "unroll must be >= 1"),
+        ({"batch_size": 0}, "batch_size must be >= 1"),
+        ({"lr": 0.0}, "lr must be > 0"),
+        ({"precision": "fp16"}, "precision must be one of"),
+        ({"self_conditioning": 0.5, "unroll": 3}, "--unroll 1"),
+        ({"self_conditioning": 1.5, "unroll": 1}, r"self_conditioning must be in \[0, 1\]"),
+    ],
+)
+def test_config_rejects_bad_arguments(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        GeneratorTrainConfig(**overrides)
+
+
+def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    train(tiny(out, steps=1, adversarial_weight=0.0, holdout_eval_episodes=0))
+    with pytest.raises(ValueError, match="mapping_lr_multiplier: saved 1.0, asked 0.01"):
+        train(tiny(out, steps=2, mapping_lr_multiplier=0.01, resume=True))
 
 
 def test_self_conditioning_feeds_generated_frames(dataset):
@@ -105,8 +181,9 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
-    summary = train(tiny(out, steps=4, self_conditioning=0.5))
+    summary = train(tiny(out, steps=4, self_conditioning=0.5, unroll=1, precision="fp32"))
     assert np.isfinite(list(summary["losses"].values())).all()
+    assert summary["precision"] == "fp32"
     assert {"d", "adv", "l1"} <= set(summary["losses"])
     report = evaluate_generator(
         EvaluateGeneratorConfig(checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20)

@@ -248,3 +248,53 @@ def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
     with caplog.at_level(logging.WARNING, logger="s2p_gym.models.losses"):
         assert PerceptualLoss.from_local() is None
     assert "feature matching" in caplog.text and "downloaded" in caplog.text
+
+
+def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
+    states, images = random_inputs(4, 16)
+    outputs, moved = [], []
+    for multiplier in (0.01, 1.0):
+        generator = tiny_generator(mapping_lr_multiplier=multiplier).train()
+        layer = generator.mapping.layers[0]
+        with torch.no_grad():
+            outputs.append(generator(torch.from_numpy(states), to_model_images(images)))
+        effective = (layer.weight * layer.weight_gain).detach().clone()
+        optimizer = torch.optim.Adam(generator.mapping.parameters(), lr=1e-3)
+        generator(torch.from_numpy(states), to_model_images(images)).square().mean().backward()
+        optimizer.step()
+        change = (layer.weight * layer.weight_gain).detach() - effective
+        moved.append(change.abs().mean().item() / effective.abs().mean().item())
+    # Same seed, same function at initialisation (the multiplier is a reparametrisation) ...
+    torch.testing.assert_close(outputs[0], outputs[1])
+    # ... but Adam moves the effective weights 100x further per step at multiplier 1.
+    assert moved[1] / moved[0] == pytest.approx(100, rel=0.05)
+
+
+def test_checkpoints_without_a_mapping_multiplier_load_with_stylegans():
+    config = tiny_generator().config.to_dict()
+    del config["mapping_lr_multiplier"]  # a checkpoint saved before the field existed
+    assert GeneratorConfig.from_dict(config).mapping_lr_multiplier == 0.01
+    with pytest.raises(ValueError, match="mapping_lr_multiplier"):
+        GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
+
+
+def test_precision_helpers():
+    from s2p_gym.devices import autocast, bf16_is_fast, resolve_precision
+
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32"
+    assert resolve_precision("auto", cpu) == ("bf16" if bf16_is_fast(cpu) else "fp32")
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp16", cpu)
+    a = torch.randn(4, 4)
+    with autocast(cpu, "bf16"):
+        assert (a @ a).dtype == torch.bfloat16
+    with autocast(cpu, "fp32"):
+        assert (a @ a).dtype == torch.float32
+
+
+def test_losses_reduce_in_float32_under_bf16_outputs():
+    real = [[torch.full((2, 1, 3, 3), 0.3, dtype=torch.bfloat16)]]
+    fake = [[torch.full((2, 1, 3, 3), -0.2, dtype=torch.bfloat16)]]
+    assert hinge_d_loss(real, fake).dtype == torch.float32
+    assert hinge_g_loss(fake).dtype == torch.float32

@@ -57,6 +57,23 @@ def _scores(predicted: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.n
     return psnr(predicted, target), ssim(predicted, target)
 
 
+def fixed_horizon_rollouts(
+    generator, frames: np.ndarray, states: np.ndarray, horizon: int, stride: int, **generate
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rollouts of ``horizon`` recurrent steps from every ``stride``-th real frame of one
+    episode (``frames``/``states`` of shape ``(T, ...)``).
+
+    Returns the start indices ``t0`` and the generated frames for ``t0 + horizon``: the last
+    frame of each rollout, to compare with ``frames[t0 + horizon]``. ``generate`` goes to
+    :meth:`S2PGenerator.generate` (``zero_image``...).
+    """
+    t0 = np.arange(0, len(frames) - horizon, stride)
+    if len(t0) == 0:
+        return t0, np.empty((0, *frames.shape[1:]), dtype=np.uint8)
+    rollout_states = np.stack([states[t + 1 : t + horizon + 1] for t in t0])
+    return t0, generator.generate(rollout_states, frames[t0], **generate)[:, -1]
+
+
 def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit: int):
     """Episode start frames to evaluate, and whether they were held out from training."""
     split_path = checkpoint / "split.json"
@@ -102,14 +119,14 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16))
             gif_frames = np.concatenate([frames[1:], generated, error.astype(np.uint8)], axis=2)
         for h in horizons:
-            t0 = np.arange(0, length - h, config.stride)
+            t0, last = fixed_horizon_rollouts(
+                generator, frames, states, h, config.stride, zero_image=config.zero_image
+            )
             if len(t0) == 0:
                 continue
-            rollout_states = np.stack([states[t + 1 : t + h + 1] for t in t0])
-            rollouts = generator.generate(rollout_states, frames[t0], zero_image=config.zero_image)
             target = frames[t0 + h]
             key = f"horizon_{h}"
-            record(key, "", rollouts[:, -1], target)
+            record(key, "", last, target)
             record(key, "copy_prev_", frames[t0 + h - 1], target)
             record(key, "copy_first_", frames[t0], target)
 

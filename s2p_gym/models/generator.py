@@ -51,6 +51,12 @@ class GeneratorConfig:
     """Size of the latent ``w`` the mapping network produces."""
     mapping_layers: int = 8
     """Number of layers of the mapping network (8 in the paper, as StyleGAN)."""
+    mapping_lr_multiplier: float = 0.01
+    """Learning-rate multiplier of the mapping's equalised layers (StyleGAN: 0.01). It never
+    changes what the network computes, only how fast Adam moves it: at 0.01 and lr 2e-4 the
+    mapping's weights move ~2e-6 of their size per step, so a few thousand steps leave it at its
+    random initialisation. ``s2p-gym train generator`` uses 1.0; checkpoints saved before this
+    field existed load with 0.01, which is what they were trained with."""
     pe_frequencies: int = 10
     """Number ``L`` of positional-encoding frequencies ``2^k pi``, ``k = 0..L-1``."""
     positional_encoding: bool = True
@@ -90,6 +96,16 @@ class GeneratorConfig:
                     f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
                 )
             setattr(self, name, bool(getattr(self, name)))
+        multiplier = self.mapping_lr_multiplier
+        if isinstance(multiplier, bool) or not isinstance(multiplier, (int, float, np.floating)):
+            raise ValueError(
+                f"GeneratorConfig.mapping_lr_multiplier must be a number, got {multiplier!r}."
+            )
+        if not (math.isfinite(multiplier) and multiplier > 0):
+            raise ValueError(
+                f"GeneratorConfig.mapping_lr_multiplier must be > 0, got {multiplier}."
+            )
+        self.mapping_lr_multiplier = float(multiplier)
         if self.modulation not in _MODULATIONS:
             raise ValueError(
                 f"GeneratorConfig.modulation must be one of {_MODULATIONS}, got "
@@ -158,7 +174,12 @@ class S2PGenerator(nn.Module):
         else:
             self.encoding = None
             mapping_in = config.state_dim
-        self.mapping = MappingNetwork(mapping_in, config.w_dim, config.mapping_layers)
+        self.mapping = MappingNetwork(
+            mapping_in,
+            config.w_dim,
+            config.mapping_layers,
+            lr_multiplier=config.mapping_lr_multiplier,
+        )
         channels = config.channels
         # The first feature map is a linear function of w (SPADE's fc; no spectral norm there,
         # the paper's "all convolution layers" does not cover it).

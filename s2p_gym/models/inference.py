@@ -21,15 +21,12 @@ compilation at the first call, worth it for augmentation runs, not for a ten-ste
 
 from __future__ import annotations
 
-import contextlib
-
 import torch
 
+from s2p_gym.devices import PRECISIONS, autocast
 from s2p_gym.models.generator import S2PGenerator
 
 __all__ = ["PRECISIONS", "FrameRenderer"]
-
-PRECISIONS = ("fp32", "bf16")
 
 
 class FrameRenderer:
@@ -67,15 +64,10 @@ class FrameRenderer:
         """Size of the states the generator is conditioned on."""
         return self.generator.config.state_dim
 
-    def _autocast(self):
-        if self.precision == "fp32":
-            return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=torch.bfloat16)
-
     def __call__(self, states: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
         """Raw states ``(B, ns)`` and previous frames ``(B, 3, S, S)`` in ``[-1, 1]`` -> the next
         frames, float32 ``(B, 3, S, S)`` in ``[-1, 1]`` (fed back unrounded, as ``generate``)."""
         previous = previous.contiguous(memory_format=self._memory_format)
-        with torch.inference_mode(), self._autocast():
+        with torch.inference_mode(), autocast(self.device, self.precision):
             frames = self._model(states, previous)
         return frames.float()

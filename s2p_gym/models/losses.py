@@ -35,6 +35,8 @@ logger = logging.getLogger(__name__)
 TORCHVISION_VGG19_FILE = "vgg19-dcbbe8e4.pth"
 
 Outputs = Sequence[Sequence[torch.Tensor]]
+# The losses below reduce in float32: under bfloat16 autocast the discriminator's outputs carry
+# 8 bits of mantissa, and a bf16 mean over a batch would round the loss and its gradient.
 
 
 def _check_outputs(outputs: Outputs, name: str) -> None:
@@ -49,7 +51,7 @@ def hinge_d_loss(real_outputs: Outputs, fake_outputs: Outputs) -> torch.Tensor:
     if len(real_outputs) != len(fake_outputs):
         raise ValueError(f"{len(real_outputs)} real scales but {len(fake_outputs)} fake scales.")
     losses = [
-        F.relu(1.0 - real[-1]).mean() + F.relu(1.0 + fake[-1]).mean()
+        F.relu(1.0 - real[-1].float()).mean() + F.relu(1.0 + fake[-1].float()).mean()
         for real, fake in zip(real_outputs, fake_outputs, strict=True)
     ]
     return torch.stack(losses).mean()
@@ -58,7 +60,7 @@ def hinge_d_loss(real_outputs: Outputs, fake_outputs: Outputs) -> torch.Tensor:
 def hinge_g_loss(fake_outputs: Outputs) -> torch.Tensor:
     """Mean over scales of ``-E[D(fake)]`` (last feature)."""
     _check_outputs(fake_outputs, "fake_outputs")
-    return torch.stack([-fake[-1].mean() for fake in fake_outputs]).mean()
+    return torch.stack([-fake[-1].float().mean() for fake in fake_outputs]).mean()
 
 
 def feature_matching_loss(real_outputs: Outputs, fake_outputs: Outputs) -> torch.Tensor:
@@ -70,7 +72,10 @@ def feature_matching_loss(real_outputs: Outputs, fake_outputs: Outputs) -> torch
     for real, fake in zip(real_outputs, fake_outputs, strict=True):
         if len(real) != len(fake):
             raise ValueError(f"{len(real)} real features but {len(fake)} fake features.")
-        terms.extend(F.l1_loss(f, r.detach()) for r, f in zip(real[:-1], fake[:-1], strict=True))
+        terms.extend(
+            F.l1_loss(f.float(), r.detach().float())
+            for r, f in zip(real[:-1], fake[:-1], strict=True)
+        )
     if not terms:
         raise ValueError("Feature matching needs discriminators with intermediate features.")
     return torch.stack(terms).mean()
@@ -208,7 +213,7 @@ class PerceptualLoss(nn.Module):
         with torch.no_grad():
             real_features = self._features(real)
         return sum(
-            weight * F.l1_loss(f, r)
+            weight * F.l1_loss(f.float(), r.float())
             for weight, f, r in zip(self.weights, fake_features, real_features, strict=True)
         )
 

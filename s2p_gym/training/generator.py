@@ -1,8 +1,15 @@
 """``s2p-gym train generator``: fit I_t = G(s_t, I_{t-1}) on an offline pixel dataset.
 
-Read top to bottom: the config, the data split (whole episodes held out), then :func:`train`.
-Each step trains on teacher-forced pairs (the real previous frame in, the real frame as
-target); recurrent generation is what ``s2p-gym evaluate generator`` measures.
+Read top to bottom: the config, the data split (whole episodes held out), the unrolled chains,
+then :func:`train`.
+
+Each step trains on ``batch_size`` chains of ``unroll`` recurrent steps: a chain starts from a
+real frame I_{t-K} and feeds each generated frame to the next step,
+``Î_{t-K+k} = G(s_{t-K+k}, Î_{t-K+k-1})``, with the loss on all K frames backpropagated
+through the chain. ``--unroll 1`` is the paper's teacher forcing (the real I_{t-1} in). Teacher
+forcing never shows the model its own outputs, so at inference, where each output is the next
+input, errors compound (ghost limbs, a smeared floor); unrolled chains train exactly the
+recurrence that ``generate`` and ``s2p-gym evaluate generator`` run.
 
 The default model is the paper's architecture made narrower for CPUs (w 128 wide, 16 to 128
 channels, MAT hidden 32: 1.7M parameters at 64 px); ``--w-dim 512 --base-channels 32
@@ -10,13 +17,20 @@ channels, MAT hidden 32: 1.7M parameters at 64 px); ``--w-dim 512 --base-channel
 
 Loss (paper, section 3.1): ``l1 * L1 + perceptual * L_VGG + adversarial * L_hinge``; without
 local VGG19 weights the perceptual term is replaced by pix2pixHD's discriminator feature
-matching (logged). Defaults differ from the paper's (Adam 2e-4, batch 16, 30 epochs, 128 px
-on a GPU) only in length and size: a few thousand steps at the dataset's 64 px, which is what
-two CPU cores train in tens of minutes.
+matching (logged). Defaults differ from the paper's (Adam 2e-4, batch 16 teacher-forced pairs,
+mapping lr multiplier 0.01, 30 epochs, 128 px on a GPU) in length and size (a few thousand
+steps at the dataset's 64 px), in the 6-step chains (3 x 6 = 18 frames a step), in the mapping
+lr multiplier (1.0, see ``GeneratorConfig.mapping_lr_multiplier``) and in bfloat16 autocast
+where the hardware supports it (2x faster on an AMX CPU). The paper's recipe is
+``--unroll 1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``.
+
+Every checkpoint also scores recurrent generation on a few held-out episodes (PSNR after
+``holdout_eval_horizon`` steps from real frames, next to copying the previous real frame):
+``log.csv`` and ``curve.png`` show how it goes while the run trains.
 
 The output folder holds ``generator.safetensors``/``.json`` (load with
 ``S2PGenerator.load(out)``), ``trainer.*`` (discriminator, optimisers, step: ``--resume``),
-``split.json`` (the held-out episodes), ``log.csv`` and ``samples/step_*.png``.
+``split.json`` (the held-out episodes), ``log.csv``, ``curve.png`` and ``samples/step_*.png``.
 """
 
 from __future__ import annotations
@@ -38,8 +52,10 @@ from s2p_gym.checkpoint import (
     save_tensors,
 )
 from s2p_gym.data.loader import OfflineData, load_offline_data
-from s2p_gym.devices import resolve_device
+from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.io import append_csv_row, write_json
+
+_PRECISION_CHOICES = ("auto", "fp32", "bf16")
 
 
 @dataclass
@@ -50,12 +66,21 @@ class GeneratorTrainConfig:
     """Minari dataset id (pixels + state observations)."""
     out: str = "runs/generator/reacher-easy-random"
     """Output folder (checkpoints, split, log, sample grids)."""
-    steps: int = 3000
-    """Gradient steps (the paper trains 30 epochs of 50k frames: ~94k steps at batch 16)."""
-    batch_size: int = 16
-    """Pairs per step (paper: 16)."""
+    steps: int = 4000
+    """Gradient steps (the paper trains 30 epochs of 50k frames: ~94k steps of 16 frames)."""
+    batch_size: int = 3
+    """Chains per step; each chain is ``unroll`` frames (paper: 16 pairs, ``unroll`` 1)."""
+    unroll: int = 6
+    """Recurrent steps per chain, backpropagated through (1: the paper's teacher forcing)."""
     lr: float = 2e-4
     """Adam learning rate of generator and discriminator (paper: 2e-4)."""
+    lr_decay_steps: int = 0
+    """Decay both learning rates linearly to 0 over the last N of ``steps``; 0 keeps them."""
+    mapping_lr_multiplier: float = 1.0
+    """Learning-rate multiplier of the mapping network (StyleGAN and the paper: 0.01, which
+    leaves the mapping at its random initialisation over a CPU budget)."""
+    precision: str = "auto"
+    """``fp32``, ``bf16`` (autocast) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
     image_size: int = 0
     """Side of the generated frames; 0 uses the dataset's."""
     l1_weight: float = 10.0
@@ -69,9 +94,9 @@ class GeneratorTrainConfig:
     vgg_weights: str = ""
     """Path of VGG19 ImageNet weights (.safetensors or .pth); empty: torchvision's cache."""
     self_conditioning: float = 0.0
-    """Share of each batch conditioned on the generator's own (detached) output for I_{t-1}
-    instead of the real frame: scheduled sampling against the drift of recurrent rollouts.
-    0 is the paper's teacher forcing."""
+    """With ``unroll`` 1: share of each batch conditioned on the generator's own (detached)
+    output for I_{t-1} instead of the real frame (scheduled sampling). 0 is the paper's
+    teacher forcing; unrolled chains supersede it."""
     holdout_fraction: float = 0.1
     """Share of whole episodes held out for evaluation (at least one)."""
     w_dim: int = 128
@@ -87,7 +112,11 @@ class GeneratorTrainConfig:
     positional_encoding: bool = True
     """Positional encoding of the states (False: ablation)."""
     checkpoint_every: int = 500
-    """Steps between checkpoints."""
+    """Steps between checkpoints (each also scores the held-out episodes)."""
+    holdout_eval_episodes: int = 3
+    """Held-out episodes scored at each checkpoint (0: none)."""
+    holdout_eval_horizon: int = 25
+    """Recurrent steps from a real frame before the frame that is scored."""
     sample_every: int = 500
     """Steps between sample grids of held-out frames."""
     seed: int = 0
@@ -98,6 +127,56 @@ class GeneratorTrainConfig:
     """Torch CPU threads; 0 leaves torch's default."""
     resume: bool = False
     """Continue the run in ``out`` instead of refusing to overwrite it."""
+
+    def __post_init__(self) -> None:
+        at_least = {
+            "steps": 1,
+            "batch_size": 1,
+            "unroll": 1,
+            "lr_decay_steps": 0,
+            "checkpoint_every": 1,
+            "sample_every": 1,
+            "holdout_eval_episodes": 0,
+            "holdout_eval_horizon": 1,
+        }
+        for name, minimum in at_least.items():
+            if getattr(self, name) < minimum:
+                raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}.")
+        if not 0 <= self.self_conditioning <= 1:
+            raise ValueError(f"self_conditioning must be in [0, 1], got {self.self_conditioning}.")
+        if self.self_conditioning > 0 and self.unroll > 1:
+            raise ValueError(
+                "self_conditioning works on teacher-forced pairs only: pass --unroll 1 with it "
+                "(unrolled chains already condition on the generator's own frames)."
+            )
+        if self.precision not in _PRECISION_CHOICES:
+            raise ValueError(
+                f"precision must be one of {_PRECISION_CHOICES}, got {self.precision!r}."
+            )
+
+    def generator_config(self, state_dim: int, image_size: int):
+        """The :class:`GeneratorConfig` these arguments train."""
+        from s2p_gym.models.generator import GeneratorConfig
+
+        return GeneratorConfig(
+            state_dim=state_dim,
+            image_size=image_size,
+            w_dim=self.w_dim,
+            base_channels=self.base_channels,
+            max_channels=self.max_channels,
+            mat_hidden=self.mat_hidden,
+            modulation=self.modulation,
+            positional_encoding=self.positional_encoding,
+            mapping_lr_multiplier=self.mapping_lr_multiplier,
+        )
+
+    def learning_rate(self, step: int) -> float:
+        """The learning rate of gradient step ``step`` (0-based), after the linear decay."""
+        if self.lr_decay_steps == 0:
+            return self.lr
+        return self.lr * min(1.0, max(0.0, (self.steps - step) / self.lr_decay_steps))
 
 
 def split_episodes(data: OfflineData, holdout_fraction: float, seed: int):
@@ -111,11 +190,38 @@ def split_episodes(data: OfflineData, holdout_fraction: float, seed: int):
     return np.setdiff1d(starts, holdout), holdout
 
 
-def pair_targets(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
-    """Frames with a predecessor in the same episode, inside the given episodes."""
+def pair_targets(
+    data: OfflineData, episode_starts: np.ndarray, predecessors: int = 1
+) -> np.ndarray:
+    """Frames with ``predecessors`` earlier frames in the same episode, inside the given
+    episodes: the possible ends of a chain of that many recurrent steps."""
+    if predecessors < 1:
+        raise ValueError(f"predecessors must be >= 1, got {predecessors}.")
     frames = np.arange(len(data.episode_start))
-    inside = np.isin(data.episode_start, episode_starts) & (frames != data.episode_start)
-    return frames[inside]
+    inside = np.isin(data.episode_start, episode_starts)
+    return frames[inside & (frames - data.episode_start >= predecessors)]
+
+
+def chain_indices(chain_ends: np.ndarray, unroll: int) -> np.ndarray:
+    """``(B, unroll + 1)`` frame indices of the chains ending at ``chain_ends``: column 0 is the
+    real start frame, columns 1.. the frames generated (and scored) in order."""
+    return chain_ends[:, None] + np.arange(-unroll, 1)
+
+
+def unrolled_frames(
+    generator: torch.nn.Module, states: torch.Tensor, first: torch.Tensor
+) -> torch.Tensor:
+    """Recurrent generation with gradients: ``(B, K, ns)`` states and the ``(B, 3, S, S)``
+    start frames -> ``(B, K, 3, S, S)``, step ``k`` conditioned on the output of step ``k-1``.
+
+    Gradients flow through every step, so a step's loss also trains the earlier steps to leave
+    it an image it can work from (backpropagation through time).
+    """
+    previous, frames = first, []
+    for k in range(states.shape[1]):
+        previous = generator(states[:, k], previous)
+        frames.append(previous)
+    return torch.stack(frames, dim=1)
 
 
 def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Tensor:
@@ -160,24 +266,153 @@ def _sample_grid(generator, data, targets, path: Path, device) -> None:
     Image.fromarray(np.concatenate(rows, axis=0)).save(path)
 
 
+def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -> dict:
+    """Mean PSNR of ``horizon``-step recurrent rollouts from real frames of the given
+    episodes (one start every ``horizon`` frames), and of copying the previous real frame.
+
+    Float32 ``generate``, as ``s2p-gym evaluate generator``: the figure does not depend on the
+    training precision.
+    """
+    from s2p_gym.evaluation.generator_quality import fixed_horizon_rollouts
+    from s2p_gym.evaluation.metrics import psnr
+
+    generated, copied = [], []
+    for start in episode_starts:
+        length = int(np.sum(data.episode_start == start))
+        frames = data.frames[start : start + length]
+        states = data.states[start : start + length]
+        t0, last = fixed_horizon_rollouts(generator, frames, states, horizon, horizon)
+        generated.append(psnr(last, frames[t0 + horizon]))
+        copied.append(psnr(frames[t0 + horizon - 1], frames[t0 + horizon]))
+    return {
+        f"holdout_psnr_h{horizon}": float(np.mean(np.concatenate(generated))),
+        f"copy_prev_psnr_h{horizon}": float(np.mean(np.concatenate(copied))),
+    }
+
+
+def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
+    """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
+    import csv
+
+    from s2p_gym.offline.plot import Series, line_plot
+
+    column, baseline = f"holdout_psnr_h{horizon}", f"copy_prev_psnr_h{horizon}"
+    with open(log_path, newline="") as handle:
+        rows = [row for row in csv.DictReader(handle) if row.get(column)]
+    if not rows:
+        return
+    line_plot(
+        path,
+        [
+            Series(
+                label=f"generator, {horizon} recurrent steps",
+                x=[int(row["step"]) for row in rows],
+                y=[float(row[column]) for row in rows],
+                reference=float(rows[-1][baseline]),
+            )
+        ],
+        title="Held-out PSNR while training (dashed: copy the previous real frame)",
+        xlabel="gradient step",
+        ylabel="PSNR (dB)",
+    )
+
+
+def _check_resumable(out: Path, expected) -> None:
+    """Refuses to resume a run whose saved generator has another architecture: loading its
+    weights into another config would change the function silently (or fail half-way)."""
+    from s2p_gym.models.generator import GeneratorConfig
+
+    saved = GeneratorConfig.from_dict(json.loads((out / "generator.json").read_text())["config"])
+    differ = {
+        name: (value, getattr(expected, name))
+        for name, value in saved.to_dict().items()
+        if getattr(expected, name) != value
+    }
+    if differ:
+        details = ", ".join(f"{k}: saved {a!r}, asked {b!r}" for k, (a, b) in differ.items())
+        raise ValueError(
+            f"Cannot resume {out}: its generator differs from these arguments ({details}). "
+            "Pass the run's own model arguments, or train into a new --out."
+        )
+
+
+def train_step(
+    config: GeneratorTrainConfig,
+    generator: torch.nn.Module,
+    generator_optimizer: torch.optim.Optimizer,
+    discriminator: torch.nn.Module | None,
+    discriminator_optimizer: torch.optim.Optimizer | None,
+    perceptual: torch.nn.Module | None,
+    state: torch.Tensor,
+    real: torch.Tensor,
+    first: torch.Tensor,
+    precision: str,
+) -> dict[str, float]:
+    """One discriminator and one generator update on ``batch_size`` chains; returns the losses.
+
+    ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
+    ``first`` the ``batch_size`` real start frames (all on the models' device).
+    """
+    from s2p_gym.models.losses import feature_matching_loss, hinge_d_loss, hinge_g_loss
+
+    device = first.device
+    losses: dict[str, float] = {}
+    chain_states = state.view(config.batch_size, config.unroll, -1)
+    with autocast(device, precision):
+        fake = unrolled_frames(generator, chain_states, first).flatten(0, 1)
+
+    if discriminator is not None:
+        # Discriminator: hinge loss on real vs detached generated frames.
+        with autocast(device, precision):
+            real_scores = discriminator(state, real)
+            fake_scores = discriminator(state, fake.detach())
+        d_loss = hinge_d_loss(real_scores, fake_scores)
+        discriminator_optimizer.zero_grad(set_to_none=True)
+        d_loss.backward()
+        discriminator_optimizer.step()
+        losses["d"] = d_loss.item()
+
+    l1 = F.l1_loss(fake.float(), real)
+    g_loss = config.l1_weight * l1
+    losses["l1"] = l1.item()
+    if discriminator is not None:
+        with autocast(device, precision):
+            fake_outputs = discriminator(state, fake)
+        adversarial_loss = hinge_g_loss(fake_outputs)
+        g_loss = g_loss + config.adversarial_weight * adversarial_loss
+        losses["adv"] = adversarial_loss.item()
+        if perceptual is None:
+            with torch.no_grad(), autocast(device, precision):
+                real_outputs = discriminator(state, real)
+            matching = feature_matching_loss(real_outputs, fake_outputs)
+            g_loss = g_loss + config.feature_matching_weight * matching
+            losses["fm"] = matching.item()
+    if perceptual is not None:
+        with autocast(device, precision):
+            perceptual_loss = perceptual(fake, real)
+        g_loss = g_loss + config.perceptual_weight * perceptual_loss
+        losses["vgg"] = perceptual_loss.item()
+    generator_optimizer.zero_grad(set_to_none=True)
+    g_loss.backward()
+    generator_optimizer.step()
+    return losses
+
+
 def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config``; returns the final losses and throughput."""
     from s2p_gym.models.discriminator import MultiScaleDiscriminator
-    from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
+    from s2p_gym.models.generator import S2PGenerator
     from s2p_gym.models.images import to_model_images
-    from s2p_gym.models.losses import (
-        PerceptualLoss,
-        feature_matching_loss,
-        hinge_d_loss,
-        hinge_g_loss,
-    )
+    from s2p_gym.models.losses import PerceptualLoss
 
     if config.threads:
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     device = resolve_device(config.device)
+    precision = resolve_precision(config.precision, device)
     out = Path(config.out)
-    if (out / "trainer.json").exists() and not config.resume:
+    resuming = (out / "trainer.json").exists()
+    if resuming and not config.resume:
         raise FileExistsError(f"{out} holds a generator run; pass --resume to continue it.")
     out.mkdir(parents=True, exist_ok=True)
 
@@ -187,31 +422,27 @@ def train(config: GeneratorTrainConfig) -> dict:
     image_size = config.image_size or data.frames.shape[1]
     data = data.resized(image_size)
     train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
-    train_targets = pair_targets(data, train_starts)
+    train_targets = pair_targets(data, train_starts, predecessors=config.unroll)
     holdout_targets = pair_targets(data, holdout_starts)
+    if len(train_targets) == 0:
+        raise ValueError(
+            f"No training episode of {config.dataset} is longer than --unroll {config.unroll}."
+        )
     write_json(
         out / "split.json",
         {
             "dataset": config.dataset,
             "holdout_episode_starts": holdout_starts.tolist(),
-            "train_pairs": len(train_targets),
+            "train_pairs": len(pair_targets(data, train_starts)),
             "holdout_pairs": len(holdout_targets),
         },
     )
 
-    generator = S2PGenerator(
-        GeneratorConfig(
-            state_dim=data.states.shape[1],
-            image_size=image_size,
-            w_dim=config.w_dim,
-            base_channels=config.base_channels,
-            max_channels=config.max_channels,
-            mat_hidden=config.mat_hidden,
-            modulation=config.modulation,
-            positional_encoding=config.positional_encoding,
-        )
-    )
-    train_states = data.states[train_targets]
+    model_config = config.generator_config(data.states.shape[1], image_size)
+    if resuming:
+        _check_resumable(out, model_config)
+    generator = S2PGenerator(model_config)
+    train_states = data.states[pair_targets(data, train_starts)]
     state_mean, state_std = train_states.mean(axis=0), train_states.std(axis=0)
     generator.set_state_statistics(state_mean, state_std)
     generator.to(device)
@@ -229,13 +460,15 @@ def train(config: GeneratorTrainConfig) -> dict:
         discriminator_optimizer = torch.optim.Adam(
             discriminator.parameters(), config.lr, betas=(0.5, 0.999)
         )
+    optimizers = [o for o in (generator_optimizer, discriminator_optimizer) if o is not None]
 
     step = 0
-    if config.resume and (out / "trainer.json").exists():
+    if resuming:
         generator.load_state_dict(load_tensors(out, "generator")[0])  # S2PGenerator.save's file
         tensors, saved = load_tensors(out, "trainer")
         optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
-        if discriminator is not None:
+        # A run may add the discriminators later (an L1-only start): they then start fresh.
+        if discriminator is not None and "d_opt" in saved:
             discriminator.load_state_dict(
                 {k[len("d.") :]: v for k, v in tensors.items() if k.startswith("d.")}
             )
@@ -244,55 +477,43 @@ def train(config: GeneratorTrainConfig) -> dict:
 
     rng = np.random.default_rng([config.seed, step])
     sample_targets = holdout_targets[np.linspace(0, len(holdout_targets) - 1, 4).astype(int)]
+    eval_starts = holdout_starts[: config.holdout_eval_episodes]
     log_path = out / "log.csv"
     losses: dict[str, float] = {}
+    frames_per_step = config.batch_size * config.unroll
     start, start_step = time.perf_counter(), step
     progress = tqdm(total=config.steps, initial=step, desc="generator", unit="step")
     while step < config.steps:
-        index = train_targets[rng.integers(0, len(train_targets), config.batch_size)]
-        state = torch.from_numpy(data.states[index]).to(device)
-        real = to_model_images(data.frames[index]).to(device)
-        prev = to_model_images(data.frames[index - 1]).to(device)
-        if config.self_conditioning > 0:
-            prev = _self_condition(generator, data, index, prev, config.self_conditioning, rng)
-        fake = generator(state, prev)
-
-        if discriminator is not None:
-            # Discriminator: hinge loss on real vs detached generated frames.
-            d_loss = hinge_d_loss(
-                discriminator(state, real),
-                discriminator(state, fake.detach()),
+        for optimizer in optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] = config.learning_rate(step)
+        chains = chain_indices(
+            train_targets[rng.integers(0, len(train_targets), config.batch_size)], config.unroll
+        )
+        targets = chains[:, 1:].reshape(-1)  # chain-major, as the generated frames below
+        state = torch.from_numpy(data.states[targets]).to(device)
+        real = to_model_images(data.frames[targets]).to(device)
+        first = to_model_images(data.frames[chains[:, 0]]).to(device)
+        if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
+            first = _self_condition(
+                generator, data, chains[:, 1], first, config.self_conditioning, rng
             )
-            discriminator_optimizer.zero_grad(set_to_none=True)
-            d_loss.backward()
-            discriminator_optimizer.step()
-            losses["d"] = d_loss.item()
-
-        l1 = F.l1_loss(fake, real)
-        g_loss = config.l1_weight * l1
-        losses["l1"] = l1.item()
-        if discriminator is not None:
-            fake_outputs = discriminator(state, fake)
-            adversarial_loss = hinge_g_loss(fake_outputs)
-            g_loss = g_loss + config.adversarial_weight * adversarial_loss
-            losses["adv"] = adversarial_loss.item()
-            if perceptual is None:
-                with torch.no_grad():
-                    real_outputs = discriminator(state, real)
-                matching = feature_matching_loss(real_outputs, fake_outputs)
-                g_loss = g_loss + config.feature_matching_weight * matching
-                losses["fm"] = matching.item()
-        if perceptual is not None:
-            perceptual_loss = perceptual(fake, real)
-            g_loss = g_loss + config.perceptual_weight * perceptual_loss
-            losses["vgg"] = perceptual_loss.item()
-        generator_optimizer.zero_grad(set_to_none=True)
-        g_loss.backward()
-        generator_optimizer.step()
+        losses = train_step(
+            config,
+            generator,
+            generator_optimizer,
+            discriminator,
+            discriminator_optimizer,
+            perceptual,
+            state,
+            real,
+            first,
+            precision,
+        )
         step += 1
 
         progress.update(1)
-        images_per_s = (step - start_step) * config.batch_size / (time.perf_counter() - start)
+        images_per_s = (step - start_step) * frames_per_step / (time.perf_counter() - start)
         if step % 10 == 0:
             progress.set_postfix(
                 img_s=f"{images_per_s:.0f}", **{k: f"{v:.3f}" for k, v in losses.items()}
@@ -308,6 +529,7 @@ def train(config: GeneratorTrainConfig) -> dict:
                 "step": step,
                 "config": asdict(config),
                 "g_opt": g_meta,
+                "precision": precision,
                 "perceptual": "vgg19" if perceptual is not None else "feature_matching",
             }
             if discriminator is not None:
@@ -315,21 +537,30 @@ def train(config: GeneratorTrainConfig) -> dict:
                 d_tensors, meta["d_opt"] = optimizer_to_tensors(discriminator_optimizer, "d_opt")
                 tensors |= d_tensors
             save_tensors(out, "trainer", tensors, meta)
-            append_csv_row(
-                log_path,
-                ["step", "images_per_s", *sorted(losses)],
-                [step, f"{images_per_s:.1f}", *(losses[k] for k in sorted(losses))],
-            )
+            row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
+            row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
+            if len(eval_starts):
+                scores = holdout_scores(generator, data, eval_starts, config.holdout_eval_horizon)
+                row |= scores
+                progress.write(
+                    f"step {step}: held-out PSNR after {config.holdout_eval_horizon} recurrent "
+                    f"steps {scores[f'holdout_psnr_h{config.holdout_eval_horizon}']:.2f} dB "
+                    f"(copy previous frame "
+                    f"{scores[f'copy_prev_psnr_h{config.holdout_eval_horizon}']:.2f})"
+                )
+            append_csv_row(log_path, list(row), list(row.values()))
+            plot_holdout_curve(log_path, config.holdout_eval_horizon, out / "curve.png")
     progress.close()
     elapsed = time.perf_counter() - start
     summary = {
         "steps": step,
         "losses": losses,
-        "images_per_s": (step - start_step) * config.batch_size / max(elapsed, 1e-9),
+        "images_per_s": (step - start_step) * frames_per_step / max(elapsed, 1e-9),
         "train_seconds": elapsed,
+        "precision": precision,
         "perceptual": "vgg19" if perceptual is not None else "feature_matching",
         "device": str(device),
         "parameters": sum(p.numel() for p in generator.parameters()),
     }
-    (out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "train_summary.json", summary)
     return summary
