@@ -156,6 +156,10 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     train(tiny(out, steps=1, adversarial_weight=0.0, holdout_eval_episodes=0))
     with pytest.raises(ValueError, match="mapping_lr_multiplier: saved 1.0, asked 0.01"):
         train(tiny(out, steps=2, mapping_lr_multiplier=0.01, resume=True))
+    # An L1-only start may go on with discriminators: they start fresh and are saved from then.
+    summary = train(tiny(out, steps=2, resume=True, holdout_eval_episodes=0))
+    assert summary["steps"] == 2 and {"d", "adv"} <= set(summary["losses"])
+    assert "d_opt" in json.loads((out / "trainer.json").read_text())
 
 
 def test_self_conditioning_feeds_generated_frames(dataset):
@@ -186,7 +190,9 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
     assert summary["precision"] == "fp32"
     assert {"d", "adv", "l1"} <= set(summary["losses"])
     report = evaluate_generator(
-        EvaluateGeneratorConfig(checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20)
+        EvaluateGeneratorConfig(
+            checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20, gif_frames=10
+        )
     )
     assert report["held_out"] and report["episodes"] == 1
     for group in ("episode", "horizon_1", "horizon_5"):
@@ -194,7 +200,11 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
         assert {"psnr", "ssim", "copy_prev_psnr", "copy_first_psnr"} <= set(figures)
         assert 0 < figures["psnr"] < 100 and -1 <= figures["ssim"] <= 1
     assert report["episode"]["frames"] == 125
-    assert (out / "evaluation.json").is_file() and (out / "evaluation.gif").is_file()
+    assert (out / "evaluation.json").is_file()
+    from PIL import Image
+
+    with Image.open(out / "evaluation.gif") as gif:
+        assert gif.n_frames == 10  # --gif-frames: the first 10 frames of the episode
     # At horizon 1 the previous frame is the start frame: both baselines coincide.
     horizon_1 = report["horizon_1"]
     assert horizon_1["copy_prev_psnr"] == pytest.approx(horizon_1["copy_first_psnr"])

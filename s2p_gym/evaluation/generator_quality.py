@@ -48,6 +48,8 @@ class EvaluateGeneratorConfig:
     """Write the figures here (default: ``<checkpoint>/evaluation.json``)."""
     gif: str = ""
     """Write the real | generated | error GIF here (default: beside the JSON)."""
+    gif_frames: int = 0
+    """Frames of the first episode in the GIF (0: the whole episode); the strip spans them."""
     threads: int = 0
     """Torch CPU threads; 0 leaves torch's default. Batch-1 recurrent generation runs best on
     one: with two threads on two busy cores it ran 100x slower here."""
@@ -116,8 +118,10 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         record("episode", "copy_prev_", frames[:-1], frames[1:])
         record("episode", "copy_first_", np.broadcast_to(frames[0], frames[1:].shape), frames[1:])
         if gif_frames is None:
+            shown = slice(None, config.gif_frames or None)
             error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16))
-            gif_frames = np.concatenate([frames[1:], generated, error.astype(np.uint8)], axis=2)
+            columns = [frames[1:][shown], generated[shown], error[shown].astype(np.uint8)]
+            gif_frames = np.concatenate(columns, axis=2)
         for h in horizons:
             t0, last = fixed_horizon_rollouts(
                 generator, frames, states, h, config.stride, zero_image=config.zero_image

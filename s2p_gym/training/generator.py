@@ -422,6 +422,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     image_size = config.image_size or data.frames.shape[1]
     data = data.resized(image_size)
     train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
+    train_pairs = pair_targets(data, train_starts)
     train_targets = pair_targets(data, train_starts, predecessors=config.unroll)
     holdout_targets = pair_targets(data, holdout_starts)
     if len(train_targets) == 0:
@@ -433,7 +434,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         {
             "dataset": config.dataset,
             "holdout_episode_starts": holdout_starts.tolist(),
-            "train_pairs": len(pair_targets(data, train_starts)),
+            "train_pairs": len(train_pairs),
             "holdout_pairs": len(holdout_targets),
         },
     )
@@ -442,7 +443,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     if resuming:
         _check_resumable(out, model_config)
     generator = S2PGenerator(model_config)
-    train_states = data.states[pair_targets(data, train_starts)]
+    train_states = data.states[train_pairs]
     state_mean, state_std = train_states.mean(axis=0), train_states.std(axis=0)
     generator.set_state_statistics(state_mean, state_std)
     generator.to(device)
