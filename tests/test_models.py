@@ -72,11 +72,12 @@ def test_image_conversions_round_trip():
     ("size", "start", "blocks"),
     [(64, 4, [8, 16, 32, 64]), (84, 6, [11, 21, 42, 84]), (128, 4, [8, 16, 32, 64, 128])],
 )
-def test_generator_shapes(size, start, blocks):
+@pytest.mark.parametrize("image_encoder", [False, True])
+def test_generator_shapes(size, start, blocks, image_encoder):
     config = GeneratorConfig(state_dim=STATE_DIM, image_size=size, **TINY)
     assert config.start_size == start and config.block_sizes == blocks
     assert config.channels[-1] == 8 and max(config.channels) <= 32
-    generator = tiny_generator(size)
+    generator = tiny_generator(size, image_encoder=image_encoder)
     states, images = random_inputs(2, size)
     with torch.no_grad():
         out = generator(torch.from_numpy(states), to_model_images(images))
@@ -270,10 +271,11 @@ def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
     assert moved[1] / moved[0] == pytest.approx(100, rel=0.05)
 
 
-def test_checkpoints_without_a_mapping_multiplier_load_with_stylegans():
+def test_checkpoints_from_before_the_new_options_load_as_trained():
     config = tiny_generator().config.to_dict()
-    del config["mapping_lr_multiplier"]  # a checkpoint saved before the field existed
-    assert GeneratorConfig.from_dict(config).mapping_lr_multiplier == 0.01
+    del config["mapping_lr_multiplier"], config["image_encoder"]  # saved before the fields
+    loaded = GeneratorConfig.from_dict(config)
+    assert loaded.mapping_lr_multiplier == 0.01 and loaded.image_encoder is False
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
 
@@ -298,3 +300,16 @@ def test_losses_reduce_in_float32_under_bf16_outputs():
     fake = [[torch.full((2, 1, 3, 3), -0.2, dtype=torch.bfloat16)]]
     assert hinge_d_loss(real, fake).dtype == torch.float32
     assert hinge_g_loss(fake).dtype == torch.float32
+
+
+def test_image_encoder_feeds_the_previous_image_to_the_first_feature_map():
+    # With SAT the image reaches the generator only through the encoder.
+    states, images = random_inputs(2, 16)
+    other = 255 - images
+    for image_encoder, depends in ((False, False), (True, True)):
+        generator = tiny_generator(16, modulation="sat", image_encoder=image_encoder)
+        with torch.no_grad():
+            a = generator(torch.from_numpy(states), to_model_images(images))
+            b = generator(torch.from_numpy(states), to_model_images(other))
+        assert (not torch.equal(a, b)) is depends
+    assert tiny_generator(16, image_encoder=True).image_encoder is not None

@@ -8,7 +8,7 @@ losses (:mod:`.losses`).
 
 from __future__ import annotations
 
-from s2p_gym.models.blocks import MATResBlock
+from s2p_gym.models.blocks import ImageEncoder, MATResBlock
 from s2p_gym.models.discriminator import MultiScaleDiscriminator, PatchDiscriminator
 from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
 from s2p_gym.models.generator import GENERATOR_FORMAT, GeneratorConfig, S2PGenerator
@@ -28,6 +28,7 @@ __all__ = [
     "GENERATOR_FORMAT",
     "EqualizedLinear",
     "GeneratorConfig",
+    "ImageEncoder",
     "MAT",
     "MATResBlock",
     "MappingNetwork",

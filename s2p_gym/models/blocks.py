@@ -1,4 +1,5 @@
-"""The generator's residual block: SPADE's ResnetBlock with SPADE replaced by MAT (appendix A)."""
+"""The generator's blocks: SPADE's ResnetBlock with SPADE replaced by MAT (appendix A), and the
+optional first-layer encoder of the previous image (section 3.1)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,38 @@ from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
 from s2p_gym.models.norm import MAT
 
-__all__ = ["MATResBlock"]
+__all__ = ["ImageEncoder", "MATResBlock"]
+
+
+class ImageEncoder(nn.Module):
+    """Encodes ``I_{t-1}`` to the generator's first feature map (paper section 3.1: "at the
+    first layer, the input image and the state are projected to the feature space via
+    convolution and MLP encoders").
+
+    A 3x3 conv to ``channels[-1]`` at full resolution, then one stride-2 3x3 conv per generator
+    block, ``channels[k + 1] -> channels[k]``, LeakyReLU 0.2 after each but the last. A stride-2
+    conv with padding 1 maps a side ``n`` to ``ceil(n / 2)``, the inverse of the generator's
+    plan, so the output has the first feature map's shape for every image size.
+
+    Args:
+        channels: the generator's channels (first feature map, then each block's output).
+        spectral_norm: spectral normalisation on every conv, as on the generator's.
+    """
+
+    def __init__(self, channels: list[int], spectral_norm: bool = True) -> None:
+        super().__init__()
+        norm = _spectral_norm if spectral_norm else (lambda module: module)
+        layers = [norm(nn.Conv2d(3, channels[-1], 3, padding=1))]
+        for k in range(len(channels) - 2, -1, -1):
+            layers.append(norm(nn.Conv2d(channels[k + 1], channels[k], 3, stride=2, padding=1)))
+        self.convs = nn.ModuleList(layers)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, S, S)`` in ``[-1, 1]`` -> ``(B, channels[0], start, start)``."""
+        x = image
+        for index, conv in enumerate(self.convs):
+            x = conv(x if index == 0 else F.leaky_relu(x, 0.2))
+        return x
 
 
 class MATResBlock(nn.Module):

@@ -3,7 +3,8 @@
 Pipeline: raw state -> :class:`StateNormalizer` -> positional encoding (21x the state size) ->
 8-layer mapping network -> latent ``w``; a linear layer of ``w`` gives the first feature map,
 which MAT residual blocks upsample (nearest) to the output size while halving the channels; the
-previous image conditions every MAT; LeakyReLU, a 3x3 conv to RGB and ``tanh`` end it.
+previous image conditions every MAT (and, with ``image_encoder``, is also encoded by strided
+convs and added to the first feature map); LeakyReLU, a 3x3 conv to RGB and ``tanh`` end it.
 
 Spatial plan for ``image_size = S``: ``n = floor(log2(S / 4))`` blocks, the k-th from the end
 producing ``ceil(S / 2^k)`` pixels, starting from ``ceil(S / 2^n)``: 64 -> 4, 8, 16, 32, 64;
@@ -26,7 +27,7 @@ from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
-from s2p_gym.models.blocks import MATResBlock
+from s2p_gym.models.blocks import ImageEncoder, MATResBlock
 from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.mapping import MappingNetwork
@@ -71,6 +72,11 @@ class GeneratorConfig:
     """Width of each MAT's shared feature extractor."""
     spectral_norm: bool = True
     """Spectral normalisation on every generator conv (paper appendix A)."""
+    image_encoder: bool = False
+    """Add a conv encoding of ``I_{t-1}`` to the first feature map (:class:`ImageEncoder`):
+    the paper's section 3.1 projects the previous image "at the first layer" as well as in
+    every MAT. Off by default and in checkpoints saved before the option: the generators
+    measured here were trained without it, and its effect is not measured yet."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -90,7 +96,7 @@ class GeneratorConfig:
             if value < minimum:
                 raise ValueError(f"GeneratorConfig.{name} must be >= {minimum}, got {value}.")
             setattr(self, name, int(value))
-        for name in ("positional_encoding", "spectral_norm"):
+        for name in ("positional_encoding", "spectral_norm", "image_encoder"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(
                     f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
@@ -184,6 +190,11 @@ class S2PGenerator(nn.Module):
         # The first feature map is a linear function of w (SPADE's fc; no spectral norm there,
         # the paper's "all convolution layers" does not cover it).
         self.fc = nn.Linear(config.w_dim, channels[0] * config.start_size**2)
+        self.image_encoder = (
+            ImageEncoder(channels, spectral_norm=config.spectral_norm)
+            if config.image_encoder
+            else None
+        )
         self.blocks = nn.ModuleList(
             MATResBlock(
                 channels[i],
@@ -244,6 +255,8 @@ class S2PGenerator(nn.Module):
         prev_image = prev_image.to(self.fc.weight.dtype)
         w = self.latent(state.to(self.fc.weight.dtype))
         x = self.fc(w).view(-1, config.channels[0], config.start_size, config.start_size)
+        if self.image_encoder is not None:
+            x = x + self.image_encoder(prev_image)
         for block, size in zip(self.blocks, config.block_sizes, strict=True):
             x = F.interpolate(x, size=(size, size), mode="nearest")
             # Resized once per block, shared by the block's two or three MATs.

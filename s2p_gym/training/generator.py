@@ -111,6 +111,8 @@ class GeneratorTrainConfig:
     """``mat`` (state + previous image) or ``sat`` (state only, ablation)."""
     positional_encoding: bool = True
     """Positional encoding of the states (False: ablation)."""
+    image_encoder: bool = False
+    """Also encode I_{t-1} into the first feature map (paper section 3.1; not measured yet)."""
     checkpoint_every: int = 500
     """Steps between checkpoints (each also scores the held-out episodes)."""
     holdout_eval_episodes: int = 3
@@ -169,6 +171,7 @@ class GeneratorTrainConfig:
             mat_hidden=self.mat_hidden,
             modulation=self.modulation,
             positional_encoding=self.positional_encoding,
+            image_encoder=self.image_encoder,
             mapping_lr_multiplier=self.mapping_lr_multiplier,
         )
 
