@@ -36,9 +36,10 @@ def bf16_is_fast(device: torch.device) -> bool:
     Zen 4); elsewhere they are emulated and slower than float32. GPUs: Ampere and later.
     """
     if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+        return torch.cuda.is_bf16_supported(including_emulation=False)
     if device.type == "cpu":
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        # Not oneDNN's own check: it says yes for any AVX-512 CPU, where bf16 is emulated.
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
     return False
 
 

@@ -1,3 +1,4 @@
+import copy
 import json
 
 import numpy as np
@@ -11,10 +12,12 @@ from s2p_gym.models.generator import S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
     GeneratorTrainConfig,
+    chain_batch,
     chain_indices,
     pair_targets,
     split_episodes,
     train,
+    train_step,
     unrolled_frames,
 )
 
@@ -100,6 +103,41 @@ def test_chains_never_cross_an_episode_start(dataset):
         pair_targets(data, np.unique(data.episode_start), predecessors=0)
 
 
+def test_train_step_scores_each_generated_frame_against_its_own_target(dataset):
+    from s2p_gym.models.generator import GeneratorConfig
+
+    data, _ = dataset
+    torch.manual_seed(0)
+    generator = S2PGenerator(
+        GeneratorConfig(
+            state_dim=5, image_size=32, w_dim=16, base_channels=8, max_channels=16, mat_hidden=8
+        )
+    )
+    chains = chain_indices(np.array([10, 50, 200]), 4)
+    state, real, first = chain_batch(data, chains, torch.device("cpu"))
+    # Chain-major: row k * 4 + j is step j of chain k, the frame chains[k, j + 1].
+    np.testing.assert_array_equal(state[4 * 2 + 1].numpy(), data.states[chains[2, 2]])
+    torch.testing.assert_close(real[4 * 1 + 3], to_model_images(data.frames[chains[1, 4:5]])[0])
+    torch.testing.assert_close(first[2], to_model_images(data.frames[chains[2, 0:1]])[0])
+    with torch.no_grad():  # on a copy: a forward pass in training mode steps spectral norm
+        reference = copy.deepcopy(generator)
+        generated = unrolled_frames(reference, state.view(3, 4, -1), first).flatten(0, 1)
+    expected = (generated - real).abs().mean().item()
+    config = GeneratorTrainConfig(batch_size=3, unroll=4, adversarial_weight=0.0)
+    optimizer = torch.optim.Adam(generator.parameters(), 1e-3)
+    losses = train_step(config, generator, optimizer, None, None, None, state, real, first, "fp32")
+    assert losses == {"l1": pytest.approx(expected, rel=1e-5)}
+
+
+def test_one_bf16_step_keeps_float32_weights(dataset, tmp_path, monkeypatch):
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    summary = train(tiny(out, steps=1, precision="bf16", holdout_eval_episodes=0))
+    assert summary["precision"] == "bf16" and np.isfinite(list(summary["losses"].values())).all()
+    assert all(p.dtype == torch.float32 for p in S2PGenerator.load(out).parameters())
+
+
 def test_unrolled_frames_are_the_recurrence_and_train_through_it():
     from s2p_gym.models.generator import GeneratorConfig
 
@@ -139,6 +177,7 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"unroll": 0}, "unroll must be >= 1"),
         ({"batch_size": 0}, "batch_size must be >= 1"),
         ({"lr": 0.0}, "lr must be > 0"),
+        ({"steps": 10, "lr_decay_steps": 11}, "must be <= steps"),
         ({"precision": "fp16"}, "precision must be one of"),
         ({"self_conditioning": 0.5, "unroll": 3}, "--unroll 1"),
         ({"self_conditioning": 1.5, "unroll": 1}, r"self_conditioning must be in \[0, 1\]"),
@@ -154,8 +193,12 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
     train(tiny(out, steps=1, adversarial_weight=0.0, holdout_eval_episodes=0))
+    split = (out / "split.json").read_text()
     with pytest.raises(ValueError, match="mapping_lr_multiplier: saved 1.0, asked 0.01"):
         train(tiny(out, steps=2, mapping_lr_multiplier=0.01, resume=True))
+    with pytest.raises(ValueError, match="other episodes"):
+        train(tiny(out, steps=2, seed=3, resume=True))
+    assert (out / "split.json").read_text() == split  # refusals leave the run as it was
     # An L1-only start may go on with discriminators: they start fresh and are saved from then.
     summary = train(tiny(out, steps=2, resume=True, holdout_eval_episodes=0))
     assert summary["steps"] == 2 and {"d", "adv"} <= set(summary["losses"])

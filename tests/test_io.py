@@ -30,7 +30,7 @@ def test_append_csv_row_widens_the_file_for_new_columns(tmp_path):
         {"step": "2", "l1": "0.4", "psnr": "21.5"},
         {"step": "3", "l1": "0.3", "psnr": ""},
     ]
-    assert not list(tmp_path.glob(".*.tmp"))  # the rewrite went through a temp file
+    assert not list(tmp_path.glob(".*.tmp"))  # no temp file of the rewrite is left behind
 
 
 def test_append_csv_row_rejects_a_row_of_another_length(tmp_path):

@@ -54,6 +54,11 @@ class EvaluateGeneratorConfig:
     """Torch CPU threads; 0 leaves torch's default. Batch-1 recurrent generation runs best on
     one: with two threads on two busy cores it ran 100x slower here."""
 
+    def __post_init__(self) -> None:
+        for name, minimum in (("stride", 1), ("max_episodes", 1), ("gif_frames", 0)):
+            if getattr(self, name) < minimum:
+                raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
+
 
 def _scores(predicted: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return psnr(predicted, target), ssim(predicted, target)

@@ -53,8 +53,9 @@ class GeneratorConfig:
     mapping_layers: int = 8
     """Number of layers of the mapping network (8 in the paper, as StyleGAN)."""
     mapping_lr_multiplier: float = 0.01
-    """Learning-rate multiplier of the mapping's equalised layers (StyleGAN: 0.01). It never
-    changes what the network computes, only how fast Adam moves it: at 0.01 and lr 2e-4 the
+    """Learning-rate multiplier of the mapping's equalised layers (StyleGAN: 0.01). A fresh
+    network computes the same function whatever the multiplier, which sets how fast Adam moves
+    it (the stored weights mean something else under another one): at 0.01 and lr 2e-4 the
     mapping's weights move ~2e-6 of their size per step, so a few thousand steps leave it at its
     random initialisation. ``s2p-gym train generator`` uses 1.0; checkpoints saved before this
     field existed load with 0.01, which is what they were trained with."""

@@ -144,6 +144,11 @@ class GeneratorTrainConfig:
         for name, minimum in at_least.items():
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
+        if self.lr_decay_steps > self.steps:
+            raise ValueError(
+                f"lr_decay_steps ({self.lr_decay_steps}) must be <= steps ({self.steps}): the "
+                "decay runs over the last lr_decay_steps steps."
+            )
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
         if not 0 <= self.self_conditioning <= 1:
@@ -211,6 +216,22 @@ def chain_indices(chain_ends: np.ndarray, unroll: int) -> np.ndarray:
     return chain_ends[:, None] + np.arange(-unroll, 1)
 
 
+def chain_batch(
+    data: OfflineData, chains: np.ndarray, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Tensors of the chains of :func:`chain_indices`: the states and real frames of the
+    generated steps, chain-major (``(B * K, ns)``, ``(B * K, 3, S, S)``: chain 0's K steps,
+    then chain 1's...), as :func:`unrolled_frames` flattens its output, and the ``(B, 3, S, S)``
+    real start frames."""
+    from s2p_gym.models.images import to_model_images
+
+    targets = chains[:, 1:].reshape(-1)
+    state = torch.from_numpy(data.states[targets]).to(device)
+    real = to_model_images(data.frames[targets]).to(device)
+    first = to_model_images(data.frames[chains[:, 0]]).to(device)
+    return state, real, first
+
+
 def unrolled_frames(
     generator: torch.nn.Module, states: torch.Tensor, first: torch.Tensor
 ) -> torch.Tensor:
@@ -271,7 +292,8 @@ def _sample_grid(generator, data, targets, path: Path, device) -> None:
 
 def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -> dict:
     """Mean PSNR of ``horizon``-step recurrent rollouts from real frames of the given
-    episodes (one start every ``horizon`` frames), and of copying the previous real frame.
+    episodes (one start every ``horizon`` frames), and of copying the previous real frame;
+    empty when no episode is longer than ``horizon`` frames.
 
     Float32 ``generate``, as ``s2p-gym evaluate generator``: the figure does not depend on the
     training precision.
@@ -285,8 +307,11 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
         frames = data.frames[start : start + length]
         states = data.states[start : start + length]
         t0, last = fixed_horizon_rollouts(generator, frames, states, horizon, horizon)
-        generated.append(psnr(last, frames[t0 + horizon]))
-        copied.append(psnr(frames[t0 + horizon - 1], frames[t0 + horizon]))
+        if len(t0):  # an episode of at most ``horizon`` frames has no such rollout
+            generated.append(psnr(last, frames[t0 + horizon]))
+            copied.append(psnr(frames[t0 + horizon - 1], frames[t0 + horizon]))
+    if not generated:
+        return {}
     return {
         f"holdout_psnr_h{horizon}": float(np.mean(np.concatenate(generated))),
         f"copy_prev_psnr_h{horizon}": float(np.mean(np.concatenate(copied))),
@@ -320,9 +345,11 @@ def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     )
 
 
-def _check_resumable(out: Path, expected) -> None:
-    """Refuses to resume a run whose saved generator has another architecture: loading its
-    weights into another config would change the function silently (or fail half-way)."""
+def _check_resumable(out: Path, expected, split: dict) -> None:
+    """Refuses to resume a run whose saved generator has another architecture (loading its
+    weights into another config would change the function silently, or fail half-way), or
+    whose held-out episodes would change (another dataset, seed or holdout fraction: the
+    generator would then have trained on episodes that evaluation reports as held out)."""
     from s2p_gym.models.generator import GeneratorConfig
 
     saved = GeneratorConfig.from_dict(json.loads((out / "generator.json").read_text())["config"])
@@ -337,6 +364,16 @@ def _check_resumable(out: Path, expected) -> None:
             f"Cannot resume {out}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
+    split_path = out / "split.json"
+    if split_path.is_file():
+        saved_split = json.loads(split_path.read_text())
+        keys = ("dataset", "holdout_episode_starts")
+        if any(saved_split.get(key) != split[key] for key in keys):
+            raise ValueError(
+                f"Cannot resume {out}: these arguments hold out other episodes than the run "
+                f"did ({split_path}). Pass the run's own --dataset, --seed and "
+                "--holdout-fraction, or train into a new --out."
+            )
 
 
 def train_step(
@@ -351,7 +388,8 @@ def train_step(
     first: torch.Tensor,
     precision: str,
 ) -> dict[str, float]:
-    """One discriminator and one generator update on ``batch_size`` chains; returns the losses.
+    """One generator update (after one discriminator update, when there are discriminators) on
+    ``batch_size`` chains; returns the losses.
 
     ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
     ``first`` the ``batch_size`` real start frames (all on the models' device).
@@ -405,7 +443,6 @@ def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config``; returns the final losses and throughput."""
     from s2p_gym.models.discriminator import MultiScaleDiscriminator
     from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.images import to_model_images
     from s2p_gym.models.losses import PerceptualLoss
 
     if config.threads:
@@ -432,19 +469,16 @@ def train(config: GeneratorTrainConfig) -> dict:
         raise ValueError(
             f"No training episode of {config.dataset} is longer than --unroll {config.unroll}."
         )
-    write_json(
-        out / "split.json",
-        {
-            "dataset": config.dataset,
-            "holdout_episode_starts": holdout_starts.tolist(),
-            "train_pairs": len(train_pairs),
-            "holdout_pairs": len(holdout_targets),
-        },
-    )
-
+    split = {
+        "dataset": config.dataset,
+        "holdout_episode_starts": holdout_starts.tolist(),
+        "train_pairs": len(train_pairs),
+        "holdout_pairs": len(holdout_targets),
+    }
     model_config = config.generator_config(data.states.shape[1], image_size)
     if resuming:
-        _check_resumable(out, model_config)
+        _check_resumable(out, model_config, split)
+    write_json(out / "split.json", split)
     generator = S2PGenerator(model_config)
     train_states = data.states[train_pairs]
     state_mean, state_std = train_states.mean(axis=0), train_states.std(axis=0)
@@ -494,10 +528,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         chains = chain_indices(
             train_targets[rng.integers(0, len(train_targets), config.batch_size)], config.unroll
         )
-        targets = chains[:, 1:].reshape(-1)  # chain-major, as the generated frames below
-        state = torch.from_numpy(data.states[targets]).to(device)
-        real = to_model_images(data.frames[targets]).to(device)
-        first = to_model_images(data.frames[chains[:, 0]]).to(device)
+        state, real, first = chain_batch(data, chains, device)
         if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
             first = _self_condition(
                 generator, data, chains[:, 1], first, config.self_conditioning, rng
@@ -543,8 +574,8 @@ def train(config: GeneratorTrainConfig) -> dict:
             save_tensors(out, "trainer", tensors, meta)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
-            if len(eval_starts):
-                scores = holdout_scores(generator, data, eval_starts, config.holdout_eval_horizon)
+            scores = holdout_scores(generator, data, eval_starts, config.holdout_eval_horizon)
+            if scores:
                 row |= scores
                 progress.write(
                     f"step {step}: held-out PSNR after {config.holdout_eval_horizon} recurrent "
