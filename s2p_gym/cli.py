@@ -3,25 +3,60 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import inspect
 import sys
+import textwrap
 from collections.abc import Sequence
+
+
+def field_docstrings(config_class: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass (the string literal under each field), by name.
+
+    Python keeps no such docstrings at run time, so they are read from the class's source; a
+    class without source (e.g. built in a REPL) gets no help texts rather than an error.
+    """
+    try:
+        source = textwrap.dedent(inspect.getsource(config_class))
+    except (OSError, TypeError):
+        return {}
+    class_node = ast.parse(source).body[0]
+    docs: dict[str, str] = {}
+    body = getattr(class_node, "body", [])
+    for statement, following in zip(body, body[1:]):
+        if not (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)):
+            continue
+        if (
+            isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
+            docs[statement.target.id] = " ".join(following.value.value.split())
+    return docs
 
 
 def _add_dataclass_arguments(
     parser: argparse.ArgumentParser, config_class: type, skip: tuple[str, ...] = ()
 ) -> None:
-    """Turns each field of a config dataclass into a ``--flag`` with its default."""
+    """Turns each field of a config dataclass into a ``--flag`` with its default; the field's
+    docstring is the flag's help text, so ``--help`` and the code never disagree."""
     defaults = config_class()
+    docs = field_docstrings(config_class)
     for field in dataclasses.fields(config_class):
         if field.name in skip:
             continue
         default = getattr(defaults, field.name)
         flag = "--" + field.name.replace("_", "-")
+        # argparse treats "%" as a format character in help texts.
+        help_text = docs.get(field.name, "").replace("%", "%%")
+        help_text = f"{help_text} (default: {default!r})".strip()
         if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+            parser.add_argument(
+                flag, action=argparse.BooleanOptionalAction, default=default, help=help_text
+            )
         else:
-            parser.add_argument(flag, type=type(default), default=default)
+            parser.add_argument(flag, type=type(default), default=default, help=help_text)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,3 +1,5 @@
+import argparse
+import dataclasses
 import json
 import os
 
@@ -72,3 +74,38 @@ def test_demo_runs_the_whole_pipeline_and_writes_its_report(tmp_path, capsys):
 def test_cli_tasks(capsys):
     assert main(["tasks"]) == 0
     assert "S2P/CheetahJump-v0" in capsys.readouterr().out
+
+
+def _all_subparsers(parser: argparse.ArgumentParser):
+    """Yields every (sub)parser under ``parser``, depth first."""
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                yield from _all_subparsers(child)
+
+
+def test_every_cli_flag_has_help_from_its_config_docstring() -> None:
+    from s2p_gym.cli import build_parser
+
+    missing = []
+    for sub in _all_subparsers(build_parser()):
+        for action in sub._actions:
+            if not action.option_strings or action.dest == "help":
+                continue
+            text = action.help or ""
+            # Flags made from a config field end with "(default: ...)"; the docstring precedes it.
+            if not text or text.startswith("(default"):
+                missing.append(f"{sub.prog} {action.option_strings[0]}")
+    assert not missing, f"flags without help: {missing}"
+
+
+def test_field_docstrings_reads_the_string_under_each_field() -> None:
+    from s2p_gym.cli import field_docstrings
+    from s2p_gym.training.generator import GeneratorTrainConfig
+
+    docs = field_docstrings(GeneratorTrainConfig)
+    assert docs["unroll"].startswith("Recurrent steps per chain")
+    # Multi-line docstrings are folded into one line.
+    assert "\n" not in docs["mapping_lr_multiplier"]
+    assert set(docs) == {field.name for field in dataclasses.fields(GeneratorTrainConfig)}
