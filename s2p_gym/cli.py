@@ -24,7 +24,7 @@ def field_docstrings(config_class: type) -> dict[str, str]:
     class_node = ast.parse(source).body[0]
     docs: dict[str, str] = {}
     body = getattr(class_node, "body", [])
-    for statement, following in zip(body, body[1:]):
+    for statement, following in zip(body, body[1:], strict=False):
         if not (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)):
             continue
         if (

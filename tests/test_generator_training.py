@@ -188,6 +188,17 @@ def test_config_rejects_bad_arguments(overrides, message):
         GeneratorTrainConfig(**overrides)
 
 
+@pytest.mark.parametrize("horizons", ["", "0,5", "1,x", "-1"])
+def test_evaluation_rejects_bad_horizons_before_loading_anything(horizons):
+    # The checkpoint does not exist: the error must come from the config, not from loading.
+    with pytest.raises(ValueError, match="positive ints"):
+        EvaluateGeneratorConfig(checkpoint="/nonexistent", horizons=horizons)
+
+
+def test_evaluation_parses_horizons():
+    assert EvaluateGeneratorConfig(horizons="1, 5,25,").horizon_list() == [1, 5, 25]
+
+
 def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     _, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
@@ -203,6 +214,36 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     summary = train(tiny(out, steps=2, resume=True, holdout_eval_episodes=0))
     assert summary["steps"] == 2 and {"d", "adv"} <= set(summary["losses"])
     assert "d_opt" in json.loads((out / "trainer.json").read_text())
+
+
+def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):
+    """A crash between writing generator.* and trainer.* must not pair weights of one step with
+    optimiser moments of another: resume reads the trainer file's own copy of the weights."""
+    from safetensors.torch import load_file
+
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    settings = dict(adversarial_weight=0.0, holdout_eval_episodes=0, checkpoint_every=1)
+    train(tiny(out, steps=1, **settings))
+    saved = {
+        k[len("generator.") :]: v
+        for k, v in load_file(str(out / "trainer.safetensors")).items()
+        if k.startswith("generator.")
+    }
+    # Simulate the crash: generator.safetensors now holds other weights than the trainer's.
+    stray = S2PGenerator.load(out)
+    with torch.no_grad():
+        for parameter in stray.parameters():
+            parameter.add_(1.0)
+    stray.save(out)
+    train(tiny(out, steps=2, resume=True, **settings))
+    resumed = S2PGenerator.load(out).state_dict()
+    # One Adam step moves each weight by about lr (2e-4); the stray copy is 1.0 away.
+    parameters = [name for name, _ in stray.named_parameters()]
+    assert parameters
+    for name in parameters:
+        assert (resumed[name] - saved[name]).abs().max() < 1e-2, name
 
 
 def test_self_conditioning_feeds_generated_frames(dataset):

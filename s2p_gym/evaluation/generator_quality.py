@@ -58,6 +58,20 @@ class EvaluateGeneratorConfig:
         for name, minimum in (("stride", 1), ("max_episodes", 1), ("gif_frames", 0)):
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
+        self.horizon_list()  # fail here, before a checkpoint or dataset is loaded
+
+    def horizon_list(self) -> list[int]:
+        """The parsed ``horizons``: positive ints, e.g. ``"1,5,25"`` -> ``[1, 5, 25]``."""
+        try:
+            horizons = [int(h) for h in self.horizons.split(",") if h.strip()]
+        except ValueError:
+            horizons = []
+        if not horizons or min(horizons) < 1:
+            raise ValueError(
+                f"horizons must be comma-separated positive ints such as '1,5,25', got "
+                f"{self.horizons!r}."
+            )
+        return horizons
 
 
 def _scores(predicted: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,7 +117,7 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
-    horizons = [int(h) for h in config.horizons.split(",") if h]
+    horizons = config.horizon_list()
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 
     sums: dict[str, dict[str, list]] = {}

@@ -56,6 +56,7 @@ from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.io import append_csv_row, write_json
 
 _PRECISION_CHOICES = ("auto", "fp32", "bf16")
+_TRAINER_GENERATOR_PREFIX = "generator."  # the generator's weights inside trainer.safetensors
 
 
 @dataclass
@@ -75,7 +76,8 @@ class GeneratorTrainConfig:
     lr: float = 2e-4
     """Adam learning rate of generator and discriminator (paper: 2e-4)."""
     lr_decay_steps: int = 0
-    """Decay both learning rates linearly to 0 over the last N of ``steps``; 0 keeps them."""
+    """Decay both learning rates linearly over the last N of ``steps`` (the last step runs at
+    ``lr / N``); 0 keeps them constant."""
     mapping_lr_multiplier: float = 1.0
     """Learning-rate multiplier of the mapping network (StyleGAN and the paper: 0.01, which
     leaves the mapping at its random initialisation over a CPU budget)."""
@@ -502,8 +504,17 @@ def train(config: GeneratorTrainConfig) -> dict:
 
     step = 0
     if resuming:
-        generator.load_state_dict(load_tensors(out, "generator")[0])  # S2PGenerator.save's file
         tensors, saved = load_tensors(out, "trainer")
+        # The trainer file carries its own copy of the generator's weights: both files are
+        # written atomically but one after the other, and a crash between the two would pair a
+        # newer generator.safetensors with older optimiser moments and step. Runs saved before
+        # that copy existed resume from generator.safetensors.
+        own_copy = {
+            k[len(_TRAINER_GENERATOR_PREFIX) :]: v
+            for k, v in tensors.items()
+            if k.startswith(_TRAINER_GENERATOR_PREFIX)
+        }
+        generator.load_state_dict(own_copy or load_tensors(out, "generator")[0])
         optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
         # A run may add the discriminators later (an L1-only start): they then start fresh.
         if discriminator is not None and "d_opt" in saved:
@@ -560,6 +571,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         if step % config.checkpoint_every == 0 or step == config.steps:
             generator.save(out)
             tensors, g_meta = optimizer_to_tensors(generator_optimizer, "g_opt")
+            tensors |= {_TRAINER_GENERATOR_PREFIX + k: v for k, v in generator.state_dict().items()}
             meta = {
                 "step": step,
                 "config": asdict(config),
