@@ -29,8 +29,9 @@ Every checkpoint also scores recurrent generation on a few held-out episodes (PS
 ``log.csv`` and ``curve.png`` show how it goes while the run trains.
 
 The output folder holds ``generator.safetensors``/``.json`` (load with
-``S2PGenerator.load(out)``), ``trainer.*`` (discriminator, optimisers, step: ``--resume``),
-``split.json`` (the held-out episodes), ``log.csv``, ``curve.png`` and ``samples/step_*.png``.
+``S2PGenerator.load(out)``), ``trainer.*`` (discriminator, optimisers, step and a copy of the
+generator's weights: ``--resume``), ``split.json`` (the held-out episodes), ``log.csv``,
+``curve.png`` and ``samples/step_*.png``.
 """
 
 from __future__ import annotations
