@@ -72,12 +72,12 @@ def test_image_conversions_round_trip():
     ("size", "start", "blocks"),
     [(64, 4, [8, 16, 32, 64]), (84, 6, [11, 21, 42, 84]), (128, 4, [8, 16, 32, 64, 128])],
 )
-@pytest.mark.parametrize("image_encoder", [False, True])
-def test_generator_shapes(size, start, blocks, image_encoder):
+@pytest.mark.parametrize(("image_encoder", "output_blend"), [(False, False), (True, True)])
+def test_generator_shapes(size, start, blocks, image_encoder, output_blend):
     config = GeneratorConfig(state_dim=STATE_DIM, image_size=size, **TINY)
     assert config.start_size == start and config.block_sizes == blocks
     assert config.channels[-1] == 8 and max(config.channels) <= 32
-    generator = tiny_generator(size, image_encoder=image_encoder)
+    generator = tiny_generator(size, image_encoder=image_encoder, output_blend=output_blend)
     states, images = random_inputs(2, size)
     with torch.no_grad():
         out = generator(torch.from_numpy(states), to_model_images(images))
@@ -273,9 +273,11 @@ def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
 
 def test_checkpoints_from_before_the_new_options_load_as_trained():
     config = tiny_generator().config.to_dict()
-    del config["mapping_lr_multiplier"], config["image_encoder"]  # saved before the fields
+    for field in ("mapping_lr_multiplier", "image_encoder", "output_blend"):
+        del config[field]  # saved before these fields existed
     loaded = GeneratorConfig.from_dict(config)
     assert loaded.mapping_lr_multiplier == 0.01 and loaded.image_encoder is False
+    assert loaded.output_blend is False
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
 
@@ -313,3 +315,21 @@ def test_image_encoder_feeds_the_previous_image_to_the_first_feature_map():
             b = generator(torch.from_numpy(states), to_model_images(other))
         assert (not torch.equal(a, b)) is depends
     assert tiny_generator(16, image_encoder=True).image_encoder is not None
+
+
+def test_output_blend_mixes_the_rgb_head_with_the_previous_image_through_its_mask():
+    states, images = random_inputs(2, 16)
+    state, previous = torch.from_numpy(states), to_model_images(images)
+    blend = tiny_generator(16, output_blend=True)
+    plain = tiny_generator(16, output_blend=False)  # same seed: the same weights but the mask
+    assert plain.conv_mask is None
+    with torch.no_grad():
+        rgb = plain(state, previous)
+        # A fresh model starts near copying (mask ~ sigmoid(-2) = 0.12).
+        fresh = blend(state, previous)
+        assert (fresh - previous).abs().mean() < 0.5 * (rgb - previous).abs().mean()
+        # Spectral norm keeps the mask conv's weights at norm 1, so a bias of +-30 saturates it.
+        blend.conv_mask.bias.fill_(-30.0)  # mask 0: the previous image
+        torch.testing.assert_close(blend(state, previous), previous)
+        blend.conv_mask.bias.fill_(30.0)  # mask 1: the RGB head alone
+        torch.testing.assert_close(blend(state, previous), rgb)

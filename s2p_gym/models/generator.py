@@ -4,7 +4,8 @@ Pipeline: raw state -> :class:`StateNormalizer` -> positional encoding (21x the 
 8-layer mapping network -> latent ``w``; a linear layer of ``w`` gives the first feature map,
 which MAT residual blocks upsample (nearest) to the output size while halving the channels; the
 previous image conditions every MAT (and, with ``image_encoder``, is also encoded by strided
-convs and added to the first feature map); LeakyReLU, a 3x3 conv to RGB and ``tanh`` end it.
+convs and added to the first feature map); LeakyReLU, a 3x3 conv to RGB and ``tanh`` end it
+(with ``output_blend``, a second conv's sigmoid mask mixes that RGB with I_{t-1}).
 
 Spatial plan for ``image_size = S``: ``n = floor(log2(S / 4))`` blocks, the k-th from the end
 producing ``ceil(S / 2^k)`` pixels, starting from ``ceil(S / 2^n)``: 64 -> 4, 8, 16, 32, 64;
@@ -38,6 +39,9 @@ __all__ = ["GeneratorConfig", "S2PGenerator", "GENERATOR_FORMAT"]
 GENERATOR_FORMAT = "s2p-generator-v1"
 _CHECKPOINT_NAME = "generator"
 _MODULATIONS = ("mat", "sat")
+# Initial logit of the output_blend mask: sigmoid(-2) ~ 0.12, so a fresh model mostly copies
+# I_{t-1} and learns where to paint instead of starting from a uniform grey image.
+_BLEND_MASK_BIAS = -2.0
 
 
 @dataclass
@@ -78,6 +82,12 @@ class GeneratorConfig:
     the paper's section 3.1 projects the previous image "at the first layer" as well as in
     every MAT. Off by default and in checkpoints saved before the option: the generators
     measured here were trained without it, and its effect is not measured yet."""
+    output_blend: bool = False
+    """Composite the output with the previous image through a learned per-pixel mask,
+    ``I_t = m * RGB + (1 - m) * I_{t-1}`` (``m = sigmoid`` of a second 3x3 conv head, started
+    near copying: bias -2, ``m ~ 0.12``), as video predictors do: what does not move is copied
+    exactly instead of being re-synthesised. Not in the paper; off in checkpoints saved before
+    the option."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -97,7 +107,7 @@ class GeneratorConfig:
             if value < minimum:
                 raise ValueError(f"GeneratorConfig.{name} must be >= {minimum}, got {value}.")
             setattr(self, name, int(value))
-        for name in ("positional_encoding", "spectral_norm", "image_encoder"):
+        for name in ("positional_encoding", "spectral_norm", "image_encoder", "output_blend"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(
                     f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
@@ -209,6 +219,11 @@ class S2PGenerator(nn.Module):
         )
         conv_img = nn.Conv2d(channels[-1], 3, 3, padding=1)
         self.conv_img = _spectral_norm(conv_img) if config.spectral_norm else conv_img
+        self.conv_mask: nn.Module | None = None
+        if config.output_blend:
+            conv_mask = nn.Conv2d(channels[-1], 1, 3, padding=1)
+            nn.init.constant_(conv_mask.bias, _BLEND_MASK_BIAS)
+            self.conv_mask = _spectral_norm(conv_mask) if config.spectral_norm else conv_mask
 
     # -- properties and statistics --------------------------------------------------------------
     @property
@@ -263,7 +278,13 @@ class S2PGenerator(nn.Module):
             # Resized once per block, shared by the block's two or three MATs.
             image = resize_image(prev_image, (size, size)) if config.modulation == "mat" else None
             x = block(x, w, image)
-        return torch.tanh(self.conv_img(F.leaky_relu(x, 0.2)))
+        x = F.leaky_relu(x, 0.2)
+        rgb = torch.tanh(self.conv_img(x))
+        if self.conv_mask is None:
+            return rgb
+        mask = torch.sigmoid(self.conv_mask(x))
+        # A convex combination of two images in [-1, 1] stays in [-1, 1].
+        return mask * rgb + (1.0 - mask) * prev_image.to(rgb.dtype)
 
     # -- recurrent generation -------------------------------------------------------------------
     def _validate_generate(

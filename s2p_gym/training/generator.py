@@ -115,7 +115,10 @@ class GeneratorTrainConfig:
     positional_encoding: bool = True
     """Positional encoding of the states (False: ablation)."""
     image_encoder: bool = False
-    """Also encode I_{t-1} into the first feature map (paper section 3.1; not measured yet)."""
+    """Also encode I_{t-1} into the first feature map (paper section 3.1)."""
+    output_blend: bool = False
+    """Composite the output with I_{t-1} through a learned mask (not in the paper; see
+    ``GeneratorConfig.output_blend``)."""
     checkpoint_every: int = 500
     """Steps between checkpoints (each also scores the held-out episodes)."""
     holdout_eval_episodes: int = 3
@@ -180,6 +183,7 @@ class GeneratorTrainConfig:
             modulation=self.modulation,
             positional_encoding=self.positional_encoding,
             image_encoder=self.image_encoder,
+            output_blend=self.output_blend,
             mapping_lr_multiplier=self.mapping_lr_multiplier,
         )
 
