@@ -17,6 +17,8 @@ from s2p_gym.io import atomic_path, write_json
 __all__ = [
     "save_tensors",
     "load_tensors",
+    "module_to_tensors",
+    "module_state_from_tensors",
     "optimizer_to_tensors",
     "optimizer_from_tensors",
     "swap_directory",
@@ -50,6 +52,17 @@ def load_tensors(directory: str | os.PathLike, name: str) -> tuple[dict, dict[st
                 f"{name}.json in {directory}."
             )
     return load_file(str(weights)), json.loads(config.read_text())
+
+
+def module_to_tensors(module, name: str) -> dict:
+    """A module's state dict under ``<name>.``, to share one safetensors file with others."""
+    return {f"{name}.{key}": value for key, value in module.state_dict().items()}
+
+
+def module_state_from_tensors(tensors: dict, name: str) -> dict:
+    """The state dict :func:`module_to_tensors` stored under ``name`` (empty if none)."""
+    prefix = name + "."
+    return {key[len(prefix) :]: value for key, value in tensors.items() if key.startswith(prefix)}
 
 
 def optimizer_to_tensors(optimizer, prefix: str) -> tuple[dict, dict]:

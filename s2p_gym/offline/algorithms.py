@@ -33,6 +33,8 @@ from torch import nn
 
 from s2p_gym.checkpoint import (
     load_tensors,
+    module_state_from_tensors,
+    module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
     save_tensors,
@@ -253,7 +255,7 @@ class OfflineAlgorithm:
         """Networks (and optimiser states) as named tensors, plus the optimisers' metadata."""
         tensors: dict[str, torch.Tensor] = {}
         for name, network in self.networks.items():
-            tensors |= {f"{name}.{key}": value for key, value in network.state_dict().items()}
+            tensors |= module_to_tensors(network, name)
         meta: dict = {}
         if optimizers:
             for name, optimizer in self.optimizers.items():
@@ -264,10 +266,7 @@ class OfflineAlgorithm:
     def load_tensors(self, tensors: dict[str, torch.Tensor], meta: dict | None = None) -> None:
         """Restores :meth:`tensors` (the optimisers only where ``meta`` is given)."""
         for name, network in self.networks.items():
-            prefix = name + "."
-            network.load_state_dict(
-                {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-            )
+            network.load_state_dict(module_state_from_tensors(tensors, name))
         for name, optimizer in self.optimizers.items():
             if meta and name in meta:
                 # load_state_dict moves Adam's moments onto the parameters' device.

@@ -30,6 +30,8 @@ from tqdm import tqdm
 
 from s2p_gym.checkpoint import (
     load_tensors,
+    module_state_from_tensors,
+    module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
     recover_interrupted_swap,
@@ -308,9 +310,9 @@ class _Learner:
 
     def tensors(self) -> tuple[dict, dict]:
         """Everything to resume from, as named tensors plus optimiser metadata."""
-        tensors = {f"actor.{k}": v for k, v in self.actor.state_dict().items()}
-        tensors |= {f"critic.{k}": v for k, v in self.critic.state_dict().items()}
-        tensors |= {f"critic_target.{k}": v for k, v in self.critic_target.state_dict().items()}
+        tensors = {}
+        for name in ("actor", "critic", "critic_target"):
+            tensors |= module_to_tensors(getattr(self, name), name)
         tensors["log_alpha"] = self.log_alpha.detach()
         meta = {}
         for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
@@ -320,10 +322,7 @@ class _Learner:
 
     def load(self, tensors: dict, meta: dict) -> None:
         for name in ("actor", "critic", "critic_target"):
-            prefix = name + "."
-            getattr(self, name).load_state_dict(
-                {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-            )
+            getattr(self, name).load_state_dict(module_state_from_tensors(tensors, name))
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
         for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):

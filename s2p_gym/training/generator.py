@@ -48,6 +48,8 @@ from tqdm import tqdm
 
 from s2p_gym.checkpoint import (
     load_tensors,
+    module_state_from_tensors,
+    module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
     save_tensors,
@@ -57,7 +59,6 @@ from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.io import append_csv_row, write_json
 
 _PRECISION_CHOICES = ("auto", "fp32", "bf16")
-_TRAINER_GENERATOR_PREFIX = "generator."  # the generator's weights inside trainer.safetensors
 
 
 @dataclass
@@ -514,18 +515,12 @@ def train(config: GeneratorTrainConfig) -> dict:
         # written atomically but one after the other, and a crash between the two would pair a
         # newer generator.safetensors with older optimiser moments and step. Runs saved before
         # that copy existed resume from generator.safetensors.
-        own_copy = {
-            k[len(_TRAINER_GENERATOR_PREFIX) :]: v
-            for k, v in tensors.items()
-            if k.startswith(_TRAINER_GENERATOR_PREFIX)
-        }
+        own_copy = module_state_from_tensors(tensors, "generator")
         generator.load_state_dict(own_copy or load_tensors(out, "generator")[0])
         optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
         # A run may add the discriminators later (an L1-only start): they then start fresh.
         if discriminator is not None and "d_opt" in saved:
-            discriminator.load_state_dict(
-                {k[len("d.") :]: v for k, v in tensors.items() if k.startswith("d.")}
-            )
+            discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
             optimizer_from_tensors(discriminator_optimizer, "d_opt", tensors, saved["d_opt"])
         step = saved["step"]
 
@@ -576,7 +571,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         if step % config.checkpoint_every == 0 or step == config.steps:
             generator.save(out)
             tensors, g_meta = optimizer_to_tensors(generator_optimizer, "g_opt")
-            tensors |= {_TRAINER_GENERATOR_PREFIX + k: v for k, v in generator.state_dict().items()}
+            tensors |= module_to_tensors(generator, "generator")
             meta = {
                 "step": step,
                 "config": asdict(config),
@@ -585,7 +580,7 @@ def train(config: GeneratorTrainConfig) -> dict:
                 "perceptual": "vgg19" if perceptual is not None else "feature_matching",
             }
             if discriminator is not None:
-                tensors |= {f"d.{k}": v for k, v in discriminator.state_dict().items()}
+                tensors |= module_to_tensors(discriminator, "d")
                 d_tensors, meta["d_opt"] = optimizer_to_tensors(discriminator_optimizer, "d_opt")
                 tensors |= d_tensors
             save_tensors(out, "trainer", tensors, meta)
