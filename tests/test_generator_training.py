@@ -181,11 +181,20 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"precision": "fp16"}, "precision must be one of"),
         ({"self_conditioning": 0.5, "unroll": 3}, "--unroll 1"),
         ({"self_conditioning": 1.5, "unroll": 1}, r"self_conditioning must be in \[0, 1\]"),
+        ({"pe_frequencies": -1}, "pe_frequencies must be >= 0"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):
     with pytest.raises(ValueError, match=message):
         GeneratorTrainConfig(**overrides)
+
+
+def test_config_builds_the_generator_it_names():
+    config = GeneratorTrainConfig(pe_frequencies=4, image_encoder=True, output_blend=True)
+    built = config.generator_config(state_dim=6, image_size=32)
+    assert (built.pe_frequencies, built.image_encoder, built.output_blend) == (4, True, True)
+    assert built.state_dim == 6 and built.image_size == 32
+    assert built.mapping_lr_multiplier == config.mapping_lr_multiplier
 
 
 @pytest.mark.parametrize("horizons", ["", "0,5", "1,x", "-1"])

@@ -111,11 +111,13 @@ def test_positional_encoding():
     torch.testing.assert_close(out, torch.tensor(expected), atol=1e-6, rtol=0)
 
 
-def test_state_normalizer_clamps_std():
-    normalizer = StateNormalizer(2)
-    normalizer.set_statistics(np.array([1.0, 2.0]), np.array([2.0, 0.0]))
-    assert normalizer.std[1] == pytest.approx(1e-6)
-    torch.testing.assert_close(normalizer(torch.tensor([[3.0, 2.0]])), torch.tensor([[1.0, 0.0]]))
+def test_state_normalizer_centres_but_does_not_scale_constant_components():
+    normalizer = StateNormalizer(3)
+    normalizer.set_statistics(np.array([1.0, 2.0, 0.0]), np.array([2.0, 0.0, 1e-9]))
+    torch.testing.assert_close(normalizer.std, torch.tensor([2.0, 1.0, 1.0]))
+    # A deviation of a component constant in the data stays in raw units, not 1e6 x it.
+    out = normalizer(torch.tensor([[3.0, 2.5, -0.25]]))
+    torch.testing.assert_close(out, torch.tensor([[1.0, 0.5, -0.25]]))
 
 
 def test_save_load_round_trip(tmp_path):
@@ -207,6 +209,21 @@ def test_ablations_build_and_run(overrides):
         assert generator.mapping.in_dim == 21 * STATE_DIM
 
 
+@pytest.mark.parametrize("positional_encoding", [True, False])
+def test_the_state_latent_keeps_the_states_magnitude(positional_encoding):
+    # Standardised states s and 2 s are different states; the no-PE ablation must tell them apart
+    # too, which a pixel norm on the bare state would not.
+    generator = tiny_generator(16, positional_encoding=positional_encoding)
+    assert generator.config.mapping_input_norm is positional_encoding
+    states = torch.from_numpy(random_inputs(2, 16)[0])
+    latents = [generator.latent(s) for s in (states, 2 * states)]
+    assert (latents[0] - latents[1]).abs().max() > 1e-3
+    # What the flag removes: with the pixel norm the bare-state mapping cannot see the scale.
+    normalised = tiny_generator(16, positional_encoding=False, mapping_input_norm=True)
+    same = [normalised.latent(s) for s in (states, 2 * states)]
+    torch.testing.assert_close(same[0], same[1])
+
+
 def test_discriminator_and_losses():
     torch.manual_seed(0)
     discriminator = MultiScaleDiscriminator(STATE_DIM, num_scales=2, base_channels=8, num_layers=2)
@@ -273,11 +290,12 @@ def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
 
 def test_checkpoints_from_before_the_new_options_load_as_trained():
     config = tiny_generator().config.to_dict()
-    for field in ("mapping_lr_multiplier", "image_encoder", "output_blend"):
+    config["positional_encoding"] = False
+    for field in ("mapping_lr_multiplier", "image_encoder", "output_blend", "mapping_input_norm"):
         del config[field]  # saved before these fields existed
     loaded = GeneratorConfig.from_dict(config)
     assert loaded.mapping_lr_multiplier == 0.01 and loaded.image_encoder is False
-    assert loaded.output_blend is False
+    assert loaded.output_blend is False and loaded.mapping_input_norm is True
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
 

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.models.encoding import constant_safe_std
 
 __all__ = [
     "DYNAMICS_FORMAT",
@@ -52,9 +53,6 @@ DYNAMICS_FORMAT = "s2p-dynamics-v1"
 UNCERTAINTY_TYPES = ("max_var", "ens_var", "average")
 _CHECKPOINT_NAME = "dynamics"
 _ACTIVATIONS = {"swish": F.silu, "relu": F.relu}
-# Below this a target or input dimension is treated as constant and left unscaled, so a
-# dimension that never moves in the data does not divide by ~0 (MOPO's StandardScaler rule).
-_MIN_STD = 1e-6
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
@@ -255,7 +253,8 @@ class DynamicsEnsemble(nn.Module):
         targets = np.concatenate([next_states - states, rewards[:, None]], axis=1)
         for name, values in (("input", inputs), ("target", targets)):
             mean, std = values.mean(axis=0), values.std(axis=0)
-            std = np.where(std < _MIN_STD, 1.0, std)
+            # A dimension that never moves in the data is left unscaled.
+            std = constant_safe_std(std)
             getattr(self, f"{name}_mean").copy_(torch.from_numpy(mean))
             getattr(self, f"{name}_std").copy_(torch.from_numpy(std))
 

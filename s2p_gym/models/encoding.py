@@ -16,7 +16,21 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["PositionalEncoding", "StateNormalizer"]
+__all__ = ["MIN_STD", "PositionalEncoding", "StateNormalizer", "constant_safe_std"]
+
+# Below this a state component counts as constant in the data (MOPO's StandardScaler rule).
+MIN_STD = 1e-6
+
+
+def constant_safe_std(std: np.ndarray) -> np.ndarray:
+    """``std`` with each component below :data:`MIN_STD` replaced by 1.
+
+    A component that never moved in the data is centred but not scaled: dividing by a std near
+    0 would turn any later deviation (a state the data never showed) into values of 1e6, which
+    the encoding's sines map to noise and which swamp every other component.
+    """
+    std = np.asarray(std, dtype=np.float64)
+    return np.where(std < MIN_STD, 1.0, std)
 
 
 class PositionalEncoding(nn.Module):
@@ -73,7 +87,8 @@ class StateNormalizer(nn.Module):
     def set_statistics(
         self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor
     ) -> None:
-        """Sets the statistics; ``std`` is clamped to ``>= 1e-6`` (constant components)."""
+        """Sets the statistics; a component with ``std`` below :data:`MIN_STD` (constant in the
+        data) gets std 1, see :func:`constant_safe_std`."""
         mean_t, std_t = (
             torch.as_tensor(value.detach().cpu() if torch.is_tensor(value) else np.asarray(value))
             .to(torch.float32)
@@ -88,7 +103,7 @@ class StateNormalizer(nn.Module):
             if not torch.isfinite(value).all():
                 raise ValueError(f"State {name} contains NaN or inf.")
         self.mean.copy_(mean_t)
-        self.std.copy_(std_t.clamp(min=1e-6))
+        self.std.copy_(torch.from_numpy(constant_safe_std(std_t.numpy())).to(torch.float32))
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """``(..., state_dim)`` -> standardised ``(..., state_dim)``."""

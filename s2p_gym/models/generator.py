@@ -67,6 +67,11 @@ class GeneratorConfig:
     """Number ``L`` of positional-encoding frequencies ``2^k pi``, ``k = 0..L-1``."""
     positional_encoding: bool = True
     """``False`` is the "no PE" ablation: the normalised state goes straight to the mapping."""
+    mapping_input_norm: bool | None = None
+    """StyleGAN's pixel norm on the mapping's input. ``None`` (the default) follows
+    ``positional_encoding``: on the encoding it keeps the state's magnitude (the sine blocks set
+    a fixed scale), on a bare state it would erase it, handicapping the no-PE ablation.
+    Checkpoints saved before this field load with ``True``, what they were trained with."""
     modulation: str = "mat"
     """``"mat"`` (state latent and previous image) or ``"sat"`` (state latent only, ablation)."""
     base_channels: int = 32
@@ -107,7 +112,15 @@ class GeneratorConfig:
             if value < minimum:
                 raise ValueError(f"GeneratorConfig.{name} must be >= {minimum}, got {value}.")
             setattr(self, name, int(value))
-        for name in ("positional_encoding", "spectral_norm", "image_encoder", "output_blend"):
+        if self.mapping_input_norm is None:
+            self.mapping_input_norm = self.positional_encoding
+        for name in (
+            "positional_encoding",
+            "mapping_input_norm",
+            "spectral_norm",
+            "image_encoder",
+            "output_blend",
+        ):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(
                     f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
@@ -168,7 +181,8 @@ class GeneratorConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"Unknown GeneratorConfig keys: {unknown}.")
-        return cls(**data)
+        # Every checkpoint older than the field pixel-normalised the mapping's input.
+        return cls(**{"mapping_input_norm": True, **data})
 
 
 class S2PGenerator(nn.Module):
@@ -196,6 +210,7 @@ class S2PGenerator(nn.Module):
             config.w_dim,
             config.mapping_layers,
             lr_multiplier=config.mapping_lr_multiplier,
+            normalize_input=config.mapping_input_norm,
         )
         channels = config.channels
         # The first feature map is a linear function of w (SPADE's fc; no spectral norm there,

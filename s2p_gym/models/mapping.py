@@ -69,6 +69,10 @@ class EqualizedLinear(nn.Module):
 class MappingNetwork(nn.Module):
     """``PixelNorm`` on the input, then ``num_layers`` x (``EqualizedLinear`` + LeakyReLU 0.2).
 
+    ``normalize_input=False`` drops the input ``PixelNorm``: it suits StyleGAN's Gaussian ``z``,
+    whose length carries no meaning, but it divides a bare state by its root-mean-square and so
+    erases the state's overall magnitude (``s`` and ``2 s`` would map to the same ``w``).
+
     As in StyleGAN2's ``bias_act``, each LeakyReLU output is multiplied by ``sqrt(2)``: without
     this gain the activations shrink by about ``sqrt(2 / (1 + 0.2^2))`` per layer, so eight layers
     of He-initialised weights would leave ``w`` about 14x smaller than its input.
@@ -77,7 +81,12 @@ class MappingNetwork(nn.Module):
     activation_gain = math.sqrt(2.0)
 
     def __init__(
-        self, in_dim: int, w_dim: int = 256, num_layers: int = 8, lr_multiplier: float = 0.01
+        self,
+        in_dim: int,
+        w_dim: int = 256,
+        num_layers: int = 8,
+        lr_multiplier: float = 0.01,
+        normalize_input: bool = True,
     ) -> None:
         super().__init__()
         if in_dim < 1 or w_dim < 1 or num_layers < 1:
@@ -86,7 +95,7 @@ class MappingNetwork(nn.Module):
                 f"{num_layers}."
             )
         self.in_dim, self.w_dim, self.num_layers = int(in_dim), int(w_dim), int(num_layers)
-        self.norm = PixelNorm()
+        self.norm = PixelNorm() if normalize_input else nn.Identity()
         dims = [in_dim] + [w_dim] * num_layers
         self.layers = nn.ModuleList(
             EqualizedLinear(dims[i], dims[i + 1], lr_multiplier=lr_multiplier)

@@ -115,6 +115,8 @@ class GeneratorTrainConfig:
     """``mat`` (state + previous image) or ``sat`` (state only, ablation)."""
     positional_encoding: bool = True
     """Positional encoding of the states (False: ablation)."""
+    pe_frequencies: int = 10
+    """Frequencies ``2^k pi``, ``k = 0..L-1``, of the positional encoding (paper: 10)."""
     image_encoder: bool = False
     """Also encode I_{t-1} into the first feature map (paper section 3.1)."""
     output_blend: bool = False
@@ -147,6 +149,7 @@ class GeneratorTrainConfig:
             "sample_every": 1,
             "holdout_eval_episodes": 0,
             "holdout_eval_horizon": 1,
+            "pe_frequencies": 0,
         }
         for name, minimum in at_least.items():
             if getattr(self, name) < minimum:
@@ -183,6 +186,7 @@ class GeneratorTrainConfig:
             mat_hidden=self.mat_hidden,
             modulation=self.modulation,
             positional_encoding=self.positional_encoding,
+            pe_frequencies=self.pe_frequencies,
             image_encoder=self.image_encoder,
             output_blend=self.output_blend,
             mapping_lr_multiplier=self.mapping_lr_multiplier,
