@@ -288,6 +288,8 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
         )
     )
     assert report["held_out"] and report["episodes"] == 1
+    saved = json.loads((out / "generator.json").read_text())
+    assert report["generator_config"] == saved["config"]
     for group in ("episode", "horizon_1", "horizon_5"):
         figures = report[group]
         assert {"psnr", "ssim", "copy_prev_psnr", "copy_first_psnr"} <= set(figures)

@@ -162,6 +162,8 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "image_size": generator.config.image_size,
         "modulation": generator.config.modulation,
         "positional_encoding": generator.config.positional_encoding,
+        # The whole architecture, so a results file says which options made its figures.
+        "generator_config": generator.config.to_dict(),
         "lpips": None,
         "fid": None,
         "not_computed": "LPIPS and FID need pretrained backbone weights that are not available",
