@@ -91,8 +91,10 @@ class GeneratorConfig:
     """Composite the output with the previous image through a learned per-pixel mask,
     ``I_t = m * RGB + (1 - m) * I_{t-1}`` (``m = sigmoid`` of a second 3x3 conv head, started
     near copying: bias -2, ``m ~ 0.12``), as video predictors do: what does not move is copied
-    exactly instead of being re-synthesised. Not in the paper; off in checkpoints saved before
-    the option."""
+    exactly instead of being re-synthesised. Not in the paper; off by default and in
+    checkpoints saved before the option. Measured with ``image_encoder`` over 5500 steps: the
+    best one-step PSNR (cheetah 25.94 dB) but 1-2 dB lower over whole episodes (cheetah 22.61,
+    walker 15.54), since a wrongly drawn limb that the mask copies is never erased."""
 
     def __post_init__(self) -> None:
         ints = {
