@@ -255,6 +255,37 @@ def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_pa
         assert (resumed[name] - saved[name]).abs().max() < 1e-2, name
 
 
+def test_init_from_starts_a_new_run_from_another_runs_weights(dataset, tmp_path, monkeypatch):
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    source, tuned = tmp_path / "source", tmp_path / "tuned"
+    settings = dict(holdout_eval_episodes=0, checkpoint_every=1)
+    train(tiny(source, steps=3, **settings))
+    with pytest.raises(FileNotFoundError, match="no trainer.json"):
+        train(tiny(tuned, steps=1, init_from=str(tmp_path / "missing"), **settings))
+    with pytest.raises(ValueError, match="Cannot start from .*w_dim: saved 16, asked 8"):
+        train(tiny(tuned, steps=1, w_dim=8, init_from=str(source), **settings))
+    # A learning rate of 1e-12 moves each weight by ~1e-12: the new run holds the source's.
+    train(tiny(tuned, steps=1, lr=1e-12, unroll=3, init_from=str(source), **settings))
+    # Parameters only: spectral norm's power-iteration buffers move at every forward pass.
+    started = dict(S2PGenerator.load(tuned).named_parameters())
+    for name, value in S2PGenerator.load(source).named_parameters():
+        assert torch.allclose(started[name], value, atol=1e-6), name
+    saved = json.loads((tuned / "trainer.json").read_text())
+    assert saved["step"] == 1 and saved["config"]["init_from"] == str(source)
+    # The discriminators come along too; a fresh run of the same seed holds other weights.
+    from safetensors.torch import load_file
+
+    source_d, tuned_d = (load_file(str(run / "trainer.safetensors")) for run in (source, tuned))
+    fresh = tmp_path / "fresh"
+    train(tiny(fresh, steps=1, lr=1e-12, **settings))
+    fresh_d = load_file(str(fresh / "trainer.safetensors"))
+    d_names = [n for n in source_d if n.startswith("d.") and not n.endswith(("_u", "_v"))]
+    assert d_names
+    assert all(torch.allclose(tuned_d[n], source_d[n], atol=1e-6) for n in d_names)
+    assert not all(torch.allclose(fresh_d[n], source_d[n], atol=1e-6) for n in d_names)
+
+
 def test_self_conditioning_feeds_generated_frames(dataset):
     from s2p_gym.models.generator import GeneratorConfig
     from s2p_gym.training.generator import _self_condition

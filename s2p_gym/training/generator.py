@@ -31,7 +31,8 @@ Every checkpoint also scores recurrent generation on a few held-out episodes (PS
 The output folder holds ``generator.safetensors``/``.json`` (load with
 ``S2PGenerator.load(out)``), ``trainer.*`` (discriminator, optimisers, step and a copy of the
 generator's weights: ``--resume``), ``split.json`` (the held-out episodes), ``log.csv``,
-``curve.png`` and ``samples/step_*.png``.
+``curve.png`` and ``samples/step_*.png``. ``--init-from RUN`` starts a new run from another
+run's weights with its own schedule (fine-tuning, e.g. longer chains at a lower lr).
 """
 
 from __future__ import annotations
@@ -138,6 +139,11 @@ class GeneratorTrainConfig:
     """Torch CPU threads; 0 leaves torch's default."""
     resume: bool = False
     """Continue the run in ``out`` instead of refusing to overwrite it."""
+    init_from: str = ""
+    """Start a new run from the weights of another run folder (generator and discriminators;
+    optimisers, step and schedule start afresh): fine-tuning, e.g. with longer ``unroll``
+    chains at a lower ``lr``. That run's architecture and held-out episodes must match these
+    arguments. A resumed run ignores it (its own checkpoint already holds the weights)."""
 
     def __post_init__(self) -> None:
         at_least = {
@@ -357,14 +363,20 @@ def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     )
 
 
-def _check_resumable(out: Path, expected, split: dict) -> None:
-    """Refuses to resume a run whose saved generator has another architecture (loading its
-    weights into another config would change the function silently, or fail half-way), or
-    whose held-out episodes would change (another dataset, seed or holdout fraction: the
-    generator would then have trained on episodes that evaluation reports as held out)."""
+def _check_compatible(run: Path, expected, split: dict, action: str) -> None:
+    """Refuses to ``action`` (resume, start from) a run whose saved generator has another
+    architecture (loading its weights into another config would change the function silently,
+    or fail half-way), or whose held-out episodes would change (another dataset, seed or
+    holdout fraction: the generator would then have trained on episodes that evaluation
+    reports as held out)."""
     from s2p_gym.models.generator import GeneratorConfig
 
-    saved = GeneratorConfig.from_dict(json.loads((out / "generator.json").read_text())["config"])
+    if not (run / "trainer.json").is_file():
+        raise FileNotFoundError(
+            f"Cannot {action} {run}: it holds no generator run (no trainer.json). Pass the "
+            "folder a `s2p-gym train generator --out` wrote."
+        )
+    saved = GeneratorConfig.from_dict(json.loads((run / "generator.json").read_text())["config"])
     differ = {
         name: (value, getattr(expected, name))
         for name, value in saved.to_dict().items()
@@ -373,19 +385,37 @@ def _check_resumable(out: Path, expected, split: dict) -> None:
     if differ:
         details = ", ".join(f"{k}: saved {a!r}, asked {b!r}" for k, (a, b) in differ.items())
         raise ValueError(
-            f"Cannot resume {out}: its generator differs from these arguments ({details}). "
+            f"Cannot {action} {run}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
-    split_path = out / "split.json"
+    split_path = run / "split.json"
     if split_path.is_file():
         saved_split = json.loads(split_path.read_text())
         keys = ("dataset", "holdout_episode_starts")
         if any(saved_split.get(key) != split[key] for key in keys):
             raise ValueError(
-                f"Cannot resume {out}: these arguments hold out other episodes than the run "
+                f"Cannot {action} {run}: these arguments hold out other episodes than the run "
                 f"did ({split_path}). Pass the run's own --dataset, --seed and "
                 "--holdout-fraction, or train into a new --out."
             )
+
+
+def _load_run_weights(
+    run: Path, generator: torch.nn.Module, discriminator: torch.nn.Module | None
+) -> tuple[dict[str, torch.Tensor], dict]:
+    """Loads the generator (and discriminators, when both sides have them) of the run folder
+    ``run``; returns its trainer tensors and metadata (optimisers, step)."""
+    tensors, saved = load_tensors(run, "trainer")
+    # The trainer file carries its own copy of the generator's weights: both files are written
+    # atomically but one after the other, and a crash between the two would pair a newer
+    # generator.safetensors with older optimiser moments and step. Runs saved before that copy
+    # existed load generator.safetensors.
+    own_copy = module_state_from_tensors(tensors, "generator")
+    generator.load_state_dict(own_copy or load_tensors(run, "generator")[0])
+    # A run may add the discriminators later (an L1-only start): they then start fresh.
+    if discriminator is not None and "d_opt" in saved:
+        discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
+    return tensors, saved
 
 
 def train_step(
@@ -489,7 +519,9 @@ def train(config: GeneratorTrainConfig) -> dict:
     }
     model_config = config.generator_config(data.states.shape[1], image_size)
     if resuming:
-        _check_resumable(out, model_config, split)
+        _check_compatible(out, model_config, split, "resume")
+    elif config.init_from:
+        _check_compatible(Path(config.init_from), model_config, split, "start from")
     write_json(out / "split.json", split)
     generator = S2PGenerator(model_config)
     train_states = data.states[train_pairs]
@@ -514,19 +546,13 @@ def train(config: GeneratorTrainConfig) -> dict:
 
     step = 0
     if resuming:
-        tensors, saved = load_tensors(out, "trainer")
-        # The trainer file carries its own copy of the generator's weights: both files are
-        # written atomically but one after the other, and a crash between the two would pair a
-        # newer generator.safetensors with older optimiser moments and step. Runs saved before
-        # that copy existed resume from generator.safetensors.
-        own_copy = module_state_from_tensors(tensors, "generator")
-        generator.load_state_dict(own_copy or load_tensors(out, "generator")[0])
+        tensors, saved = _load_run_weights(out, generator, discriminator)
         optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
-        # A run may add the discriminators later (an L1-only start): they then start fresh.
         if discriminator is not None and "d_opt" in saved:
-            discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
             optimizer_from_tensors(discriminator_optimizer, "d_opt", tensors, saved["d_opt"])
         step = saved["step"]
+    elif config.init_from:
+        _load_run_weights(Path(config.init_from), generator, discriminator)
 
     rng = np.random.default_rng([config.seed, step])
     sample_targets = holdout_targets[np.linspace(0, len(holdout_targets) - 1, 4).astype(int)]
