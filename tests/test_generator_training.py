@@ -14,7 +14,9 @@ from s2p_gym.training.generator import (
     GeneratorTrainConfig,
     chain_batch,
     chain_indices,
+    holdout_curve_series,
     pair_targets,
+    run_start_step,
     split_episodes,
     train,
     train_step,
@@ -89,6 +91,9 @@ def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
     assert log[0].startswith("step,images_per_s,lr,l1,holdout_psnr_h25,copy_prev_psnr_h25")
     assert len(log) == 1 + 4  # checkpoints at 1, then 20, 40, 60 after the resume
     assert (out / "curve.png").is_file()
+    series = holdout_curve_series(out / "log.csv", 25, "run", step_offset=100)
+    assert series.x == [101, 120, 140, 160] and len(series.y) == 4
+    assert series.reference == float(log[-1].split(",")[-1])  # copy-prev, the last column
 
 
 def test_chains_never_cross_an_episode_start(dataset):
@@ -273,6 +278,9 @@ def test_init_from_starts_a_new_run_from_another_runs_weights(dataset, tmp_path,
         assert torch.allclose(started[name], value, atol=1e-6), name
     saved = json.loads((tuned / "trainer.json").read_text())
     assert saved["step"] == 1 and saved["config"]["init_from"] == str(source)
+    # On a shared step axis the fine-tune's log starts where its source stopped.
+    assert run_start_step(source) == 0 and run_start_step(tuned) == 3
+    assert holdout_curve_series(tuned / "log.csv", 25, "tuned", 3) is None  # no scores logged
     # The discriminators come along too; a fresh run of the same seed holds other weights.
     from safetensors.torch import load_file
 

@@ -336,27 +336,51 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
     }
 
 
-def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
-    """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
+def holdout_curve_series(log_path: Path, horizon: int, label: str, step_offset: int = 0):
+    """The held-out PSNR column of a run's ``log.csv`` as a plot :class:`Series` (steps shifted
+    by ``step_offset``, the copy-previous-frame baseline as its reference), or None when the
+    log has no held-out scores at ``horizon``."""
     import csv
 
-    from s2p_gym.offline.plot import Series, line_plot
+    from s2p_gym.offline.plot import Series
 
     column, baseline = f"holdout_psnr_h{horizon}", f"copy_prev_psnr_h{horizon}"
     with open(log_path, newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row.get(column)]
     if not rows:
+        return None
+    return Series(
+        label=label,
+        x=[int(row["step"]) + step_offset for row in rows],
+        y=[float(row[column]) for row in rows],
+        reference=float(rows[-1][baseline]),
+    )
+
+
+def run_start_step(run: Path) -> int:
+    """Where a run's own steps start in its lineage: 0 for a fresh run; for one begun with
+    ``--init-from``, the step its source run had reached (and so on up the chain), so the
+    curves of a run and of its fine-tunes join up on one step axis."""
+    run, seen, offset = Path(run), set(), 0
+    while True:
+        source = json.loads((run / "trainer.json").read_text())["config"].get("init_from")
+        if not source or run.resolve() in seen:
+            return offset
+        seen.add(run.resolve())
+        run = Path(source)
+        offset += json.loads((run / "trainer.json").read_text())["step"]
+
+
+def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
+    """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
+    from s2p_gym.offline.plot import line_plot
+
+    series = holdout_curve_series(log_path, horizon, f"generator, {horizon} recurrent steps")
+    if series is None:
         return
     line_plot(
         path,
-        [
-            Series(
-                label=f"generator, {horizon} recurrent steps",
-                x=[int(row["step"]) for row in rows],
-                y=[float(row[column]) for row in rows],
-                reference=float(rows[-1][baseline]),
-            )
-        ],
+        [series],
         title="Held-out PSNR while training (dashed: copy the previous real frame)",
         xlabel="gradient step",
         ylabel="PSNR (dB)",
