@@ -41,6 +41,7 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -58,6 +59,9 @@ from s2p_gym.checkpoint import (
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.io import append_csv_row, write_json
+
+if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
+    from s2p_gym.offline.plot import Series
 
 _PRECISION_CHOICES = ("auto", "fp32", "bf16")
 
@@ -336,7 +340,9 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
     }
 
 
-def holdout_curve_series(log_path: Path, horizon: int, label: str, step_offset: int = 0):
+def holdout_curve_series(
+    log_path: Path, horizon: int, label: str, step_offset: int = 0
+) -> Series | None:
     """The held-out PSNR column of a run's ``log.csv`` as a plot :class:`Series` (steps shifted
     by ``step_offset``, the copy-previous-frame baseline as its reference), or None when the
     log has no held-out scores at ``horizon``."""
