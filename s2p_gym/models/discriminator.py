@@ -1,9 +1,9 @@
 """State-conditioned multi-scale PatchGAN discriminators (pix2pixHD, paper section 3.1).
 
 pix2pixHD's ``NLayerDiscriminator`` with intermediate features kept (for the feature-matching
-loss), spectral norm instead of instance norm on the convs, and the state as extra input channels:
-a linear layer maps the state to a few channels that are expanded over space and concatenated
-with the image.
+loss), spectral norm on the convs (optionally followed by instance norm on the inner ones, SPADE's
+``spectralinstance``), and the state as extra input channels: a linear layer maps the state to a
+few channels that are expanded over space and concatenated with the image.
 """
 
 from __future__ import annotations
@@ -18,7 +18,13 @@ from torch.nn.utils.parametrizations import spectral_norm
 
 from s2p_gym.models.encoding import StateNormalizer
 
-__all__ = ["PatchDiscriminator", "MultiScaleDiscriminator"]
+__all__ = ["DISCRIMINATOR_NORMS", "PatchDiscriminator", "MultiScaleDiscriminator"]
+
+# Normalisation after the spectrally normalised inner convs (never the first conv, which sees
+# the image and state channels, nor the logit conv: pix2pixHD and SPADE leave both bare).
+# ``none``: spectral norm alone, which keeps the logits small; ``instance``: each feature map
+# standardised per sample, ``(x - mean_hw) / std_hw``, without affine parameters.
+DISCRIMINATOR_NORMS = ("none", "instance")
 
 
 class PatchDiscriminator(nn.Module):
@@ -30,7 +36,8 @@ class PatchDiscriminator(nn.Module):
 
     ``forward(state, image)`` expects the state as the caller wants it seen (already normalised;
     :class:`MultiScaleDiscriminator` normalises) and the image in ``[-1, 1]``; it returns the
-    ``num_layers + 2`` intermediate feature maps, the last being the patch logits.
+    ``num_layers + 2`` intermediate feature maps, the last being the patch logits. ``norm`` is
+    one of :data:`DISCRIMINATOR_NORMS`.
     """
 
     def __init__(
@@ -40,6 +47,7 @@ class PatchDiscriminator(nn.Module):
         base_channels: int = 64,
         num_layers: int = 3,
         state_channels: int = 8,
+        norm: str = "none",
     ) -> None:
         super().__init__()
         if state_dim < 1 or num_layers < 1 or base_channels < 1 or state_channels < 1:
@@ -47,6 +55,8 @@ class PatchDiscriminator(nn.Module):
                 "PatchDiscriminator needs state_dim, base_channels, num_layers, state_channels "
                 f">= 1; got {state_dim}, {base_channels}, {num_layers}, {state_channels}."
             )
+        if norm not in DISCRIMINATOR_NORMS:
+            raise ValueError(f"norm must be one of {DISCRIMINATOR_NORMS}, got {norm!r}.")
         self.state_dim, self.image_channels = int(state_dim), int(image_channels)
         self.state_embedding = nn.Linear(state_dim, state_channels)
         kernel, padding = 4, math.ceil((4 - 1) / 2)
@@ -60,7 +70,10 @@ class PatchDiscriminator(nn.Module):
         stages = []
         for i, stride in enumerate(strides):
             conv = nn.Conv2d(channels[i], channels[i + 1], kernel, stride, padding)
-            stages.append(nn.Sequential(spectral_norm(conv), nn.LeakyReLU(0.2)))
+            layers = [spectral_norm(conv)]
+            if norm == "instance" and i > 0:
+                layers.append(nn.InstanceNorm2d(channels[i + 1]))
+            stages.append(nn.Sequential(*layers, nn.LeakyReLU(0.2)))
         stages.append(nn.Sequential(spectral_norm(nn.Conv2d(channels[-1], 1, kernel, 1, padding))))
         self.stages = nn.ModuleList(stages)
 
@@ -100,6 +113,7 @@ class MultiScaleDiscriminator(nn.Module):
         num_scales: int = 2,
         base_channels: int = 64,
         num_layers: int = 3,
+        norm: str = "none",
     ) -> None:
         super().__init__()
         if num_scales < 1:
@@ -107,7 +121,7 @@ class MultiScaleDiscriminator(nn.Module):
         self.num_scales = int(num_scales)
         self.normalizer = StateNormalizer(state_dim)
         self.discriminators = nn.ModuleList(
-            PatchDiscriminator(state_dim, image_channels, base_channels, num_layers)
+            PatchDiscriminator(state_dim, image_channels, base_channels, num_layers, norm=norm)
             for _ in range(num_scales)
         )
 

@@ -100,6 +100,9 @@ class GeneratorTrainConfig:
     """Weight of the hinge adversarial loss; 0 trains without discriminators."""
     feature_matching_weight: float = 10.0
     """Weight of discriminator feature matching, the perceptual fallback without VGG."""
+    discriminator_norm: str = "none"
+    """Normalisation after the discriminators' inner convs: ``none`` (spectral norm alone) or
+    ``instance`` (spectral norm then instance norm, SPADE's ``spectralinstance``)."""
     vgg_weights: str = ""
     """Path of VGG19 ImageNet weights (.safetensors or .pth); empty: torchvision's cache."""
     self_conditioning: float = 0.0
@@ -177,6 +180,13 @@ class GeneratorTrainConfig:
             raise ValueError(
                 "self_conditioning works on teacher-forced pairs only: pass --unroll 1 with it "
                 "(unrolled chains already condition on the generator's own frames)."
+            )
+        from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS
+
+        if self.discriminator_norm not in DISCRIMINATOR_NORMS:
+            raise ValueError(
+                f"discriminator_norm must be one of {DISCRIMINATOR_NORMS}, got "
+                f"{self.discriminator_norm!r}."
             )
         if self.precision not in _PRECISION_CHOICES:
             raise ValueError(
@@ -393,12 +403,16 @@ def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     )
 
 
-def _check_compatible(run: Path, expected, split: dict, action: str) -> None:
+def _check_compatible(
+    run: Path, expected, split: dict, action: str, discriminator_norm: str | None = None
+) -> None:
     """Refuses to ``action`` (resume, start from) a run whose saved generator has another
     architecture (loading its weights into another config would change the function silently,
-    or fail half-way), or whose held-out episodes would change (another dataset, seed or
-    holdout fraction: the generator would then have trained on episodes that evaluation
-    reports as held out)."""
+    or fail half-way), whose discriminators were normalised otherwise than ``discriminator_norm``
+    (None: the new run has no discriminators to load; the weights would load without error,
+    as instance norm has no parameters, into another function), or whose held-out episodes
+    would change (another dataset, seed or holdout fraction: the generator would then have
+    trained on episodes that evaluation reports as held out)."""
     from s2p_gym.models.generator import GeneratorConfig
 
     if not (run / "trainer.json").is_file():
@@ -412,6 +426,11 @@ def _check_compatible(run: Path, expected, split: dict, action: str) -> None:
         for name, value in saved.to_dict().items()
         if getattr(expected, name) != value
     }
+    saved_trainer = json.loads((run / "trainer.json").read_text())["config"]
+    # Runs saved before the option existed had spectral norm alone.
+    saved_norm = saved_trainer.get("discriminator_norm", "none")
+    if discriminator_norm is not None and saved_norm != discriminator_norm:
+        differ["discriminator_norm"] = (saved_norm, discriminator_norm)
     if differ:
         details = ", ".join(f"{k}: saved {a!r}, asked {b!r}" for k, (a, b) in differ.items())
         raise ValueError(
@@ -548,10 +567,13 @@ def train(config: GeneratorTrainConfig) -> dict:
         "holdout_pairs": len(holdout_targets),
     }
     model_config = config.generator_config(data.states.shape[1], image_size)
+    discriminator_norm = config.discriminator_norm if config.adversarial_weight > 0 else None
     if resuming:
-        _check_compatible(out, model_config, split, "resume")
+        _check_compatible(out, model_config, split, "resume", discriminator_norm)
     elif config.init_from:
-        _check_compatible(Path(config.init_from), model_config, split, "start from")
+        _check_compatible(
+            Path(config.init_from), model_config, split, "start from", discriminator_norm
+        )
     write_json(out / "split.json", split)
     generator = S2PGenerator(model_config)
     train_states = data.states[train_pairs]
@@ -566,7 +588,9 @@ def train(config: GeneratorTrainConfig) -> dict:
         perceptual = perceptual.to(device)
     discriminator = discriminator_optimizer = None
     if adversarial:
-        discriminator = MultiScaleDiscriminator(data.states.shape[1], base_channels=32)
+        discriminator = MultiScaleDiscriminator(
+            data.states.shape[1], base_channels=32, norm=config.discriminator_norm
+        )
         discriminator.set_state_statistics(state_mean, state_std)
         discriminator.to(device)
         discriminator_optimizer = torch.optim.Adam(
