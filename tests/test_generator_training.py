@@ -187,6 +187,7 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"self_conditioning": 0.5, "unroll": 3}, "--unroll 1"),
         ({"self_conditioning": 1.5, "unroll": 1}, r"self_conditioning must be in \[0, 1\]"),
         ({"pe_frequencies": -1}, "pe_frequencies must be >= 0"),
+        ({"discriminator_norm": "batch"}, "discriminator_norm must be one of"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):
@@ -228,6 +229,14 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     summary = train(tiny(out, steps=2, resume=True, holdout_eval_episodes=0))
     assert summary["steps"] == 2 and {"d", "adv"} <= set(summary["losses"])
     assert "d_opt" in json.loads((out / "trainer.json").read_text())
+    # Its discriminators have spectral norm alone: instance-norm ones would load the same
+    # tensors without error and compute another function.
+    with pytest.raises(ValueError, match="discriminator_norm: saved 'none', asked 'instance'"):
+        train(tiny(out, steps=3, resume=True, discriminator_norm="instance"))
+    # Without discriminators in the new run there is nothing of theirs to load.
+    tuned = tmp_path / "tuned"
+    settings = dict(steps=1, adversarial_weight=0.0, holdout_eval_episodes=0)
+    train(tiny(tuned, init_from=str(out), discriminator_norm="instance", **settings))
 
 
 def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):

@@ -241,6 +241,44 @@ def test_discriminator_and_losses():
     assert feature_matching_loss(real, fake).item() > 0
 
 
+def test_instance_norm_discriminator_standardises_inner_features():
+    torch.manual_seed(0)
+    kwargs = dict(num_scales=2, base_channels=8, num_layers=2)
+    bare = MultiScaleDiscriminator(STATE_DIM, **kwargs)
+    normed = MultiScaleDiscriminator(STATE_DIM, norm="instance", **kwargs)
+    # Instance norm adds no parameters: the same weights load into either (hence the trainer's
+    # check of the saved norm on resume).
+    assert bare.state_dict().keys() == normed.state_dict().keys()
+    normed.load_state_dict(bare.state_dict())
+    state, image = torch.randn(2, STATE_DIM), torch.rand(2, 3, 32, 32) * 2 - 1
+    with torch.no_grad():
+        before_relu = [stage[:-1] for stage in normed.discriminators[0].stages[1:-1]]
+        x = normed.discriminators[0].stages[0](
+            torch.cat(
+                (
+                    image,
+                    normed.discriminators[0]
+                    .state_embedding(state)[:, :, None, None]
+                    .expand(-1, -1, 32, 32),
+                ),
+                dim=1,
+            )
+        )
+        for stage in before_relu:
+            x = stage(x)
+            mean, std = x.mean(dim=(2, 3)), x.std(dim=(2, 3), unbiased=False)
+            torch.testing.assert_close(mean, torch.zeros_like(mean), atol=1e-4, rtol=0)
+            torch.testing.assert_close(std, torch.ones_like(std), atol=1e-2, rtol=0)
+            x = torch.nn.functional.leaky_relu(x, 0.2)
+        # The first conv stays bare, as in pix2pixHD: its outputs are not standardised.
+        assert len(normed.discriminators[0].stages[0]) == 2
+        outputs = [normed(state, image), bare(state, image)]
+    assert [f.shape for f in outputs[0][0]] == [f.shape for f in outputs[1][0]]
+    assert not torch.allclose(outputs[0][0][-1], outputs[1][0][-1])
+    with pytest.raises(ValueError, match="norm must be one of"):
+        MultiScaleDiscriminator(STATE_DIM, norm="batch")
+
+
 def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
     from safetensors.torch import save_file
 
