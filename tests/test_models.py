@@ -251,28 +251,20 @@ def test_instance_norm_discriminator_standardises_inner_features():
     assert bare.state_dict().keys() == normed.state_dict().keys()
     normed.load_state_dict(bare.state_dict())
     state, image = torch.randn(2, STATE_DIM), torch.rand(2, 3, 32, 32) * 2 - 1
+    # Hooks read what each instance norm hands to its LeakyReLU in the model's own forward.
+    standardised = []
+    for module in normed.discriminators[0].modules():
+        if isinstance(module, torch.nn.InstanceNorm2d):
+            module.register_forward_hook(lambda _m, _i, out: standardised.append(out))
     with torch.no_grad():
-        before_relu = [stage[:-1] for stage in normed.discriminators[0].stages[1:-1]]
-        x = normed.discriminators[0].stages[0](
-            torch.cat(
-                (
-                    image,
-                    normed.discriminators[0]
-                    .state_embedding(state)[:, :, None, None]
-                    .expand(-1, -1, 32, 32),
-                ),
-                dim=1,
-            )
-        )
-        for stage in before_relu:
-            x = stage(x)
+        outputs = [normed(state, image), bare(state, image)]
+        assert len(standardised) == len(normed.discriminators[0].stages) - 2
+        for x in standardised:
             mean, std = x.mean(dim=(2, 3)), x.std(dim=(2, 3), unbiased=False)
             torch.testing.assert_close(mean, torch.zeros_like(mean), atol=1e-4, rtol=0)
             torch.testing.assert_close(std, torch.ones_like(std), atol=1e-2, rtol=0)
-            x = torch.nn.functional.leaky_relu(x, 0.2)
         # The first conv stays bare, as in pix2pixHD: its outputs are not standardised.
         assert len(normed.discriminators[0].stages[0]) == 2
-        outputs = [normed(state, image), bare(state, image)]
     assert [f.shape for f in outputs[0][0]] == [f.shape for f in outputs[1][0]]
     assert not torch.allclose(outputs[0][0][-1], outputs[1][0][-1])
     with pytest.raises(ValueError, match="norm must be one of"):
