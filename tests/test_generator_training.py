@@ -127,11 +127,44 @@ def test_train_step_scores_each_generated_frame_against_its_own_target(dataset):
     with torch.no_grad():  # on a copy: a forward pass in training mode steps spectral norm
         reference = copy.deepcopy(generator)
         generated = unrolled_frames(reference, state.view(3, 4, -1), first).flatten(0, 1)
-    expected = (generated - real).abs().mean().item()
+    expected_l1 = (generated - real).abs().mean().item()
+    expected_l2 = (generated - real).square().mean().item()
     config = GeneratorTrainConfig(batch_size=3, unroll=4, adversarial_weight=0.0)
     optimizer = torch.optim.Adam(generator.parameters(), 1e-3)
     losses = train_step(config, generator, optimizer, None, None, None, state, real, first, "fp32")
-    assert losses == {"l1": pytest.approx(expected, rel=1e-5)}
+    assert losses == {
+        "l1": pytest.approx(expected_l1, rel=1e-5),
+        "l2": pytest.approx(expected_l2, rel=1e-5),
+    }
+
+
+@pytest.mark.parametrize(("l1_weight", "l2_weight"), [(0.0, 3.0), (2.0, 5.0), (4.0, 0.0)])
+def test_pixel_loss_weights_set_the_generator_gradient(dataset, l1_weight, l2_weight):
+    from s2p_gym.models.generator import GeneratorConfig
+
+    data, _ = dataset
+    torch.manual_seed(0)
+    generator = S2PGenerator(
+        GeneratorConfig(
+            state_dim=5, image_size=32, w_dim=16, base_channels=8, max_channels=16, mat_hidden=8
+        )
+    )
+    state, real, first = chain_batch(
+        data, chain_indices(np.array([30, 90]), 3), torch.device("cpu")
+    )
+    reference = copy.deepcopy(generator)  # before the step: the same spectral-norm vectors
+    config = GeneratorTrainConfig(
+        batch_size=2, unroll=3, adversarial_weight=0.0, l1_weight=l1_weight, l2_weight=l2_weight
+    )
+    optimizer = torch.optim.Adam(generator.parameters(), 1e-3)
+    train_step(config, generator, optimizer, None, None, None, state, real, first, "fp32")
+    fake = unrolled_frames(reference, state.view(2, 3, -1), first).flatten(0, 1)
+    loss = l1_weight * (fake - real).abs().mean() + l2_weight * (fake - real).square().mean()
+    loss.backward()
+    for (name, trained), expected in zip(
+        generator.named_parameters(), reference.parameters(), strict=True
+    ):
+        torch.testing.assert_close(trained.grad, expected.grad, msg=name)
 
 
 def test_one_bf16_step_keeps_float32_weights(dataset, tmp_path, monkeypatch):
@@ -188,6 +221,9 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"self_conditioning": 1.5, "unroll": 1}, r"self_conditioning must be in \[0, 1\]"),
         ({"pe_frequencies": -1}, "pe_frequencies must be >= 0"),
         ({"discriminator_norm": "batch"}, "discriminator_norm must be one of"),
+        ({"l2_weight": -1.0}, "l2_weight must be a finite number >= 0"),
+        ({"l1_weight": float("nan")}, "l1_weight must be a finite number >= 0"),
+        ({"l1_weight": 0.0, "adversarial_weight": 0.0}, "nothing would train"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):

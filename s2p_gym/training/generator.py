@@ -38,6 +38,7 @@ run's weights with its own schedule (fine-tuning, e.g. longer chains at a lower 
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -93,7 +94,13 @@ class GeneratorTrainConfig:
     image_size: int = 0
     """Side of the generated frames; 0 uses the dataset's."""
     l1_weight: float = 10.0
-    """Weight of the pixel L1 loss."""
+    """Weight of the pixel L1 loss (images in ``[-1, 1]``)."""
+    l2_weight: float = 0.0
+    """Weight of the pixel mean squared error (images in ``[-1, 1]``), the loss PSNR measures.
+    L1's gradient has the same size at every pixel however small its error, so the many
+    nearly right background pixels outvote the few badly drawn body pixels, and under
+    uncertainty its optimum, the per-pixel median, drops a thin limb altogether; the squared
+    error weighs each pixel by its error and its optimum is the mean. Not in the paper (0)."""
     perceptual_weight: float = 10.0
     """Weight of the VGG19 perceptual loss (when weights exist locally)."""
     adversarial_weight: float = 1.0
@@ -174,6 +181,14 @@ class GeneratorTrainConfig:
             )
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
+        for name in ("l1_weight", "l2_weight", "adversarial_weight"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}.")
+        if self.l1_weight == self.l2_weight == self.adversarial_weight == 0:
+            raise ValueError(
+                "l1_weight, l2_weight and adversarial_weight are all 0: nothing would train the "
+                "generator. Give at least one of them a positive weight."
+            )
         if not 0 <= self.self_conditioning <= 1:
             raise ValueError(f"self_conditioning must be in [0, 1], got {self.self_conditioning}.")
         if self.self_conditioning > 0 and self.unroll > 1:
@@ -505,8 +520,10 @@ def train_step(
         losses["d"] = d_loss.item()
 
     l1 = F.l1_loss(fake.float(), real)
-    g_loss = config.l1_weight * l1
+    squared_error = F.mse_loss(fake.float(), real)
+    g_loss = config.l1_weight * l1 + config.l2_weight * squared_error
     losses["l1"] = l1.item()
+    losses["l2"] = squared_error.item()
     if discriminator is not None:
         with autocast(device, precision):
             fake_outputs = discriminator(state, fake)
