@@ -1,3 +1,4 @@
+import importlib.metadata
 import json
 
 import minari
@@ -50,7 +51,14 @@ def tiny(name: str, **overrides) -> BuildConfig:
 def test_versioned_and_versionless_ids_load(minari_root):
     card = build_dataset(tiny("cartpole-swingup-random"))
     assert card["steps"] == 250 and card["episodes"] == 2  # rounded up to whole episodes
+    # The simulator's versions travel with the data (another MuJoCo gives other episodes), also
+    # as Minari requirements, which recover_environment() checks against what is installed.
+    installed = {name: importlib.metadata.version(name) for name in ("mujoco", "dm-control")}
+    assert card["simulator_versions"] == installed
     versioned = minari.load_dataset("s2p/cartpole-swingup-random-v0")
+    assert {f"{name}=={version}" for name, version in installed.items()} <= set(
+        versioned.storage.metadata["requirements"]
+    )
     plain = minari.load_dataset("s2p/cartpole-swingup-random")
     assert versioned.total_steps == plain.total_steps == 250
     assert plain.spec.dataset_id == "s2p/cartpole-swingup-random-v0"

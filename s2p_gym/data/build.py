@@ -46,6 +46,17 @@ from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
 NAMESPACE = "s2p"
 DATASET_VERSION = 0
 CODE_URL = "https://github.com/s2p-gym/s2p-gym"
+
+
+def simulator_versions() -> dict[str, str]:
+    """Installed versions of the packages that simulate a dataset's episodes. Another MuJoCo
+    release rounds the physics differently (4.1.0 leaves 4.0.1's walker trajectory after two
+    steps), so the same seed then gives other episodes: each dataset records them."""
+    from importlib.metadata import version
+
+    return {name: version(name) for name in ("mujoco", "dm-control")}
+
+
 CARD_FILE = "card.json"
 
 
@@ -367,7 +378,10 @@ def write_minari_dataset(
                 [first],
                 author="s2p-gym",
                 code_permalink=CODE_URL,
-                requirements=["s2p-gym", "dm-control>=1.0.20", "mujoco>=3.1"],
+                requirements=[
+                    "s2p-gym",
+                    *(f"{name}=={v}" for name, v in simulator_versions().items()),
+                ],
                 data_format="hdf5",
                 jpeg_encoding=False,
                 **metadata,
@@ -419,6 +433,7 @@ def _card(spec, kind, config, dataset_id, plan, returns, seconds, folder) -> dic
         "behaviour_episodes": behaviour,
         "policy_folder": str(folder) if folder else None,
         "build_seconds": seconds,
+        "simulator_versions": simulator_versions(),
         "config": asdict(config),
     }
 
