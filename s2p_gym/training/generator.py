@@ -17,7 +17,8 @@ channels, MAT hidden 32: 1.7M parameters at 64 px); ``--w-dim 512 --base-channel
 
 Loss (paper, section 3.1): ``l1 * L1 + perceptual * L_VGG + adversarial * L_hinge``; without
 local VGG19 weights the perceptual term is replaced by pix2pixHD's discriminator feature
-matching (logged). Defaults differ from the paper's (Adam 2e-4, batch 16 teacher-forced pairs,
+matching (logged). ``l2 * MSE`` (ours, off by default) is the squared pixel error PSNR scores.
+Defaults differ from the paper's (Adam 2e-4, batch 16 teacher-forced pairs,
 mapping lr multiplier 0.01, 30 epochs, 128 px on a GPU) in length and size (a few thousand
 steps at the dataset's 64 px), in the 6-step chains (3 x 6 = 18 frames a step), in the mapping
 lr multiplier (1.0, see ``GeneratorConfig.mapping_lr_multiplier``) and in bfloat16 autocast
