@@ -88,7 +88,7 @@ def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
     assert json.loads((out / "trainer.json").read_text())["step"] == 60
     assert (out / "samples" / "step_0000060.png").is_file()
     log = (out / "log.csv").read_text().splitlines()
-    assert log[0].startswith("step,images_per_s,lr,l1,holdout_psnr_h25,copy_prev_psnr_h25")
+    assert log[0].startswith("step,images_per_s,lr,l1,l2,holdout_psnr_h25,copy_prev_psnr_h25")
     assert len(log) == 1 + 4  # checkpoints at 1, then 20, 40, 60 after the resume
     assert (out / "curve.png").is_file()
     series = holdout_curve_series(out / "log.csv", 25, "run", step_offset=100)
