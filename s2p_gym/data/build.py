@@ -46,6 +46,7 @@ from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
 NAMESPACE = "s2p"
 DATASET_VERSION = 0
 CODE_URL = "https://github.com/s2p-gym/s2p-gym"
+CARD_FILE = "card.json"
 
 
 def simulator_versions() -> dict[str, str]:
@@ -55,9 +56,6 @@ def simulator_versions() -> dict[str, str]:
     from importlib.metadata import version
 
     return {name: version(name) for name in ("mujoco", "dm-control")}
-
-
-CARD_FILE = "card.json"
 
 
 @dataclass

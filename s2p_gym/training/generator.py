@@ -183,8 +183,9 @@ class GeneratorTrainConfig:
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
         for name in ("l1_weight", "l2_weight", "adversarial_weight"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}.")
+            weight = getattr(self, name)
+            if not (math.isfinite(weight) and weight >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {weight}.")
         if self.l1_weight == self.l2_weight == self.adversarial_weight == 0:
             raise ValueError(
                 "l1_weight, l2_weight and adversarial_weight are all 0: nothing would train the "
@@ -520,8 +521,9 @@ def train_step(
         discriminator_optimizer.step()
         losses["d"] = d_loss.item()
 
-    l1 = F.l1_loss(fake.float(), real)
-    squared_error = F.mse_loss(fake.float(), real)
+    fake32 = fake.float()  # one float32 copy of the bf16 frames for both pixel losses
+    l1 = F.l1_loss(fake32, real)
+    squared_error = F.mse_loss(fake32, real)
     g_loss = config.l1_weight * l1 + config.l2_weight * squared_error
     losses["l1"] = l1.item()
     losses["l2"] = squared_error.item()
