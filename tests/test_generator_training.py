@@ -1,4 +1,5 @@
 import copy
+import importlib.metadata
 import json
 
 import numpy as np
@@ -275,6 +276,30 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     train(tiny(tuned, init_from=str(out), discriminator_norm="instance", **settings))
 
 
+def test_starting_from_a_run_on_other_simulated_episodes_warns(dataset, tmp_path, monkeypatch):
+    data, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    settings = dict(steps=1, adversarial_weight=0.0, holdout_eval_episodes=0)
+    train(tiny(out, **settings))
+    split_path = out / "split.json"
+    split = json.loads(split_path.read_text())
+    assert split["dataset_requirements"] == list(data.requirements)
+    assert any(r.startswith("mujoco==") for r in data.requirements)
+    # As if the run had trained on the dataset built under another MuJoCo.
+    split["dataset_requirements"] = ["s2p-gym", "mujoco==0.0.1", "dm-control==0.0.1"]
+    split_path.write_text(json.dumps(split))
+    with pytest.warns(UserWarning, match=r"mujoco==0\.0\.1.*episodes differ"):
+        train(tiny(tmp_path / "tuned", init_from=str(out), **settings))
+    with pytest.warns(UserWarning, match=r"mujoco==0\.0\.1.*episodes differ"):
+        report = evaluate_generator(
+            EvaluateGeneratorConfig(
+                checkpoint=str(out), dataset=DATASET, horizons="1", max_episodes=1, gif_frames=5
+            )
+        )
+    assert report["training_dataset_requirements"] == split["dataset_requirements"]
+
+
 def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):
     """A crash between writing generator.* and trainer.* must not pair weights of one step with
     optimiser moments of another: resume reads the trainer file's own copy of the weights."""
@@ -372,6 +397,10 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
         )
     )
     assert report["held_out"] and report["episodes"] == 1
+    # The figures name the simulator that made the scored episodes and the training ones.
+    mujoco = f"mujoco=={importlib.metadata.version('mujoco')}"
+    assert mujoco in report["dataset_requirements"]
+    assert report["training_dataset_requirements"] == report["dataset_requirements"]
     saved = json.loads((out / "generator.json").read_text())
     assert report["generator_config"] == saved["config"]
     for group in ("episode", "horizon_1", "horizon_5"):

@@ -38,6 +38,8 @@ class OfflineData:
         timeouts: ``(N,)`` bool, the episode was truncated after this transition.
         synthetic: ``(N,)`` bool, the transition was imagined (S2P-augmented datasets, from
             ``infos["synthetic"]``); None for real datasets.
+        requirements: the dataset's Minari requirements; an s2p dataset names the exact
+            simulator versions that produced its episodes (another MuJoCo gives other ones).
     """
 
     frames_chw: np.ndarray | None
@@ -49,6 +51,7 @@ class OfflineData:
     terminals: np.ndarray
     timeouts: np.ndarray
     synthetic: np.ndarray | None = None
+    requirements: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.obs_index)
@@ -205,4 +208,5 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
         terminals=terminals,
         timeouts=timeouts,
         synthetic=synthetic,
+        requirements=tuple(dataset.storage.metadata.get("requirements", ())),
     )

@@ -16,6 +16,7 @@ cannot be fetched here) and the JSON says so.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +106,14 @@ def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit
     return np.unique(data.episode_start)[:limit], False
 
 
+def training_requirements(checkpoint: Path) -> list[str] | None:
+    """The requirements of the dataset ``checkpoint`` trained on, from its split.json."""
+    split_path = checkpoint / "split.json"
+    if not split_path.is_file():
+        return None
+    return json.loads(split_path.read_text()).get("dataset_requirements")
+
+
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
     from s2p_gym.models.generator import S2PGenerator
@@ -118,6 +127,14 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
     horizons = config.horizon_list()
+    trained_on = training_requirements(checkpoint)
+    if trained_on is not None and trained_on != list(data.requirements):
+        warnings.warn(
+            f"{checkpoint} trained on {config.dataset} as built with {trained_on}; the "
+            f"installed copy was built with {list(data.requirements)}, so its episodes "
+            "differ and the held-out figures score other episodes than the run held out.",
+            stacklevel=2,
+        )
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 
     sums: dict[str, dict[str, list]] = {}
@@ -164,6 +181,10 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "positional_encoding": generator.config.positional_encoding,
         # The whole architecture, so a results file says which options made its figures.
         "generator_config": generator.config.to_dict(),
+        # Which simulator made the scored episodes, and the training ones (None: a run saved
+        # before splits recorded it); they differ when the dataset was rebuilt under another.
+        "dataset_requirements": list(data.requirements),
+        "training_dataset_requirements": trained_on,
         "lpips": None,
         "fid": None,
         "not_computed": "LPIPS and FID need pretrained backbone weights that are not available",

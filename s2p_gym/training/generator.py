@@ -41,6 +41,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -464,6 +465,15 @@ def _check_compatible(
                 f"did ({split_path}). Pass the run's own --dataset, --seed and "
                 "--holdout-fraction, or train into a new --out."
             )
+        saved_requirements = saved_split.get("dataset_requirements")
+        if saved_requirements is not None and saved_requirements != split["dataset_requirements"]:
+            warnings.warn(
+                f"{run} trained on {split['dataset']} as built with {saved_requirements}; the "
+                f"installed copy was built with {split['dataset_requirements']}, so its "
+                "episodes differ. Rebuild the dataset under the run's versions to compare "
+                "like with like.",
+                stacklevel=3,
+            )
 
 
 def _load_run_weights(
@@ -585,6 +595,8 @@ def train(config: GeneratorTrainConfig) -> dict:
         "holdout_episode_starts": holdout_starts.tolist(),
         "train_pairs": len(train_pairs),
         "holdout_pairs": len(holdout_targets),
+        # The simulator versions that made the episodes: the run's only fingerprint of its data.
+        "dataset_requirements": list(data.requirements),
     }
     model_config = config.generator_config(data.states.shape[1], image_size)
     discriminator_norm = config.discriminator_norm if config.adversarial_weight > 0 else None
