@@ -8,7 +8,12 @@ import torch
 
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
+from s2p_gym.evaluation.generator_quality import (
+    EvaluateGeneratorConfig,
+    evaluate_generator,
+    mean_by_step,
+    running_mean,
+)
 from s2p_gym.models.generator import S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
@@ -62,6 +67,16 @@ def training_l1(generator: S2PGenerator, data, targets) -> float:
         state = torch.from_numpy(data.states[targets])
         fake = generator(state, to_model_images(data.frames[targets - 1]))
         return (fake - to_model_images(data.frames[targets])).abs().mean().item()
+
+
+def test_mean_by_step_counts_only_the_episodes_that_long():
+    means = mean_by_step([np.array([1.0, 2.0, 3.0]), np.array([3.0])])
+    np.testing.assert_allclose(means, [2.0, 2.0, 3.0])
+
+
+def test_running_mean_is_centred_and_shortens_at_the_ends():
+    np.testing.assert_allclose(running_mean(np.array([0.0, 3.0, 6.0, 9.0]), 3), [1.5, 3, 6, 7.5])
+    np.testing.assert_allclose(running_mean(np.arange(5.0), 1), np.arange(5.0))
 
 
 def test_split_holds_out_whole_episodes(dataset):
@@ -408,6 +423,11 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
         assert {"psnr", "ssim", "copy_prev_psnr", "copy_first_psnr"} <= set(figures)
         assert 0 < figures["psnr"] < 100 and -1 <= figures["ssim"] <= 1
     assert report["episode"]["frames"] == 125
+    # Per step of the episode, averaged over episodes: the mean of the steps is the episode's.
+    by_step = report["episode_by_step"]
+    assert len(by_step["psnr"]) == len(by_step["copy_prev_psnr"]) == 125
+    assert np.mean(by_step["psnr"]) == pytest.approx(report["episode"]["psnr"], abs=1e-2)
+    assert (out / "evaluation_by_step.png").is_file()
     assert (out / "evaluation.json").is_file()
     from PIL import Image
 

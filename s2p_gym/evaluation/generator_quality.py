@@ -106,6 +106,54 @@ def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit
     return np.unique(data.episode_start)[:limit], False
 
 
+def mean_by_step(episodes: list[np.ndarray]) -> np.ndarray:
+    """Per-step mean of per-frame scores over episodes, each step over the episodes that are
+    that long (episodes may differ in length)."""
+    length = max(len(e) for e in episodes)
+    total, count = np.zeros(length), np.zeros(length)
+    for scores in episodes:
+        total[: len(scores)] += scores
+        count[: len(scores)] += 1
+    return total / count
+
+
+def running_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Centred running mean over ``window`` values (shorter at the ends, no padding)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(values)])
+    index = np.arange(len(values))
+    low = np.maximum(index - window // 2, 0)
+    high = np.minimum(index + window - window // 2, len(values))
+    return (cumulative[high] - cumulative[low]) / (high - low)
+
+
+BY_STEP_SMOOTHING = 10
+"""Steps of the running mean in the PSNR-by-step plot (per-frame PSNR of a few episodes is
+too noisy to read; the JSON keeps the raw means)."""
+
+
+def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int) -> None:
+    """PSNR of the whole-episode recurrent generation at each step, beside the copy baselines:
+    where the rollout's drift overtakes the baselines."""
+    from s2p_gym.offline.plot import Series, line_plot
+
+    labels = {
+        "psnr": "generator (recurrent from I_0)",
+        "copy_prev_psnr": "copy the previous real frame",
+        "copy_first_psnr": "copy I_0",
+    }
+    series = []
+    for name, label in labels.items():
+        smoothed = running_mean(np.asarray(by_step[name]), BY_STEP_SMOOTHING)
+        series.append(Series(label, list(range(1, len(smoothed) + 1)), smoothed.tolist()))
+    line_plot(
+        path,
+        series,
+        title=f"PSNR per step, mean of {episodes} episodes ({BY_STEP_SMOOTHING}-step running mean)",
+        xlabel="step of the episode",
+        ylabel="PSNR (dB)",
+    )
+
+
 def training_requirements(checkpoint: Path) -> list[str] | None:
     """The requirements of the dataset ``checkpoint`` trained on, from its split.json."""
     split_path = checkpoint / "split.json"
@@ -194,8 +242,16 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
         }
         report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
+    report["episode_by_step"] = {
+        name: np.round(mean_by_step(parts), 3).tolist() for name, parts in sums["episode"].items()
+    }
     json_path = Path(config.json) if config.json else checkpoint / "evaluation.json"
     write_json(json_path, report)
+    plot_psnr_by_step(
+        json_path.with_name(f"{json_path.stem}_by_step.png"),
+        report["episode_by_step"],
+        len(starts),
+    )
     gif_path = Path(config.gif) if config.gif else json_path.with_suffix(".gif")
     if gif_frames is not None:
         save_gif(gif_path, gif_frames, fps=10, scale=2)
