@@ -1,6 +1,7 @@
 import copy
 import importlib.metadata
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -70,13 +71,21 @@ def training_l1(generator: S2PGenerator, data, targets) -> float:
 
 
 def test_mean_by_step_counts_only_the_episodes_that_long():
-    means = mean_by_step([np.array([1.0, 2.0, 3.0]), np.array([3.0])])
+    means, episodes = mean_by_step([np.array([1.0, 2.0, 3.0]), np.array([3.0])])
     np.testing.assert_allclose(means, [2.0, 2.0, 3.0])
+    np.testing.assert_array_equal(episodes, [2, 1, 1])
+    with pytest.raises(ValueError, match="at least one episode"):
+        mean_by_step([])
 
 
 def test_running_mean_is_centred_and_shortens_at_the_ends():
     np.testing.assert_allclose(running_mean(np.array([0.0, 3.0, 6.0, 9.0]), 3), [1.5, 3, 6, 7.5])
     np.testing.assert_allclose(running_mean(np.arange(5.0), 1), np.arange(5.0))
+    impulse = np.zeros(9)
+    impulse[4] = 5.0
+    np.testing.assert_allclose(running_mean(impulse, 5)[2:7], 1.0)  # odd: centred exactly
+    with pytest.raises(ValueError, match="window"):
+        running_mean(impulse, 0)
 
 
 def test_split_holds_out_whole_episodes(dataset):
@@ -291,28 +300,47 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     train(tiny(tuned, init_from=str(out), discriminator_norm="instance", **settings))
 
 
-def test_starting_from_a_run_on_other_simulated_episodes_warns(dataset, tmp_path, monkeypatch):
+def test_runs_record_every_build_of_their_dataset_and_warn_on_another(
+    dataset, tmp_path, monkeypatch
+):
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    installed = list(data.requirements)
+    assert any(r.startswith("mujoco==") for r in installed)
     out = tmp_path / "generator"
     settings = dict(steps=1, adversarial_weight=0.0, holdout_eval_episodes=0)
     train(tiny(out, **settings))
     split_path = out / "split.json"
     split = json.loads(split_path.read_text())
-    assert split["dataset_requirements"] == list(data.requirements)
-    assert any(r.startswith("mujoco==") for r in data.requirements)
+    assert split["trained_on_requirements"] == [installed]
     # As if the run had trained on the dataset built under another MuJoCo.
-    split["dataset_requirements"] = ["s2p-gym", "mujoco==0.0.1", "dm-control==0.0.1"]
+    other = ["s2p-gym", "mujoco==0.0.1", "dm-control==0.0.1"]
+    split["trained_on_requirements"] = [other]
     split_path.write_text(json.dumps(split))
-    with pytest.warns(UserWarning, match=r"mujoco==0\.0\.1.*episodes differ"):
-        train(tiny(tmp_path / "tuned", init_from=str(out), **settings))
-    with pytest.warns(UserWarning, match=r"mujoco==0\.0\.1.*episodes differ"):
-        report = evaluate_generator(
-            EvaluateGeneratorConfig(
-                checkpoint=str(out), dataset=DATASET, horizons="1", max_episodes=1, gif_frames=5
-            )
-        )
-    assert report["training_dataset_requirements"] == split["dataset_requirements"]
+    differ = r"mujoco==0\.0\.1.*episodes differ"
+    tuned = tmp_path / "tuned"
+    with pytest.warns(UserWarning, match=differ):
+        train(tiny(tuned, init_from=str(out), **settings))
+    # The fine-tune's weights carry both builds, so scoring it warns as well.
+    lineage = json.loads((tuned / "split.json").read_text())["trained_on_requirements"]
+    assert lineage == [other, installed]
+    evaluate = dict(dataset=DATASET, horizons="1", max_episodes=1, gif_frames=5)
+    with pytest.warns(UserWarning, match=differ):
+        report = evaluate_generator(EvaluateGeneratorConfig(checkpoint=str(tuned), **evaluate))
+    assert report["training_dataset_requirements"] == [other, installed]
+    # Resuming keeps what the run first trained on instead of overwriting it.
+    with pytest.warns(UserWarning, match=differ):
+        train(tiny(out, **(settings | dict(steps=2, resume=True))))
+    assert json.loads(split_path.read_text())["trained_on_requirements"] == [other, installed]
+    # A run saved before runs recorded them: unknown (None), nothing to warn about.
+    split = json.loads(split_path.read_text())
+    del split["trained_on_requirements"]
+    split_path.write_text(json.dumps(split))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = evaluate_generator(EvaluateGeneratorConfig(checkpoint=str(out), **evaluate))
+    assert report["training_dataset_requirements"] == [None]
+    assert not [w for w in caught if "episodes differ" in str(w.message)]
 
 
 def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):
@@ -406,16 +434,20 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
     assert np.isfinite(list(summary["losses"].values())).all()
     assert summary["precision"] == "fp32"
     assert {"d", "adv", "l1"} <= set(summary["losses"])
-    report = evaluate_generator(
-        EvaluateGeneratorConfig(
-            checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20, gif_frames=10
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = evaluate_generator(
+            EvaluateGeneratorConfig(
+                checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20, gif_frames=10
+            )
         )
-    )
+    assert not [w for w in caught if "episodes differ" in str(w.message)]
     assert report["held_out"] and report["episodes"] == 1
     # The figures name the simulator that made the scored episodes and the training ones.
     mujoco = f"mujoco=={importlib.metadata.version('mujoco')}"
     assert mujoco in report["dataset_requirements"]
-    assert report["training_dataset_requirements"] == report["dataset_requirements"]
+    assert report["training_dataset_requirements"] == [report["dataset_requirements"]]
+    assert report["training_dataset"] == DATASET
     saved = json.loads((out / "generator.json").read_text())
     assert report["generator_config"] == saved["config"]
     for group in ("episode", "horizon_1", "horizon_5"):
@@ -425,7 +457,9 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
     assert report["episode"]["frames"] == 125
     # Per step of the episode, averaged over episodes: the mean of the steps is the episode's.
     by_step = report["episode_by_step"]
-    assert len(by_step["psnr"]) == len(by_step["copy_prev_psnr"]) == 125
+    names = ("psnr", "ssim", "copy_prev_psnr", "copy_prev_ssim", "copy_first_psnr")
+    assert {len(by_step[name]) for name in names} == {125}
+    assert by_step["episodes"] == [1] * 125
     assert np.mean(by_step["psnr"]) == pytest.approx(report["episode"]["psnr"], abs=1e-2)
     assert (out / "evaluation_by_step.png").is_file()
     assert (out / "evaluation.json").is_file()

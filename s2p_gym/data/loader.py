@@ -14,12 +14,13 @@ them was 10x slower (20 vs 175 batches/s of 256 at 64 px), the transpose being t
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
 
-__all__ = ["OfflineData", "load_offline_data"]
+__all__ = ["OfflineData", "load_offline_data", "other_build_warning"]
 
 
 @dataclass
@@ -39,7 +40,8 @@ class OfflineData:
         synthetic: ``(N,)`` bool, the transition was imagined (S2P-augmented datasets, from
             ``infos["synthetic"]``); None for real datasets.
         requirements: the dataset's Minari requirements; an s2p dataset names the exact
-            simulator versions that produced its episodes (another MuJoCo gives other ones).
+            simulator versions that produced its episodes (another MuJoCo release simulates
+            other episodes from the same seed).
     """
 
     frames_chw: np.ndarray | None
@@ -209,4 +211,23 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
         timeouts=timeouts,
         synthetic=synthetic,
         requirements=tuple(dataset.storage.metadata.get("requirements", ())),
+    )
+
+
+def other_build_warning(
+    model: str, dataset: str, trained_on: list[list[str] | None], installed: Sequence[str]
+) -> str | None:
+    """The warning for a model (``model`` names it) whose weights trained on ``dataset`` built
+    with other requirements than the installed copy's, or None when none differ.
+
+    ``trained_on`` lists every requirement list the weights trained under (None: a run saved
+    before runs recorded them, unknown). Another MuJoCo release simulates other episodes from
+    the same seed, so held-out indices then point at episodes the model never saw held out."""
+    other = [r for r in trained_on if r is not None and list(r) != list(installed)]
+    if not other:
+        return None
+    return (
+        f"{model} trained on {dataset} as built with {other}; the installed copy was built "
+        f"with {list(installed)}, so its episodes differ from those the run trained on and held "
+        "out. Rebuild the dataset under the run's versions to compare like with like."
     )

@@ -24,9 +24,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from s2p_gym.data.loader import OfflineData, load_offline_data
+from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.evaluation.metrics import psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
+
+BY_STEP_SMOOTHING = 11
+"""Steps of the running mean in the PSNR-by-step plot, odd to centre it (per-frame PSNR of a
+few episodes is too noisy to read; the JSON keeps the raw means)."""
 
 
 @dataclass
@@ -96,39 +100,45 @@ def fixed_horizon_rollouts(
     return t0, generator.generate(rollout_states, frames[t0], **generate)[:, -1]
 
 
-def evaluation_episodes(data: OfflineData, checkpoint: Path, dataset: str, limit: int):
-    """Episode start frames to evaluate, and whether they were held out from training."""
+def read_split(checkpoint: Path) -> dict | None:
+    """The ``split.json`` a training run wrote into ``checkpoint`` (None: it has none)."""
     split_path = checkpoint / "split.json"
-    if split_path.is_file():
-        split = json.loads(split_path.read_text())
-        if split["dataset"] == dataset:
-            return np.asarray(split["holdout_episode_starts"][:limit]), True
+    return json.loads(split_path.read_text()) if split_path.is_file() else None
+
+
+def evaluation_episodes(
+    data: OfflineData, checkpoint: Path, dataset: str, limit: int
+) -> tuple[np.ndarray, bool]:
+    """Episode start frames to evaluate, and whether they were held out from training."""
+    split = read_split(checkpoint)
+    if split is not None and split["dataset"] == dataset:
+        return np.asarray(split["holdout_episode_starts"][:limit]), True
     return np.unique(data.episode_start)[:limit], False
 
 
-def mean_by_step(episodes: list[np.ndarray]) -> np.ndarray:
+def mean_by_step(episodes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Per-step mean of per-frame scores over episodes, each step over the episodes that are
-    that long (episodes may differ in length)."""
+    that long (episodes may differ in length), and how many episodes each step averages."""
+    if not episodes:
+        raise ValueError("mean_by_step needs the scores of at least one episode.")
     length = max(len(e) for e in episodes)
-    total, count = np.zeros(length), np.zeros(length)
+    total, count = np.zeros(length), np.zeros(length, np.int64)
     for scores in episodes:
         total[: len(scores)] += scores
         count[: len(scores)] += 1
-    return total / count
+    return total / count, count
 
 
 def running_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred running mean over ``window`` values (shorter at the ends, no padding)."""
+    """Running mean over ``window`` values centred on each (an odd ``window`` is exactly
+    centred), shorter at the ends instead of padded."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}.")
     cumulative = np.concatenate([[0.0], np.cumsum(values)])
     index = np.arange(len(values))
     low = np.maximum(index - window // 2, 0)
     high = np.minimum(index + window - window // 2, len(values))
     return (cumulative[high] - cumulative[low]) / (high - low)
-
-
-BY_STEP_SMOOTHING = 10
-"""Steps of the running mean in the PSNR-by-step plot (per-frame PSNR of a few episodes is
-too noisy to read; the JSON keeps the raw means)."""
 
 
 def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int) -> None:
@@ -154,14 +164,6 @@ def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int
     )
 
 
-def training_requirements(checkpoint: Path) -> list[str] | None:
-    """The requirements of the dataset ``checkpoint`` trained on, from its split.json."""
-    split_path = checkpoint / "split.json"
-    if not split_path.is_file():
-        return None
-    return json.loads(split_path.read_text()).get("dataset_requirements")
-
-
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
     from s2p_gym.models.generator import S2PGenerator
@@ -175,14 +177,15 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
     horizons = config.horizon_list()
-    trained_on = training_requirements(checkpoint)
-    if trained_on is not None and trained_on != list(data.requirements):
-        warnings.warn(
-            f"{checkpoint} trained on {config.dataset} as built with {trained_on}; the "
-            f"installed copy was built with {list(data.requirements)}, so its episodes "
-            "differ and the held-out figures score other episodes than the run held out.",
-            stacklevel=2,
+    split = read_split(checkpoint) or {}
+    # Runs saved before splits recorded them trained under unknown versions (None).
+    trained_on = split.get("trained_on_requirements", [None]) if split else None
+    if split.get("dataset") == config.dataset:
+        warning = other_build_warning(
+            str(checkpoint), config.dataset, trained_on, data.requirements
         )
+        if warning:
+            warnings.warn(warning, stacklevel=2)
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 
     sums: dict[str, dict[str, list]] = {}
@@ -229,9 +232,10 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "positional_encoding": generator.config.positional_encoding,
         # The whole architecture, so a results file says which options made its figures.
         "generator_config": generator.config.to_dict(),
-        # Which simulator made the scored episodes, and the training ones (None: a run saved
-        # before splits recorded it); they differ when the dataset was rebuilt under another.
+        # Which simulator made the scored episodes, and every build of the training dataset
+        # the weights saw; they differ when the dataset was rebuilt under another.
         "dataset_requirements": list(data.requirements),
+        "training_dataset": split.get("dataset"),
         "training_dataset_requirements": trained_on,
         "lpips": None,
         "fid": None,
@@ -242,16 +246,20 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
         }
         report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
-    report["episode_by_step"] = {
-        name: np.round(mean_by_step(parts), 3).tolist() for name, parts in sums["episode"].items()
-    }
+    if "episode" in sums:
+        by_step = {name: mean_by_step(parts) for name, parts in sums["episode"].items()}
+        report["episode_by_step"] = {
+            name: np.round(means, 3).tolist() for name, (means, _) in by_step.items()
+        }
+        report["episode_by_step"]["episodes"] = by_step["psnr"][1].tolist()
     json_path = Path(config.json) if config.json else checkpoint / "evaluation.json"
     write_json(json_path, report)
-    plot_psnr_by_step(
-        json_path.with_name(f"{json_path.stem}_by_step.png"),
-        report["episode_by_step"],
-        len(starts),
-    )
+    if "episode" in sums:
+        plot_psnr_by_step(
+            json_path.with_name(f"{json_path.stem}_by_step.png"),
+            report["episode_by_step"],
+            len(starts),
+        )
     gif_path = Path(config.gif) if config.gif else json_path.with_suffix(".gif")
     if gif_frames is not None:
         save_gif(gif_path, gif_frames, fps=10, scale=2)

@@ -59,7 +59,7 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
-from s2p_gym.data.loader import OfflineData, load_offline_data
+from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.io import append_csv_row, write_json
 
@@ -455,25 +455,20 @@ def _check_compatible(
             f"Cannot {action} {run}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
+    saved_split = _saved_split(run)
+    keys = ("dataset", "holdout_episode_starts")
+    if saved_split and any(saved_split.get(key) != split[key] for key in keys):
+        raise ValueError(
+            f"Cannot {action} {run}: these arguments hold out other episodes than the run "
+            f"did ({run / 'split.json'}). Pass the run's own --dataset, --seed and "
+            "--holdout-fraction, or train into a new --out."
+        )
+
+
+def _saved_split(run: Path) -> dict:
+    """The split.json of the run folder ``run`` (empty when it has none)."""
     split_path = run / "split.json"
-    if split_path.is_file():
-        saved_split = json.loads(split_path.read_text())
-        keys = ("dataset", "holdout_episode_starts")
-        if any(saved_split.get(key) != split[key] for key in keys):
-            raise ValueError(
-                f"Cannot {action} {run}: these arguments hold out other episodes than the run "
-                f"did ({split_path}). Pass the run's own --dataset, --seed and "
-                "--holdout-fraction, or train into a new --out."
-            )
-        saved_requirements = saved_split.get("dataset_requirements")
-        if saved_requirements is not None and saved_requirements != split["dataset_requirements"]:
-            warnings.warn(
-                f"{run} trained on {split['dataset']} as built with {saved_requirements}; the "
-                f"installed copy was built with {split['dataset_requirements']}, so its "
-                "episodes differ. Rebuild the dataset under the run's versions to compare "
-                "like with like.",
-                stacklevel=3,
-            )
+    return json.loads(split_path.read_text()) if split_path.is_file() else {}
 
 
 def _load_run_weights(
@@ -595,17 +590,24 @@ def train(config: GeneratorTrainConfig) -> dict:
         "holdout_episode_starts": holdout_starts.tolist(),
         "train_pairs": len(train_pairs),
         "holdout_pairs": len(holdout_targets),
-        # The simulator versions that made the episodes: the run's only fingerprint of its data.
-        "dataset_requirements": list(data.requirements),
     }
     model_config = config.generator_config(data.states.shape[1], image_size)
     discriminator_norm = config.discriminator_norm if config.adversarial_weight > 0 else None
-    if resuming:
-        _check_compatible(out, model_config, split, "resume", discriminator_norm)
-    elif config.init_from:
-        _check_compatible(
-            Path(config.init_from), model_config, split, "start from", discriminator_norm
-        )
+    source = out if resuming else Path(config.init_from) if config.init_from else None
+    trained_on: list[list[str] | None] = []
+    if source is not None:
+        action = "resume" if resuming else "start from"
+        _check_compatible(source, model_config, split, action, discriminator_norm)
+        # A run saved before runs recorded them trained under unknown versions (None).
+        trained_on = _saved_split(source).get("trained_on_requirements", [None])
+        warning = other_build_warning(str(source), config.dataset, trained_on, data.requirements)
+        if warning:
+            warnings.warn(warning, stacklevel=2)
+    # Every build of the dataset these weights train on, the run's only fingerprint of its
+    # data: the simulator versions that made the episodes.
+    if list(data.requirements) not in trained_on:
+        trained_on = [*trained_on, list(data.requirements)]
+    split["trained_on_requirements"] = trained_on
     write_json(out / "split.json", split)
     generator = S2PGenerator(model_config)
     train_states = data.states[train_pairs]
