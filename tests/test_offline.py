@@ -19,7 +19,7 @@ from s2p_gym.offline.algorithms import Hyper, load_algorithm, make_algorithm
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
 from s2p_gym.offline.evaluation import FrameStacker, evaluate_policy
 from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
-from s2p_gym.offline.plot import Series, line_plot, nice_ticks
+from s2p_gym.offline.plot import PALETTE, Series, line_plot, nice_ticks
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
 from s2p_gym.tasks import get_task, normalized_score
 
@@ -394,3 +394,22 @@ def test_line_plot_writes_a_png_of_the_size(tmp_path):
     with Image.open(path) as image:
         assert image.format == "PNG" and image.size == (400, 300)
     assert nice_ticks(0, 97)[-1] >= 97 and nice_ticks(3, 3)
+
+
+def test_line_plot_marks_the_points_of_sparse_series_only(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from s2p_gym.offline.plot import MAX_MARKED_POINTS
+
+    def coloured_pixels(points: int) -> int:
+        """Pixels of the first series' colour: its line, its legend entry and any dots."""
+        x = np.linspace(0.0, 1.0, points).tolist()
+        series = [Series("flat", x, [1.0] * points), Series("axis", [0.0, 1.0], [0.0, 2.0])]
+        path = line_plot(tmp_path / f"{points}.png", series, size=(400, 300))
+        with Image.open(path) as image:
+            pixels = np.asarray(image.convert("RGB")).astype(int)
+        return int((np.abs(pixels - np.array(PALETTE[0])).sum(axis=-1) < 60).sum())
+
+    # The same flat line; only the sparse one carries a dot on each of its points.
+    assert coloured_pixels(MAX_MARKED_POINTS + 1) < 0.8 * coloured_pixels(MAX_MARKED_POINTS)

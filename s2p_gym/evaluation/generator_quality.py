@@ -158,7 +158,8 @@ def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int
     line_plot(
         path,
         series,
-        title=f"PSNR per step, mean of {episodes} episodes ({BY_STEP_SMOOTHING}-step running mean)",
+        title=f"PSNR per step, mean of {episodes} episode{'s' if episodes != 1 else ''} "
+        f"({BY_STEP_SMOOTHING}-step running mean)",
         xlabel="step of the episode",
         ylabel="PSNR (dB)",
     )

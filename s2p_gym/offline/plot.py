@@ -31,6 +31,10 @@ PALETTE = [
     (23, 190, 207),
 ]
 
+# A series of more points than this is drawn as a line alone: dots that close together merge
+# into a thick band that hides the line's shape (e.g. a score at every step of an episode).
+MAX_MARKED_POINTS = 60
+
 
 @dataclass
 class Series:
@@ -198,7 +202,7 @@ def line_plot(
         ]
         if len(points) > 1:
             draw.line(points, fill=colour, width=2, joint="curve")
-        for x, y in points:
+        for x, y in points if len(points) <= MAX_MARKED_POINTS else ():
             draw.ellipse([x - 2.5, y - 2.5, x + 2.5, y + 2.5], fill=colour)
         if _finite(line.reference):
             level = py(float(line.reference))
