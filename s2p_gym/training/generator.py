@@ -61,6 +61,7 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast, resolve_device, resolve_precision
+from s2p_gym.evaluation.generator_quality import read_split
 from s2p_gym.io import append_csv_row, write_json
 
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
@@ -455,7 +456,7 @@ def _check_compatible(
             f"Cannot {action} {run}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
-    saved_split = _saved_split(run)
+    saved_split = read_split(run) or {}
     keys = ("dataset", "holdout_episode_starts")
     if saved_split and any(saved_split.get(key) != split[key] for key in keys):
         raise ValueError(
@@ -463,12 +464,6 @@ def _check_compatible(
             f"did ({run / 'split.json'}). Pass the run's own --dataset, --seed and "
             "--holdout-fraction, or train into a new --out."
         )
-
-
-def _saved_split(run: Path) -> dict:
-    """The split.json of the run folder ``run`` (empty when it has none)."""
-    split_path = run / "split.json"
-    return json.loads(split_path.read_text()) if split_path.is_file() else {}
 
 
 def _load_run_weights(
@@ -599,7 +594,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         action = "resume" if resuming else "start from"
         _check_compatible(source, model_config, split, action, discriminator_norm)
         # A run saved before runs recorded them trained under unknown versions (None).
-        trained_on = _saved_split(source).get("trained_on_requirements", [None])
+        trained_on = (read_split(source) or {}).get("trained_on_requirements", [None])
         warning = other_build_warning(str(source), config.dataset, trained_on, data.requirements)
         if warning:
             warnings.warn(warning, stacklevel=2)
