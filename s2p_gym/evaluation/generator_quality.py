@@ -106,6 +106,12 @@ def read_split(checkpoint: Path) -> dict | None:
     return json.loads(split_path.read_text()) if split_path.is_file() else None
 
 
+def trained_on_builds(split: dict) -> list[list[str] | None]:
+    """Every build (requirement list) of the dataset a run's weights trained on, from its
+    ``split``; a run saved before splits recorded them trained under unknown ones (None)."""
+    return split.get("trained_on_requirements", [None])
+
+
 def evaluation_episodes(
     data: OfflineData, checkpoint: Path, dataset: str, limit: int
 ) -> tuple[np.ndarray, bool]:
@@ -179,8 +185,7 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     data = data.resized(generator.config.image_size)
     horizons = config.horizon_list()
     split = read_split(checkpoint) or {}
-    # Runs saved before splits recorded them trained under unknown versions (None).
-    trained_on = split.get("trained_on_requirements", [None]) if split else None
+    trained_on = trained_on_builds(split) if split else None
     if split.get("dataset") == config.dataset:
         warning = other_build_warning(
             str(checkpoint), config.dataset, trained_on, data.requirements

@@ -61,7 +61,7 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast, resolve_device, resolve_precision
-from s2p_gym.evaluation.generator_quality import read_split
+from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import append_csv_row, write_json
 
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
@@ -423,7 +423,12 @@ def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
 
 
 def _check_compatible(
-    run: Path, expected, split: dict, action: str, discriminator_norm: str | None = None
+    run: Path,
+    expected,
+    split: dict,
+    saved_split: dict,
+    action: str,
+    discriminator_norm: str | None = None,
 ) -> None:
     """Refuses to ``action`` (resume, start from) a run whose saved generator has another
     architecture (loading its weights into another config would change the function silently,
@@ -431,7 +436,8 @@ def _check_compatible(
     (None: the new run has no discriminators to load; the weights would load without error,
     as instance norm has no parameters, into another function), or whose held-out episodes
     would change (another dataset, seed or holdout fraction: the generator would then have
-    trained on episodes that evaluation reports as held out)."""
+    trained on episodes that evaluation reports as held out). ``saved_split`` is the run's
+    split.json (empty when it has none)."""
     from s2p_gym.models.generator import GeneratorConfig
 
     if not (run / "trainer.json").is_file():
@@ -456,7 +462,6 @@ def _check_compatible(
             f"Cannot {action} {run}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
-    saved_split = read_split(run) or {}
     keys = ("dataset", "holdout_episode_starts")
     if saved_split and any(saved_split.get(key) != split[key] for key in keys):
         raise ValueError(
@@ -592,9 +597,9 @@ def train(config: GeneratorTrainConfig) -> dict:
     trained_on: list[list[str] | None] = []
     if source is not None:
         action = "resume" if resuming else "start from"
-        _check_compatible(source, model_config, split, action, discriminator_norm)
-        # A run saved before runs recorded them trained under unknown versions (None).
-        trained_on = (read_split(source) or {}).get("trained_on_requirements", [None])
+        saved_split = read_split(source) or {}
+        _check_compatible(source, model_config, split, saved_split, action, discriminator_norm)
+        trained_on = trained_on_builds(saved_split)
         warning = other_build_warning(str(source), config.dataset, trained_on, data.requirements)
         if warning:
             warnings.warn(warning, stacklevel=2)
