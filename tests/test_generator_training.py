@@ -271,6 +271,17 @@ def test_evaluation_rejects_bad_horizons_before_loading_anything(horizons):
         EvaluateGeneratorConfig(checkpoint="/nonexistent", horizons=horizons)
 
 
+def test_evaluation_checks_its_lpips_arguments_before_loading_anything(no_local_lpips, tmp_path):
+    with pytest.raises(ValueError, match="lpips_net must be 'none' or one of"):
+        EvaluateGeneratorConfig(checkpoint="/nonexistent", lpips_net="squeeze")
+    # A weights file the user named must exist; the checkpoint is not even opened.
+    config = EvaluateGeneratorConfig(
+        checkpoint="/nonexistent", lpips_backbone=str(tmp_path / "absent.pth")
+    )
+    with pytest.raises(FileNotFoundError, match="absent.pth does not exist"):
+        evaluate_generator(config)
+
+
 def test_evaluation_parses_horizons():
     assert EvaluateGeneratorConfig(horizons="1, 5,25,").horizon_list() == [1, 5, 25]
 
@@ -426,7 +437,9 @@ def test_self_conditioning_feeds_generated_frames(dataset):
     assert torch.equal(untouched, real)
 
 
-def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, monkeypatch):
+def test_adversarial_training_runs_and_evaluation_reports(
+    dataset, tmp_path, monkeypatch, fake_lpips_weights
+):
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
@@ -470,3 +483,30 @@ def test_adversarial_training_runs_and_evaluation_reports(dataset, tmp_path, mon
     # At horizon 1 the previous frame is the start frame: both baselines coincide.
     horizon_1 = report["horizon_1"]
     assert horizon_1["copy_prev_psnr"] == pytest.approx(horizon_1["copy_first_psnr"])
+    # No LPIPS weights on disk: no LPIPS figures, and the JSON says what was missing.
+    assert report["lpips"] is None and "lpips" not in report["episode"]
+    assert any("LPIPS is not computed" in reason for reason in report["not_computed"])
+    assert any(reason.startswith("FID") for reason in report["not_computed"])
+
+    backbone, lin = fake_lpips_weights("alex")
+    with_lpips = evaluate_generator(
+        EvaluateGeneratorConfig(
+            checkpoint=str(out),
+            dataset=DATASET,
+            horizons="1",
+            stride=20,
+            gif_frames=2,
+            lpips_backbone=str(backbone),
+            lpips_lin=str(lin),
+            json=str(tmp_path / "with_lpips.json"),
+        )
+    )
+    assert with_lpips["lpips"] == {"net": "alex", "backbone": str(backbone), "lin": str(lin)}
+    assert not any(reason.startswith("LPIPS") for reason in with_lpips["not_computed"])
+    for group in ("episode", "horizon_1"):
+        figures = with_lpips[group]
+        assert all(figures[f"{b}lpips"] > 0 for b in ("", "copy_prev_", "copy_first_"))
+        assert figures["psnr"] == pytest.approx(report[group]["psnr"])
+    horizon_1 = with_lpips["horizon_1"]
+    assert horizon_1["copy_prev_lpips"] == pytest.approx(horizon_1["copy_first_lpips"])
+    assert len(with_lpips["episode_by_step"]["lpips"]) == 125

@@ -9,13 +9,16 @@ same dataset, otherwise every episode):
 
 Two baselines are scored on the same target frames: ``copy_prev`` (the real previous frame
 I_{t-1}, an oracle that knows the true past) and ``copy_first`` (the start frame I_0 or
-I_t0). PSNR and SSIM need no weights; LPIPS and FID are not computed (their backbone weights
-cannot be fetched here) and the JSON says so.
+I_t0). PSNR and SSIM need no weights. LPIPS (:mod:`s2p_gym.evaluation.lpips`) is computed
+when its weights are on disk, and the JSON says which files made it or why it is missing; FID is
+not computed (it needs Inception weights, and a few held-out episodes are too few frames for a
+stable estimate).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +28,16 @@ import torch
 from tqdm import tqdm
 
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
+from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.evaluation.metrics import psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
+
+logger = logging.getLogger(__name__)
+
+FID_NOT_COMPUTED = (
+    "FID is not computed: it needs Inception weights that cannot be fetched here, and a few "
+    "held-out episodes are too few frames for a stable estimate."
+)
 
 BY_STEP_SMOOTHING = 11
 """Steps of the running mean in the PSNR-by-step plot, odd to centre it (per-frame PSNR of a
@@ -58,8 +69,22 @@ class EvaluateGeneratorConfig:
     threads: int = 0
     """Torch CPU threads; 0 leaves torch's default. Batch-1 recurrent generation runs best on
     one: with two threads on two busy cores it ran 100x slower here."""
+    lpips_net: str = "alex"
+    """LPIPS backbone: ``alex`` (LPIPS's default), ``vgg``, or ``none`` to skip LPIPS. It is
+    computed only from local weights; without them the JSON says what was missing."""
+    lpips_backbone: str = ""
+    """The backbone's ImageNet weights as torchvision saves them (default: torchvision's cache
+    file, e.g. ``$TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth``)."""
+    lpips_lin: str = ""
+    """LPIPS v0.1 linear weights (default: ``weights/v0.1/<net>.pth`` of an installed
+    ``lpips`` package)."""
 
     def __post_init__(self) -> None:
+        if self.lpips_net != "none" and self.lpips_net not in LPIPS_BACKBONES:
+            raise ValueError(
+                f"lpips_net must be 'none' or one of {sorted(LPIPS_BACKBONES)}, got "
+                f"{self.lpips_net!r}."
+            )
         for name, minimum in (("stride", 1), ("max_episodes", 1), ("gif_frames", 0)):
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
@@ -79,8 +104,23 @@ class EvaluateGeneratorConfig:
         return horizons
 
 
-def _scores(predicted: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return psnr(predicted, target), ssim(predicted, target)
+def local_lpips(config: EvaluateGeneratorConfig) -> tuple[LPIPS | None, str | None]:
+    """The LPIPS model of ``config`` from local weights, or ``None`` and why not.
+
+    Files the user named must exist (``FileNotFoundError`` otherwise); when only the default
+    places were searched and hold nothing, LPIPS is skipped with a warning.
+    """
+    if config.lpips_net == "none":
+        return None, "LPIPS was skipped (lpips_net 'none')."
+    try:
+        return LPIPS.from_local(
+            config.lpips_net, config.lpips_backbone or None, config.lpips_lin or None
+        ), None
+    except FileNotFoundError as error:
+        if config.lpips_backbone or config.lpips_lin:
+            raise
+        logger.warning("LPIPS is not computed: %s", error)
+        return None, f"LPIPS is not computed: {error}"
 
 
 def fixed_horizon_rollouts(
@@ -178,6 +218,7 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     if config.threads:
         torch.set_num_threads(config.threads)
     checkpoint = Path(config.checkpoint)
+    lpips_model, lpips_missing = local_lpips(config)
     generator = S2PGenerator.load(checkpoint)
     data = load_offline_data(config.dataset)
     if data.frames is None:
@@ -196,10 +237,14 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
 
     sums: dict[str, dict[str, list]] = {}
 
+    metrics = {"psnr": psnr, "ssim": ssim}
+    if lpips_model is not None:
+        metrics["lpips"] = lpips_model.distance
+
     def record(group: str, name: str, predicted: np.ndarray, target: np.ndarray) -> None:
-        p, s = _scores(predicted, target)
-        sums.setdefault(group, {}).setdefault(f"{name}psnr", []).append(p)
-        sums[group].setdefault(f"{name}ssim", []).append(s)
+        for metric, score in metrics.items():
+            values = score(predicted, target)
+            sums.setdefault(group, {}).setdefault(f"{name}{metric}", []).append(values)
 
     gif_frames = None
     for start in tqdm(starts, desc="evaluating", unit="episode"):
@@ -243,9 +288,10 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "dataset_requirements": list(data.requirements),
         "training_dataset": split.get("dataset"),
         "training_dataset_requirements": trained_on,
-        "lpips": None,
+        # Which weights made the LPIPS figures (None: not computed, see not_computed).
+        "lpips": ({"net": lpips_model.net, **lpips_model.weight_files} if lpips_model else None),
         "fid": None,
-        "not_computed": "LPIPS and FID need pretrained backbone weights that are not available",
+        "not_computed": [reason for reason in (lpips_missing, FID_NOT_COMPUTED) if reason],
     }
     for group, values in sums.items():
         report[group] = {

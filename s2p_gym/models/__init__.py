@@ -2,8 +2,9 @@
 
 Split by role as SPADE's ``models/networks``: image conversions (:mod:`.images`), state encoding
 (:mod:`.encoding`), the latent mapping (:mod:`.mapping`), MAT (:mod:`.norm`), residual blocks
-(:mod:`.blocks`), the generator (:mod:`.generator`), discriminators (:mod:`.discriminator`) and
-losses (:mod:`.losses`).
+(:mod:`.blocks`), the generator (:mod:`.generator`), discriminators (:mod:`.discriminator`),
+losses (:mod:`.losses`) and the pretrained ImageNet conv stacks they and LPIPS load
+(:mod:`.backbones`).
 """
 
 from __future__ import annotations

@@ -19,6 +19,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from s2p_gym.models.backbones import (
+    VGG19,
+    TorchvisionFeatures,
+    cached_weights_path,
+    find_backbone_weights,
+    load_backbone_state_dict,
+)
+
 __all__ = [
     "hinge_d_loss",
     "hinge_g_loss",
@@ -32,7 +40,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-TORCHVISION_VGG19_FILE = "vgg19-dcbbe8e4.pth"
+TORCHVISION_VGG19_FILE = VGG19.torchvision_file
 
 Outputs = Sequence[Sequence[torch.Tensor]]
 # The losses below reduce in float32: under bfloat16 autocast the discriminator's outputs carry
@@ -81,53 +89,17 @@ def feature_matching_loss(real_outputs: Outputs, fake_outputs: Outputs) -> torch
     return torch.stack(terms).mean()
 
 
-# torchvision's VGG19 ("E") configuration up to conv5_1: 'M' is a 2x2 max pool.
-_VGG19_CFG: tuple[int | str, ...] = (
-    64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512,
-)  # fmt: skip
-# Indices, in torchvision's vgg19().features, of relu1_1, relu2_1, relu3_1, relu4_1, relu5_1.
-_VGG19_TAPS = (1, 6, 11, 20, 29)
-
-
-class VGG19Features(nn.Module):
-    """VGG19's conv stack up to relu5_1, laid out as torchvision's ``vgg19().features``.
-
-    Module ``features.<i>`` matches torchvision's index ``i`` (0..29), so the ``features.*``
-    entries of a torchvision VGG19 state dict load directly; ``forward`` returns
-    ``[relu1_1, relu2_1, relu3_1, relu4_1, relu5_1]``.
+class VGG19Features(TorchvisionFeatures):
+    """VGG19's conv stack up to relu5_1, laid out as torchvision's ``vgg19().features``
+    (:data:`~s2p_gym.models.backbones.VGG19`): the ``features.*`` entries of a torchvision VGG19
+    state dict load directly; ``forward`` returns ``[relu1_1, relu2_1, relu3_1, relu4_1,
+    relu5_1]``.
     """
 
-    layer_names = ("relu1_1", "relu2_1", "relu3_1", "relu4_1", "relu5_1")
+    layer_names = VGG19.tap_names
 
     def __init__(self) -> None:
-        super().__init__()
-        layers: list[nn.Module] = []
-        in_channels = 3
-        for item in _VGG19_CFG:
-            if item == "M":
-                layers.append(nn.MaxPool2d(kernel_size=2, stride=2))
-            else:
-                layers += [nn.Conv2d(in_channels, int(item), 3, padding=1), nn.ReLU(inplace=True)]
-                in_channels = int(item)
-        self.features = nn.Sequential(*layers)
-        assert len(self.features) == _VGG19_TAPS[-1] + 1
-
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """ImageNet-normalised ``(B, 3, H, W)`` -> the five relu feature maps."""
-        outputs = []
-        for index, layer in enumerate(self.features):
-            x = layer(x)
-            if index in _VGG19_TAPS:
-                outputs.append(x)
-        return outputs
-
-
-def _torch_home() -> Path:
-    # torch.hub's rule: $TORCH_HOME, else $XDG_CACHE_HOME/torch, else ~/.cache/torch.
-    if os.environ.get("TORCH_HOME"):
-        return Path(os.environ["TORCH_HOME"]).expanduser()
-    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join("~", ".cache")
-    return Path(cache).expanduser() / "torch"
+        super().__init__(VGG19)
 
 
 def find_vgg19_weights(path: str | os.PathLike | None = None) -> Path | None:
@@ -136,13 +108,7 @@ def find_vgg19_weights(path: str | os.PathLike | None = None) -> Path | None:
     An explicit ``path`` must exist (else ``FileNotFoundError``); otherwise torchvision's cache
     file ``$TORCH_HOME/hub/checkpoints/vgg19-dcbbe8e4.pth`` is used when present; else ``None``.
     """
-    if path is not None:
-        candidate = Path(path).expanduser()
-        if not candidate.is_file():
-            raise FileNotFoundError(f"VGG19 weights file {candidate} does not exist.")
-        return candidate
-    cached = _torch_home() / "hub" / "checkpoints" / TORCHVISION_VGG19_FILE
-    return cached if cached.is_file() else None
+    return find_backbone_weights(VGG19, path)
 
 
 def load_vgg19_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
@@ -151,27 +117,7 @@ def load_vgg19_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     ``.pth`` files are read with ``torch.load(weights_only=True)`` only (no arbitrary pickle);
     keys beyond relu5_1 (conv5_2.., classifier) are dropped.
     """
-    path = Path(path)
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        state = load_file(str(path))
-    elif path.suffix in (".pth", ".pt"):
-        state = torch.load(str(path), map_location="cpu", weights_only=True)
-    else:
-        raise ValueError(
-            f"Unsupported VGG19 weights format {path.suffix!r}: use .safetensors or .pth."
-        )
-    if not isinstance(state, dict):
-        raise ValueError(f"{path} does not hold a state dict.")
-    wanted = set(VGG19Features().state_dict())
-    selected = {key: value for key, value in state.items() if key in wanted}
-    missing = sorted(wanted - set(selected))
-    if missing:
-        raise ValueError(
-            f"{path} lacks VGG19 entries {missing[:4]}{'...' if len(missing) > 4 else ''}."
-        )
-    return selected
+    return load_backbone_state_dict(VGG19, path)
 
 
 class PerceptualLoss(nn.Module):
@@ -227,7 +173,7 @@ class PerceptualLoss(nn.Module):
                 "No VGG19 weights found (looked for %s); the perceptual loss falls back to "
                 "discriminator feature matching. Nothing is downloaded: place torchvision's %s "
                 "there or pass a path to use it.",
-                _torch_home() / "hub" / "checkpoints" / TORCHVISION_VGG19_FILE,
+                cached_weights_path(VGG19),
                 TORCHVISION_VGG19_FILE,
             )
             return None
