@@ -20,6 +20,7 @@ import sys
 import tempfile
 import types
 from pathlib import Path
+from types import ModuleType
 
 import torch
 
@@ -27,7 +28,7 @@ from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.models.backbones import VGG19, TorchvisionFeatures, load_backbone_state_dict
 
 
-def import_torchvision_models():
+def import_torchvision_models() -> ModuleType:
     """``torchvision.models``, falling back to its pure-Python sources (see the docstring)."""
     try:
         import torchvision.models as models
@@ -52,7 +53,10 @@ def import_torchvision_models():
 def main() -> None:
     """Prints the largest differences; exits non-zero when one exceeds the tolerance."""
     models = import_torchvision_models()
-    import lpips  # noqa: E402  (after torchvision is importable)
+    import lpips  # after torchvision is importable
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from lpips_reference_case import deterministic_lpips
 
     torch.manual_seed(0)
     worst = 0.0
@@ -100,6 +104,27 @@ def main() -> None:
                 f"(relative {gap / expected.abs().max().item():.1e})"
             )
             worst = max(worst, gap / expected.abs().max().item())
+        # The deterministic case tests/test_lpips.py checks against these printed distances.
+        for net in LPIPS_BACKBONES:
+            ours, x, y = deterministic_lpips(net)
+            reference = lpips.LPIPS(net=net, pretrained=True, pnet_rand=True, verbose=False).eval()
+            reference.net.load_state_dict(
+                {
+                    key: ours.backbone.state_dict()["features." + key.split(".", 1)[1]]
+                    for key in reference.net.state_dict()
+                }
+            )
+            for layer, weight in enumerate(ours.lin):
+                getattr(reference, f"lin{layer}").model[-1].weight.data.copy_(weight)
+            with torch.no_grad():
+                expected = reference(x, y).flatten()
+                got = ours(x, y)
+            gap = ((got - expected).abs().max() / expected.abs().max()).item()
+            print(
+                f"deterministic case {net}: lpips package {expected.tolist()!r}, "
+                f"relative gap {gap:.1e}"
+            )
+            worst = max(worst, gap)
     print(f"worst difference {worst:.2e}")
     if worst > 1e-4:
         raise SystemExit("s2p-gym differs from the reference code.")

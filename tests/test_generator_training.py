@@ -12,9 +12,11 @@ from s2p_gym.data.loader import load_offline_data
 from s2p_gym.evaluation.generator_quality import (
     EvaluateGeneratorConfig,
     evaluate_generator,
+    local_lpips,
     mean_by_step,
     running_mean,
 )
+from s2p_gym.models.backbones import file_sha256
 from s2p_gym.models.generator import S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
@@ -271,15 +273,27 @@ def test_evaluation_rejects_bad_horizons_before_loading_anything(horizons):
         EvaluateGeneratorConfig(checkpoint="/nonexistent", horizons=horizons)
 
 
-def test_evaluation_checks_its_lpips_arguments_before_loading_anything(no_local_lpips, tmp_path):
+def test_evaluation_checks_its_lpips_arguments_before_loading_anything(tmp_path):
     with pytest.raises(ValueError, match="lpips_net must be 'none' or one of"):
         EvaluateGeneratorConfig(checkpoint="/nonexistent", lpips_net="squeeze")
-    # A weights file the user named must exist; the checkpoint is not even opened.
-    config = EvaluateGeneratorConfig(
-        checkpoint="/nonexistent", lpips_backbone=str(tmp_path / "absent.pth")
-    )
+    # A weights file the user named must exist; no checkpoint or dataset is opened.
     with pytest.raises(FileNotFoundError, match="absent.pth does not exist"):
-        evaluate_generator(config)
+        EvaluateGeneratorConfig(checkpoint="/nonexistent", lpips_lin=str(tmp_path / "absent.pth"))
+
+
+def test_evaluation_skips_lpips_only_where_the_user_did_not_ask_for_it(fake_lpips_weights):
+    backbone, lin = fake_lpips_weights("alex")
+    config = EvaluateGeneratorConfig(lpips_backbone=str(backbone), lpips_lin=str(lin))
+    # Frames too small for AlexNet: an error for weights the user named...
+    with pytest.raises(ValueError, match="at least 31 px, these are 16 px"):
+        local_lpips(config, image_size=16)
+    # ...a recorded reason where only the default places were searched (they are empty here).
+    model, why_not = local_lpips(EvaluateGeneratorConfig(), image_size=16)
+    assert model is None and "at least 31 px" in why_not
+    model, why_not = local_lpips(EvaluateGeneratorConfig(), image_size=64)
+    assert model is None and "alexnet-owt-7be5be79.pth" in why_not
+    model, why_not = local_lpips(EvaluateGeneratorConfig(lpips_net="none"), image_size=64)
+    assert model is None and "skipped" in why_not
 
 
 def test_evaluation_parses_horizons():
@@ -489,19 +503,26 @@ def test_adversarial_training_runs_and_evaluation_reports(
     assert any(reason.startswith("FID") for reason in report["not_computed"])
 
     backbone, lin = fake_lpips_weights("alex")
-    with_lpips = evaluate_generator(
-        EvaluateGeneratorConfig(
-            checkpoint=str(out),
-            dataset=DATASET,
-            horizons="1",
-            stride=20,
-            gif_frames=2,
-            lpips_backbone=str(backbone),
-            lpips_lin=str(lin),
-            json=str(tmp_path / "with_lpips.json"),
+    with pytest.warns(UserWarning, match="not torchvision's"):
+        with_lpips = evaluate_generator(
+            EvaluateGeneratorConfig(
+                checkpoint=str(out),
+                dataset=DATASET,
+                horizons="1",
+                stride=20,
+                gif_frames=2,
+                lpips_backbone=str(backbone),
+                lpips_lin=str(lin),
+                json=str(tmp_path / "with_lpips.json"),
+            )
         )
-    )
-    assert with_lpips["lpips"] == {"net": "alex", "backbone": str(backbone), "lin": str(lin)}
+    assert with_lpips["lpips"] == {
+        "net": "alex",
+        "backbone": str(backbone),
+        "backbone_sha256": file_sha256(backbone),
+        "lin": str(lin),
+        "imagenet": False,
+    }
     assert not any(reason.startswith("LPIPS") for reason in with_lpips["not_computed"])
     for group in ("episode", "horizon_1"):
         figures = with_lpips[group]

@@ -1,13 +1,16 @@
 import numpy as np
 import pytest
 import torch
+from lpips_reference_case import deterministic_lpips
 
-from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES, find_lpips_lin_weights
+from s2p_gym.evaluation import lpips as lpips_module
+from s2p_gym.evaluation.lpips import LPIPS, find_lpips_lin_weights
 from s2p_gym.models.backbones import (
     ALEXNET,
     VGG16,
     VGG19,
     TorchvisionFeatures,
+    file_sha256,
     load_backbone_state_dict,
 )
 
@@ -22,6 +25,14 @@ TORCHVISION_ALEXNET_FEATURES = {
 }
 TORCHVISION_VGG16_CONVS = [0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28]
 TORCHVISION_VGG19_CONVS_TO_RELU5_1 = [0, 2, 5, 7, 10, 12, 14, 16, 19, 21, 23, 25, 28]
+
+
+# The lpips package's distances for the deterministic weights and images below (lpips 0.1.4,
+# printed by benchmarks/check_lpips_reference.py): the maths must match the reference code.
+LPIPS_PACKAGE_DISTANCES = {
+    "alex": [0.1693953275680542, 0.0982331857085228],
+    "vgg": [0.10968410223722458, 0.11830033361911774],
+}
 
 
 def frames(seed: int, shape=(3, 32, 32, 3)) -> np.ndarray:
@@ -46,10 +57,25 @@ def test_backbones_follow_torchvisions_layout():
     assert [o.shape[-1] for o in outputs] == [32, 16, 8, 4, 2]
 
 
+@pytest.mark.parametrize("net", ["alex", "vgg"])
+def test_lpips_matches_the_lpips_package(net):
+    model, x, y = deterministic_lpips(net)
+    np.testing.assert_allclose(model(x, y).numpy(), LPIPS_PACKAGE_DISTANCES[net], rtol=1e-5)
+
+
+def test_lpips_input_scaling_is_v0_1s():
+    model = LPIPS("alex")
+    assert model.shift.flatten().tolist() == pytest.approx([-0.030, -0.088, -0.188])
+    assert model.scale.flatten().tolist() == pytest.approx([0.458, 0.448, 0.450])
+
+
 def test_lpips_from_local_weights(fake_lpips_weights):
     backbone, lin = fake_lpips_weights("alex")
-    model = LPIPS.from_local("alex", backbone=backbone, lin=lin)
-    assert model.weight_files == {"backbone": str(backbone), "lin": str(lin)}
+    with pytest.warns(UserWarning, match="not torchvision's alexnet-owt-7be5be79.pth"):
+        model = LPIPS.from_local("alex", backbone=backbone, lin=lin)
+    assert model.weights == lpips_module.LPIPSWeights(
+        "alex", str(backbone), file_sha256(backbone), str(lin), imagenet=False
+    )
     saved = torch.load(lin, weights_only=True)
     assert torch.equal(model.lin[2], saved["lin2.model.1.weight"])
     x, y = frames(0), frames(1)
@@ -66,17 +92,18 @@ def test_lpips_from_local_weights(fake_lpips_weights):
     np.testing.assert_allclose(model.distance(many_x, many_y), np.tile(d, 30), rtol=1e-5)
 
 
-def test_lpips_is_the_weighted_squared_difference_of_unit_features():
+def test_lpips_sums_the_weighted_squared_difference_of_unit_features_over_layers():
     model = LPIPS("vgg")
-    for weight in model.lin:
-        weight.zero_()
-    model.lin[1].fill_(0.5)
+    for layer, weight in enumerate(model.lin):
+        weight.fill_(0.1 * (layer + 1))
     x, y = torch.rand(2, 3, 32, 32) * 2 - 1, torch.rand(2, 3, 32, 32) * 2 - 1
-    fx = model.backbone((x - model.shift) / model.scale)[1].double()
-    fy = model.backbone((y - model.shift) / model.scale)[1].double()
-    ux = fx / (fx.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
-    uy = fy / (fy.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
-    expected = 0.5 * (ux - uy).pow(2).sum(1).mean(dim=(1, 2))
+    scaled = [(image - model.shift) / model.scale for image in (x, y)]
+    expected = torch.zeros(2, dtype=torch.float64)
+    features_x, features_y = (model.backbone(image) for image in scaled)
+    for layer, (fx, fy) in enumerate(zip(features_x, features_y, strict=True)):
+        ux = fx.double() / (fx.double().pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
+        uy = fy.double() / (fy.double().pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
+        expected += 0.1 * (layer + 1) * (ux - uy).pow(2).sum(1).mean(dim=(1, 2))
     torch.testing.assert_close(model(x, y).double(), expected, rtol=1e-4, atol=1e-7)
 
 
@@ -96,6 +123,10 @@ def test_lpips_says_what_is_missing(no_local_lpips, fake_lpips_weights, tmp_path
         LPIPS.from_local("alex", backbone=vgg_backbone, lin=lin)
     with pytest.raises(ValueError, match="lin1 weight of shape"):
         LPIPS.from_local("alex", backbone=backbone, lin=vgg_lin)
+    negative = {k: -v for k, v in torch.load(lin, weights_only=True).items()}
+    torch.save(negative, tmp_path / "negative.pth")
+    with pytest.raises(ValueError, match="negative weights"):
+        LPIPS.from_local("alex", backbone=backbone, lin=tmp_path / "negative.pth")
     state = torch.load(backbone, weights_only=True)
     state["features.0.weight"] = state["features.0.weight"][:, :, :5, :5]
     torch.save(state, tmp_path / "reshaped.pth")
@@ -115,8 +146,8 @@ def test_lpips_rejects_bad_frames():
         model.distance(frames(0), frames(1, (2, 32, 32, 3)))
     with pytest.raises(ValueError, match="one shape"):
         model(torch.zeros(1, 1, 32, 32), torch.zeros(1, 1, 32, 32))
-
-
-def test_lpips_nets_are_the_packages():
-    assert set(LPIPS_BACKBONES) == {"alex", "vgg"}
-    assert LPIPS_BACKBONES["alex"] is ALEXNET and LPIPS_BACKBONES["vgg"] is VGG16
+    # AlexNet's pools need 31 px; smaller frames get a clear error, not a pooling one.
+    assert ALEXNET.min_image_size == 31 and VGG16.min_image_size == VGG19.min_image_size == 16
+    model.distance(frames(0, (1, 31, 31, 3)), frames(1, (1, 31, 31, 3)))
+    with pytest.raises(ValueError, match="at least 31 px"):
+        model.distance(frames(0, (1, 30, 30, 3)), frames(1, (1, 30, 30, 3)))

@@ -20,8 +20,9 @@ from __future__ import annotations
 import json
 import logging
 import warnings
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -31,6 +32,7 @@ from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warn
 from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.evaluation.metrics import psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
+from s2p_gym.models.backbones import existing_file
 
 logger = logging.getLogger(__name__)
 
@@ -89,6 +91,10 @@ class EvaluateGeneratorConfig:
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
         self.horizon_list()  # fail here, before a checkpoint or dataset is loaded
+        if self.lpips_backbone:
+            existing_file(self.lpips_backbone, "LPIPS backbone weights")
+        if self.lpips_lin:
+            existing_file(self.lpips_lin, "LPIPS linear weights")
 
     def horizon_list(self) -> list[int]:
         """The parsed ``horizons``: positive ints, e.g. ``"1,5,25"`` -> ``[1, 5, 25]``."""
@@ -104,23 +110,39 @@ class EvaluateGeneratorConfig:
         return horizons
 
 
-def local_lpips(config: EvaluateGeneratorConfig) -> tuple[LPIPS | None, str | None]:
-    """The LPIPS model of ``config`` from local weights, or ``None`` and why not.
+class LocalLPIPS(NamedTuple):
+    """The LPIPS model an evaluation scores with, or why there is none."""
 
-    Files the user named must exist (``FileNotFoundError`` otherwise); when only the default
-    places were searched and hold nothing, LPIPS is skipped with a warning.
+    model: LPIPS | None
+    why_not: str | None
+
+
+def local_lpips(config: EvaluateGeneratorConfig, image_size: int) -> LocalLPIPS:
+    """The LPIPS model of ``config`` from local weights, for frames of ``image_size`` px.
+
+    Files the user named must exist (``FileNotFoundError``) and fit the frames
+    (``ValueError``); when only the default places were searched, a missing file or too small
+    frames skip LPIPS with a warning.
     """
     if config.lpips_net == "none":
-        return None, "LPIPS was skipped (lpips_net 'none')."
+        return LocalLPIPS(None, "LPIPS was skipped (lpips_net 'none').")
+    named = bool(config.lpips_backbone or config.lpips_lin)
+    minimum = LPIPS_BACKBONES[config.lpips_net].min_image_size
     try:
-        return LPIPS.from_local(
+        if image_size < minimum:
+            raise ValueError(
+                f"LPIPS with {config.lpips_net} needs frames of at least {minimum} px, these "
+                f"are {image_size} px (lpips_net 'vgg' takes 16 px and up)."
+            )
+        model = LPIPS.from_local(
             config.lpips_net, config.lpips_backbone or None, config.lpips_lin or None
-        ), None
-    except FileNotFoundError as error:
-        if config.lpips_backbone or config.lpips_lin:
+        )
+    except (FileNotFoundError, ValueError) as error:
+        if named:
             raise
         logger.warning("LPIPS is not computed: %s", error)
-        return None, f"LPIPS is not computed: {error}"
+        return LocalLPIPS(None, f"LPIPS is not computed: {error}")
+    return LocalLPIPS(model, None)
 
 
 def fixed_horizon_rollouts(
@@ -218,8 +240,8 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     if config.threads:
         torch.set_num_threads(config.threads)
     checkpoint = Path(config.checkpoint)
-    lpips_model, lpips_missing = local_lpips(config)
     generator = S2PGenerator.load(checkpoint)
+    lpips_model, lpips_missing = local_lpips(config, generator.config.image_size)
     data = load_offline_data(config.dataset)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
@@ -289,7 +311,7 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "training_dataset": split.get("dataset"),
         "training_dataset_requirements": trained_on,
         # Which weights made the LPIPS figures (None: not computed, see not_computed).
-        "lpips": ({"net": lpips_model.net, **lpips_model.weight_files} if lpips_model else None),
+        "lpips": asdict(lpips_model.weights) if lpips_model else None,
         "fid": None,
         "not_computed": [reason for reason in (lpips_missing, FID_NOT_COMPUTED) if reason],
     }

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,12 +34,20 @@ from s2p_gym.models.backbones import (
     BackboneSpec,
     TorchvisionFeatures,
     cached_weights_path,
+    existing_file,
+    file_sha256,
     find_backbone_weights,
     load_backbone_state_dict,
     read_state_dict,
 )
 
-__all__ = ["LPIPS", "LPIPS_BACKBONES", "find_lpips_lin_weights", "installed_lpips_package"]
+__all__ = [
+    "LPIPS",
+    "LPIPS_BACKBONES",
+    "LPIPSWeights",
+    "find_lpips_lin_weights",
+    "installed_lpips_package",
+]
 
 LPIPS_BACKBONES: dict[str, BackboneSpec] = {"alex": ALEXNET, "vgg": VGG16}
 """LPIPS's names for its backbones; ``alex`` is LPIPS's default (and its authors' advice for a
@@ -61,10 +71,7 @@ def find_lpips_lin_weights(net: str, path: str | os.PathLike | None = None) -> P
     file inside an installed ``lpips`` package, else ``None``. Nothing is imported or fetched."""
     _check_net(net)
     if path is not None and str(path):
-        candidate = Path(path).expanduser()
-        if not candidate.is_file():
-            raise FileNotFoundError(f"LPIPS linear weights file {candidate} does not exist.")
-        return candidate
+        return existing_file(path, "LPIPS linear weights")
     package = installed_lpips_package()
     packaged = package / _lin_weight_file(net) if package is not None else None
     return packaged if packaged is not None and packaged.is_file() else None
@@ -99,15 +106,31 @@ def _read_lin_weights(path: Path, channels: list[int]) -> list[torch.Tensor]:
                 f"{path}: expected one lin{layer} weight of shape (1, {width}, 1, 1), found "
                 f"{[tuple(v.shape) for v in found]}; is it the LPIPS v0.1 file for this net?"
             )
+        if (found[0] < 0).any():
+            raise ValueError(f"{path}: lin{layer} has negative weights; LPIPS's are >= 0.")
         weights.append(found[0].float())
     return weights
+
+
+@dataclass(frozen=True)
+class LPIPSWeights:
+    """Which files an :class:`LPIPS` was loaded from, for the record of its figures."""
+
+    net: str
+    backbone: str
+    backbone_sha256: str
+    lin: str
+    imagenet: bool
+    """Whether the backbone file is torchvision's ImageNet one (its SHA-256 begins with the
+    digits torchvision's file name carries); other weights give other, incomparable figures."""
 
 
 class LPIPS(nn.Module):
     """The LPIPS distance with the backbone ``net`` (``"alex"`` or ``"vgg"``).
 
     Build it with weights from :meth:`from_local`; a bare ``LPIPS(net)`` has random backbone
-    weights and unit linear weights (useful for tests only). Frozen and in eval mode.
+    weights and unit linear weights, a meaningless metric that only tests use (``weights`` is
+    then ``None``). Frozen and in eval mode.
     """
 
     def __init__(self, net: str = "alex") -> None:
@@ -120,8 +143,8 @@ class LPIPS(nn.Module):
         )
         self.register_buffer("shift", torch.tensor(_INPUT_SHIFT).view(1, 3, 1, 1))
         self.register_buffer("scale", torch.tensor(_INPUT_SCALE).view(1, 3, 1, 1))
-        self.weight_files: dict[str, str] = {}
-        """The files :meth:`from_local` read (empty for random weights)."""
+        self.weights: LPIPSWeights | None = None
+        """The files :meth:`from_local` read."""
         self.requires_grad_(False)
         self.eval()
 
@@ -145,12 +168,12 @@ class LPIPS(nn.Module):
         if backbone_path is None:
             missing.append(
                 f"the {spec.name} ImageNet weights (looked for {cached_weights_path(spec)}; "
-                "pass their path)"
+                "or pass their path, --lpips-backbone)"
             )
         if lin_path is None:
             missing.append(
                 f"the LPIPS linear weights ({_lin_weight_file(net)} of the lpips package: "
-                "pip install lpips, or pass their path)"
+                "pip install lpips, or pass their path, --lpips-lin)"
             )
         if missing:
             raise FileNotFoundError("LPIPS needs " + " and ".join(missing) + ".")
@@ -160,7 +183,16 @@ class LPIPS(nn.Module):
             model.lin, _read_lin_weights(lin_path, model.backbone.tap_channels), strict=True
         ):
             parameter.copy_(weight)
-        model.weight_files = {"backbone": str(backbone_path), "lin": str(lin_path)}
+        sha256 = file_sha256(backbone_path)
+        imagenet = sha256.startswith(spec.torchvision_sha256_prefix)
+        if not imagenet:
+            warnings.warn(
+                f"{backbone_path} is not torchvision's {spec.torchvision_file} (SHA-256 "
+                f"{sha256[:8]}...): LPIPS computed with it is not comparable with published "
+                "figures.",
+                stacklevel=2,
+            )
+        model.weights = LPIPSWeights(net, str(backbone_path), sha256, str(lin_path), imagenet)
         return model
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -10,6 +10,7 @@ cache keeps under ``$TORCH_HOME/hub/checkpoints``) load as they are; ``.pth`` fi
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,8 @@ __all__ = [
     "BackboneSpec",
     "TorchvisionFeatures",
     "cached_weights_path",
+    "existing_file",
+    "file_sha256",
     "find_backbone_weights",
     "load_backbone_state_dict",
     "read_state_dict",
@@ -32,7 +35,7 @@ __all__ = [
 
 # A layer spec: (out_channels, kernel, stride, padding) is a conv followed by a ReLU (two
 # modules, as in torchvision); ("M", kernel, stride) is a max pool.
-Layer = tuple
+Layer = tuple[int, int, int, int] | tuple[str, int, int]
 
 
 def _vgg(*channels: int | str) -> tuple[Layer, ...]:
@@ -50,7 +53,27 @@ class BackboneSpec:
     """Indices in ``features`` of the ReLUs whose outputs ``forward`` returns."""
     tap_names: tuple[str, ...]
     torchvision_file: str
-    """The file name torchvision's weight cache gives this model's ImageNet weights."""
+    """The file name torchvision's weight cache gives this model's ImageNet weights; the 8 hex
+    digits before ``.pth`` begin the file's SHA-256."""
+
+    @property
+    def torchvision_sha256_prefix(self) -> str:
+        """The start of the SHA-256 of torchvision's ImageNet weights file."""
+        return self.torchvision_file.rsplit("-", 1)[1].split(".")[0]
+
+    @property
+    def min_image_size(self) -> int:
+        """The smallest square input every layer accepts (each map at least 1 x 1, each pool's
+        input at least its kernel)."""
+        size = 1
+        for layer in reversed(self.layers):
+            if layer[0] == "M":
+                _, kernel, stride = layer
+                size = (size - 1) * stride + kernel
+            else:
+                _, kernel, stride, padding = layer
+                size = max((size - 1) * stride + kernel - 2 * padding, 1)
+        return size
 
 
 VGG19 = BackboneSpec(
@@ -110,6 +133,8 @@ class TorchvisionFeatures(nn.Module):
         self.features = nn.Sequential(*layers)
         if len(self.features) != spec.taps[-1] + 1:
             raise ValueError(f"{spec.name}: the last tap must be the last layer.")
+        if not all(isinstance(self.features[i], nn.ReLU) for i in spec.taps):
+            raise ValueError(f"{spec.name}: every tap must be a ReLU.")
 
     @property
     def tap_channels(self) -> list[int]:
@@ -124,6 +149,11 @@ class TorchvisionFeatures(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``(B, 3, H, W)`` -> the tapped ReLU feature maps, shallowest first."""
+        if min(x.shape[-2:]) < self.spec.min_image_size:
+            raise ValueError(
+                f"{self.spec.name} needs images of at least {self.spec.min_image_size} px a "
+                f"side, got {tuple(x.shape[-2:])}."
+            )
         outputs = []
         for index, layer in enumerate(self.features):
             x = layer(x)
@@ -153,12 +183,26 @@ def find_backbone_weights(spec: BackboneSpec, path: str | os.PathLike | None = N
     file (:func:`cached_weights_path`) is used when present; else ``None``.
     """
     if path is not None and str(path):
-        candidate = Path(path).expanduser()
-        if not candidate.is_file():
-            raise FileNotFoundError(f"{spec.name} weights file {candidate} does not exist.")
-        return candidate
+        return existing_file(path, f"{spec.name} weights")
     cached = cached_weights_path(spec)
     return cached if cached.is_file() else None
+
+
+def existing_file(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a ``Path`` when it is a file, else ``FileNotFoundError`` naming ``what``."""
+    candidate = Path(path).expanduser()
+    if not candidate.is_file():
+        raise FileNotFoundError(f"{what} file {candidate} does not exist.")
+    return candidate
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
@@ -184,7 +228,8 @@ def load_backbone_state_dict(
     """The ``features.*`` tensors of ``spec`` from a torchvision state dict at ``path``; keys
     past the last tap (deeper convs, the classifier) are dropped, missing ones refused."""
     state = read_state_dict(path)
-    wanted = TorchvisionFeatures(spec).state_dict()
+    with torch.device("meta"):  # shapes only, no random initialisation
+        wanted = TorchvisionFeatures(spec).state_dict()
     missing = sorted(set(wanted) - set(state))
     if missing:
         raise ValueError(
