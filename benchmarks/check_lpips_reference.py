@@ -19,6 +19,7 @@ import importlib.util
 import sys
 import tempfile
 import types
+import warnings
 from pathlib import Path
 from types import ModuleType
 
@@ -92,7 +93,9 @@ def main() -> None:
             path = Path(tmp) / f"lpips_{spec.torchvision_file}"
             torch.save(backbone, path)
             lin = Path(lpips.__file__).parent / "weights" / "v0.1" / f"{net}.pth"
-            ours = LPIPS.from_local(net, backbone=path, lin=lin)
+            with warnings.catch_warnings():  # a random backbone is the point here
+                warnings.filterwarnings("ignore", message=".*is not torchvision's")
+                ours = LPIPS.from_local(net, backbone=path, lin=lin)
             x = torch.rand(8, 3, 64, 64) * 2 - 1
             y = (x + 0.3 * torch.randn_like(x)).clamp(-1, 1)
             with torch.no_grad():
