@@ -168,12 +168,12 @@ class LPIPS(nn.Module):
         if backbone_path is None:
             missing.append(
                 f"the {spec.name} ImageNet weights (looked for {cached_weights_path(spec)}; "
-                "or pass their path, --lpips-backbone)"
+                "pass another path with --lpips-backbone)"
             )
         if lin_path is None:
             missing.append(
                 f"the LPIPS linear weights ({_lin_weight_file(net)} of the lpips package: "
-                "pip install lpips, or pass their path, --lpips-lin)"
+                "pip install lpips, or pass their path with --lpips-lin)"
             )
         if missing:
             raise FileNotFoundError("LPIPS needs " + " and ".join(missing) + ".")
