@@ -62,6 +62,11 @@ _NORM_EPS = 1e-10
 _CHUNK = 64
 
 
+def _unit_channels(features: torch.Tensor) -> torch.Tensor:
+    """Each pixel's feature vector divided by its norm over channels."""
+    return features / (features.pow(2).sum(dim=1, keepdim=True).sqrt() + _NORM_EPS)
+
+
 def _lin_weight_file(net: str) -> str:
     return f"weights/v0.1/{net}.pth"
 
@@ -206,9 +211,8 @@ class LPIPS(nn.Module):
         features_y = self.backbone((y - self.shift) / self.scale)
         total = x.new_zeros(x.shape[0])
         for fx, fy, weight in zip(features_x, features_y, self.lin, strict=True):
-            fx = fx / (fx.pow(2).sum(dim=1, keepdim=True).sqrt() + _NORM_EPS)
-            fy = fy / (fy.pow(2).sum(dim=1, keepdim=True).sqrt() + _NORM_EPS)
-            total = total + F.conv2d((fx - fy).pow(2), weight).mean(dim=(1, 2, 3))
+            difference = _unit_channels(fx) - _unit_channels(fy)
+            total = total + F.conv2d(difference.pow(2), weight).mean(dim=(1, 2, 3))
         return total
 
     @torch.inference_mode()
