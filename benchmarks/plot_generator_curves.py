@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from s2p_gym.offline.plot import line_plot
+from s2p_gym.plot import line_plot
 from s2p_gym.training.generator import holdout_curve_series, run_start_step
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData
 from s2p_gym.models.dynamics import (
     UNCERTAINTY_TYPES,
@@ -28,7 +29,6 @@ from s2p_gym.training.dynamics import (
     train,
     train_on_data,
 )
-from s2p_gym.training.generator import split_episodes
 
 NS, NA = 4, 2
 

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.evaluation.generator_quality import (
     EvaluateGeneratorConfig,
@@ -24,9 +25,7 @@ from s2p_gym.training.generator import (
     chain_batch,
     chain_indices,
     holdout_curve_series,
-    pair_targets,
     run_start_step,
-    split_episodes,
     train,
     train_step,
     unrolled_frames,

@@ -19,8 +19,8 @@ from s2p_gym.offline.algorithms import Hyper, load_algorithm, make_algorithm
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
 from s2p_gym.offline.evaluation import FrameStacker, evaluate_policy
 from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
-from s2p_gym.offline.plot import PALETTE, Series, line_plot, nice_ticks
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
+from s2p_gym.plot import PALETTE, Series, line_plot, nice_ticks
 from s2p_gym.tasks import get_task, normalized_score
 
 SIZE = 32
@@ -400,7 +400,7 @@ def test_line_plot_marks_the_points_of_sparse_series_only(tmp_path):
     import numpy as np
     from PIL import Image
 
-    from s2p_gym.offline.plot import MAX_MARKED_POINTS
+    from s2p_gym.plot import MAX_MARKED_POINTS
 
     def coloured_pixels(points: int) -> int:
         """Pixels of the first series' colour: its line, its legend entry and any dots."""

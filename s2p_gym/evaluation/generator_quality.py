@@ -212,7 +212,7 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
 def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int) -> None:
     """PSNR of the whole-episode recurrent generation at each step, beside the copy baselines:
     where the rollout's drift overtakes the baselines."""
-    from s2p_gym.offline.plot import Series, line_plot
+    from s2p_gym.plot import Series, line_plot
 
     labels = {
         "psnr": "generator (recurrent from I_0)",

@@ -5,12 +5,11 @@ libraries.
 - :mod:`s2p_gym.offline.algorithms`: the learners (``update``/``act``/``save``);
 - :mod:`s2p_gym.offline.train`: :func:`train` on any batch source, resumable;
 - :mod:`s2p_gym.offline.experiment`: variants x seeds with a results table;
-- :mod:`s2p_gym.offline.evaluation`, :mod:`s2p_gym.offline.plot`,
-  :mod:`s2p_gym.offline.adapters` (``.npz`` and d3rlpy).
+- :mod:`s2p_gym.offline.evaluation`, :mod:`s2p_gym.offline.adapters` (``.npz`` and d3rlpy).
 
-The names below load on first use, so ``s2p_gym.offline.plot`` or ``.adapters`` import
-without torch. (``train`` is not among them: it is also the submodule's name; use
-``from s2p_gym.offline.train import train``.)
+The names below load on first use, so ``.adapters`` imports without torch. (``train`` is
+not among them: it is also the submodule's name; use ``from s2p_gym.offline.train import
+train``.)
 """
 
 from __future__ import annotations

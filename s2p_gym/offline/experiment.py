@@ -421,7 +421,7 @@ def run_experiment(
 
 
 def _plot_curves(path: Path, config: ExperimentConfig, results: dict[str, dict]) -> None:
-    from s2p_gym.offline.plot import Series, line_plot
+    from s2p_gym.plot import Series, line_plot
 
     series = [
         Series(

@@ -176,7 +176,7 @@ def _default_evaluator(config: OfflineTrainConfig, image_size: int) -> Evaluator
 
 
 def _plot_curve(out: Path, config: OfflineTrainConfig) -> None:
-    from s2p_gym.offline.plot import Series, line_plot
+    from s2p_gym.plot import Series, line_plot
 
     rows = read_eval_log(out / "eval.csv")
     if not rows:

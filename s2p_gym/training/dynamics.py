@@ -6,7 +6,7 @@ rollout evaluation (:func:`evaluate`), then :func:`train` and :func:`evaluate_ch
 Two splits, for two purposes:
 
 - **evaluation episodes**: whole episodes (``evaluation_fraction`` of them, via
-  :func:`~s2p_gym.training.generator.split_episodes`) never seen in training; multi-step
+  :func:`~s2p_gym.data.episodes.split_episodes`) never seen in training; multi-step
   rollouts are scored on them (``split.json``, ``evaluation.json``);
 - **early-stopping holdout** (MOPO): of the remaining transitions, a random 20 % capped at
   1000. Each epoch scores every member's holdout MSE; a member that improves by more than 1 %
@@ -34,11 +34,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.devices import resolve_device
 from s2p_gym.io import append_csv_row, write_json
 from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig, gaussian_nll
-from s2p_gym.training.generator import split_episodes
 
 __all__ = [
     "DynamicsEvaluateConfig",

@@ -59,13 +59,14 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
+from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast, resolve_device, resolve_precision
 from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import append_csv_row, write_json
 
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
-    from s2p_gym.offline.plot import Series
+    from s2p_gym.plot import Series
 
 _PRECISION_CHOICES = ("auto", "fp32", "bf16")
 
@@ -238,29 +239,6 @@ class GeneratorTrainConfig:
         return self.lr * min(1.0, max(0.0, (self.steps - step) / self.lr_decay_steps))
 
 
-def split_episodes(data: OfflineData, holdout_fraction: float, seed: int):
-    """``(train_starts, holdout_starts)``: the first frame of each episode, split at random."""
-    starts = np.unique(data.episode_start)
-    if len(starts) < 2:
-        raise ValueError("The dataset needs at least two episodes to hold one out.")
-    rng = np.random.default_rng([seed, 0x5A5A])
-    count = min(len(starts) - 1, max(1, round(holdout_fraction * len(starts))))
-    holdout = np.sort(rng.choice(starts, size=count, replace=False))
-    return np.setdiff1d(starts, holdout), holdout
-
-
-def pair_targets(
-    data: OfflineData, episode_starts: np.ndarray, predecessors: int = 1
-) -> np.ndarray:
-    """Frames with ``predecessors`` earlier frames in the same episode, inside the given
-    episodes: the possible ends of a chain of that many recurrent steps."""
-    if predecessors < 1:
-        raise ValueError(f"predecessors must be >= 1, got {predecessors}.")
-    frames = np.arange(len(data.episode_start))
-    inside = np.isin(data.episode_start, episode_starts)
-    return frames[inside & (frames - data.episode_start >= predecessors)]
-
-
 def chain_indices(chain_ends: np.ndarray, unroll: int) -> np.ndarray:
     """``(B, unroll + 1)`` frame indices of the chains ending at ``chain_ends``: column 0 is the
     real start frame, columns 1.. the frames generated (and scored) in order."""
@@ -377,7 +355,7 @@ def holdout_curve_series(
     log has no held-out scores at ``horizon``."""
     import csv
 
-    from s2p_gym.offline.plot import Series
+    from s2p_gym.plot import Series
 
     column, baseline = f"holdout_psnr_h{horizon}", f"copy_prev_psnr_h{horizon}"
     with open(log_path, newline="") as handle:
@@ -408,7 +386,7 @@ def run_start_step(run: Path) -> int:
 
 def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
-    from s2p_gym.offline.plot import line_plot
+    from s2p_gym.plot import line_plot
 
     series = holdout_curve_series(log_path, horizon, f"generator, {horizon} recurrent steps")
     if series is None:

@@ -1,0 +1,247 @@
+"""The run folder every trainer shares: refuse or resume, checkpoints, logs, progress, summary.
+
+A trainer (generator, dynamics, SAC, offline learners) builds its models, then::
+
+    run = Run(config.run, "generator", checkpoint_marker="trainer.json")
+    if run.checkpoint is not None:                # only when resuming
+        state = load_from(run.checkpoint)
+    for step in run.steps(total, initial=step):   # a progress bar
+        ...
+        if step % every == 0:
+            run.save_checkpoint(step, write_into)  # write_into(folder) writes the files
+            run.log("log", {"step": step, "loss": loss})
+    run.finish({"loss": loss})                    # summary.json, written last
+
+Checkpoints live in ``<out>/checkpoints/step_<N>/``. Each is written into a hidden staging
+folder and made visible by one ``rename``, so a crash at any point leaves the previous
+checkpoint complete and never a half-written one; older checkpoints are deleted only after the
+new one is in place. ``summary.json`` is written last: its presence means the run finished.
+
+Runs written before this scheme kept their checkpoint elsewhere (``<out>/checkpoint/`` for SAC
+and the offline learners, ``<out>`` itself for the generator); ``legacy_checkpoints`` names
+those places so that such runs still resume.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from s2p_gym.io import append_csv_row, write_json
+
+__all__ = ["Run", "RunConfig"]
+
+CHECKPOINTS = "checkpoints"
+"""Folder of a run's checkpoints, one ``step_<N>`` folder each."""
+STAGING_PREFIX = ".staging-"
+"""Name prefix of a checkpoint being written (hidden; removed if its writer died)."""
+SUMMARY = "summary.json"
+
+
+@dataclass
+class RunConfig:
+    """Where a training run lives and what it runs on (the same for every trainer)."""
+
+    out: str = "runs/run"
+    """Run folder: checkpoints, logs, the trained model and ``summary.json``."""
+    resume: bool = False
+    """Continue the run in ``out`` from its newest checkpoint instead of refusing to touch it."""
+    device: str = "auto"
+    """``auto`` (CUDA when present), ``cpu`` or ``cuda[:N]``."""
+    threads: int | None = None
+    """Torch CPU threads; unset leaves torch's default (one per core)."""
+
+    def __post_init__(self) -> None:
+        if not self.out:
+            raise ValueError("out must name a folder, e.g. runs/generator/cheetah-run.")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
+
+
+def _step_folder(step: int) -> str:
+    return f"step_{step:09d}"
+
+
+def _folder_step(path: Path) -> int | None:
+    name = path.name
+    if not name.startswith("step_") or not name[5:].isdigit():
+        return None
+    return int(name[5:])
+
+
+class Run:
+    """One training run's folder; see the module docstring.
+
+    Args:
+        config: the run's folder, resume flag, device and threads.
+        name: what trains (progress bar and error messages).
+        checkpoint_marker: a file every complete checkpoint holds (e.g. ``trainer.json``);
+            it tells a run folder with a checkpoint from one without.
+        legacy_checkpoints: folders, relative to ``out``, where older versions of the trainer
+            kept their single checkpoint.
+
+    Raises:
+        FileExistsError: ``out`` holds a checkpoint or a finished run and ``resume`` is off.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        name: str,
+        checkpoint_marker: str,
+        legacy_checkpoints: Sequence[str] = (),
+    ) -> None:
+        from s2p_gym.devices import resolve_device
+
+        self.config, self.name, self.marker = config, name, checkpoint_marker
+        self.out = Path(config.out)
+        self._legacy = [self.out / folder for folder in legacy_checkpoints]
+        self.device = resolve_device(config.device)
+        if config.threads is not None:
+            import torch
+
+            torch.set_num_threads(config.threads)
+        self._remove_dead_staging()
+        existing = self.latest_checkpoint()
+        if existing is not None and not config.resume:
+            raise FileExistsError(
+                f"{self.out} holds a {name} run (checkpoint {existing}); pass --resume to "
+                "continue it, or choose another --out."
+            )
+        self.checkpoint: Path | None = existing if config.resume else None
+        """The checkpoint to resume from (None: a fresh run)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._started = time.perf_counter()
+        self._first_step: int | None = None
+        self._last_step = 0
+
+    # Checkpoints -------------------------------------------------------------------------
+
+    def latest_checkpoint(self) -> Path | None:
+        """The newest complete checkpoint folder of the run (a legacy one if it has no other)."""
+        root = self.out / CHECKPOINTS
+        complete = []
+        if root.is_dir():
+            for path in root.iterdir():
+                step = _folder_step(path)
+                if step is not None and (path / self.marker).is_file():
+                    complete.append((step, path))
+        if complete:
+            return max(complete)[1]
+        from s2p_gym.checkpoint import recover_interrupted_swap
+
+        for folder in self._legacy:
+            recover_interrupted_swap(folder)
+            if (folder / self.marker).is_file():
+                return folder
+        return None
+
+    def save_checkpoint(self, step: int, write: Callable[[Path], None]) -> Path:
+        """Calls ``write(folder)`` on an empty staging folder, then publishes it as the
+        checkpoint of ``step`` with one rename and deletes the older checkpoints."""
+        root = self.out / CHECKPOINTS
+        root.mkdir(parents=True, exist_ok=True)
+        staging = root / f"{STAGING_PREFIX}{os.getpid()}-{_step_folder(step)}"
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
+        try:
+            write(staging)
+            if not (staging / self.marker).is_file():
+                raise RuntimeError(
+                    f"The {self.name} checkpoint writer did not write {self.marker}."
+                )
+            target = root / _step_folder(step)
+            if target.exists():  # the same step saved again (e.g. a resumed final step)
+                shutil.rmtree(target)
+            staging.rename(target)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        for path in root.iterdir():
+            old = _folder_step(path)
+            if old is not None and path != target:
+                shutil.rmtree(path, ignore_errors=True)
+        for folder in self._legacy:  # superseded; a run folder itself is never deleted
+            if folder != self.out:
+                shutil.rmtree(folder, ignore_errors=True)
+        return target
+
+    def _remove_dead_staging(self) -> None:
+        """Deletes staging folders whose writing process is gone (a crash mid-checkpoint)."""
+        root = self.out / CHECKPOINTS
+        if not root.is_dir():
+            return
+        for path in root.glob(f"{STAGING_PREFIX}*"):
+            pid = path.name[len(STAGING_PREFIX) :].split("-", 1)[0]
+            if not (pid.isdigit() and _process_alive(int(pid))):
+                shutil.rmtree(path, ignore_errors=True)
+
+    # Logs, progress, summary --------------------------------------------------------------
+
+    def log(self, name: str, row: Mapping[str, Any]) -> None:
+        """Appends ``row`` to ``<out>/<name>.csv`` (new columns widen the file, see
+        :func:`s2p_gym.io.append_csv_row`)."""
+        append_csv_row(self.out / f"{name}.csv", list(row), list(row.values()))
+
+    def steps(self, total: int, initial: int = 0, unit: str = "step") -> Iterator[int]:
+        """Yields the 1-based steps ``initial + 1 .. total`` under a progress bar; use
+        :meth:`postfix` and :meth:`write` to show figures beside it."""
+        from tqdm import tqdm
+
+        self._first_step, self._last_step = initial, initial
+        self._started = time.perf_counter()
+        self._bar = tqdm(total=total, initial=initial, desc=self.name, unit=unit)
+        try:
+            for step in range(initial + 1, total + 1):
+                yield step
+                self._last_step = step
+                self._bar.update(1)
+        finally:
+            self._bar.close()
+
+    def postfix(self, **figures: Any) -> None:
+        """Shows ``figures`` (formatted) beside the progress bar."""
+        self._bar.set_postfix(
+            {k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in figures.items()}
+        )
+
+    def write(self, message: str) -> None:
+        """Prints ``message`` above the progress bar."""
+        bar = getattr(self, "_bar", None)
+        if bar is None:
+            print(message)
+        else:
+            bar.write(message)
+
+    @property
+    def steps_per_s(self) -> float:
+        """Steps per second of wall time since :meth:`steps` started (this process only)."""
+        done = self._last_step - (self._first_step or 0)
+        return done / max(time.perf_counter() - self._started, 1e-9)
+
+    def finish(self, summary: Mapping[str, Any]) -> dict:
+        """Writes ``summary.json`` (with the run's wall time, speed and device) and returns it."""
+        full = {
+            "steps": self._last_step,
+            "seconds": time.perf_counter() - self._started,
+            "steps_per_s": self.steps_per_s,
+            "device": str(self.device),
+            **summary,
+        }
+        write_json(self.out / SUMMARY, full)
+        return full
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

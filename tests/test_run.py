@@ -1,0 +1,101 @@
+"""The run scaffold shared by every trainer: refuse or resume, crash-safe checkpoints, logs."""
+
+import csv
+import json
+import os
+
+import pytest
+
+from s2p_gym.training.run import CHECKPOINTS, Run, RunConfig
+
+
+def _write(marker="state.json", payload="{}"):
+    def write(folder):
+        (folder / "weights.bin").write_bytes(b"w")
+        (folder / marker).write_text(payload)
+
+    return write
+
+
+def test_fresh_run_then_refuses_then_resumes_from_newest(tmp_path):
+    run = Run(RunConfig(out=str(tmp_path / "r")), "test", "state.json")
+    assert run.checkpoint is None
+    run.save_checkpoint(5, _write(payload='{"step": 5}'))
+    run.save_checkpoint(10, _write(payload='{"step": 10}'))
+    folders = sorted(p.name for p in (tmp_path / "r" / CHECKPOINTS).iterdir())
+    assert folders == ["step_000000010"], "older checkpoints are deleted after the new one"
+    with pytest.raises(FileExistsError, match="--resume"):
+        Run(RunConfig(out=str(tmp_path / "r")), "test", "state.json")
+    resumed = Run(RunConfig(out=str(tmp_path / "r"), resume=True), "test", "state.json")
+    assert json.loads((resumed.checkpoint / "state.json").read_text()) == {"step": 10}
+
+
+def test_failed_writer_keeps_previous_checkpoint(tmp_path):
+    run = Run(RunConfig(out=str(tmp_path)), "test", "state.json")
+    run.save_checkpoint(1, _write(payload='{"step": 1}'))
+
+    def crash(folder):
+        (folder / "state.json").write_text('{"step": 2}')
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run.save_checkpoint(2, crash)
+    assert run.latest_checkpoint().name == "step_000000001"
+    assert [p.name for p in (tmp_path / CHECKPOINTS).iterdir()] == ["step_000000001"]
+
+
+def test_writer_without_marker_is_an_error(tmp_path):
+    run = Run(RunConfig(out=str(tmp_path)), "test", "state.json")
+    with pytest.raises(RuntimeError, match="state.json"):
+        run.save_checkpoint(1, lambda folder: (folder / "other").write_text("x"))
+    assert run.latest_checkpoint() is None
+
+
+def test_dead_staging_folders_are_removed_live_ones_kept(tmp_path):
+    root = tmp_path / CHECKPOINTS
+    dead = root / ".staging-999999999-step_000000003"
+    live = root / f".staging-{os.getpid()}-step_000000004"
+    for folder in (dead, live):
+        folder.mkdir(parents=True)
+    Run(RunConfig(out=str(tmp_path)), "test", "state.json")
+    assert not dead.exists() and live.exists()
+
+
+def test_legacy_checkpoint_resumes_and_is_superseded(tmp_path):
+    legacy = tmp_path / "checkpoint"
+    legacy.mkdir()
+    (legacy / "state.json").write_text('{"step": 7}')
+    with pytest.raises(FileExistsError):
+        Run(RunConfig(out=str(tmp_path)), "test", "state.json", legacy_checkpoints=["checkpoint"])
+    run = Run(
+        RunConfig(out=str(tmp_path), resume=True),
+        "test",
+        "state.json",
+        legacy_checkpoints=["checkpoint"],
+    )
+    assert run.checkpoint == legacy
+    run.save_checkpoint(8, _write())
+    assert not legacy.exists()
+    assert run.latest_checkpoint().name == "step_000000008"
+
+
+def test_steps_log_and_summary(tmp_path):
+    run = Run(RunConfig(out=str(tmp_path), device="cpu", threads=1), "test", "state.json")
+    seen = []
+    for step in run.steps(5, initial=2):
+        seen.append(step)
+        run.postfix(loss=0.5)
+        run.log("log", {"step": step, "loss": 0.5})
+    assert seen == [3, 4, 5]
+    with open(tmp_path / "log.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [row["step"] for row in rows] == ["3", "4", "5"]
+    summary = run.finish({"loss": 0.5})
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    assert summary["steps"] == 5 and summary["device"] == "cpu" and summary["steps_per_s"] > 0
+
+
+@pytest.mark.parametrize("bad", [{"out": ""}, {"threads": 0}])
+def test_run_config_checks_inputs(bad):
+    with pytest.raises(ValueError):
+        RunConfig(**bad)
