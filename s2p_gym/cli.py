@@ -1,163 +1,76 @@
-"""The ``s2p-gym`` command line."""
+"""The ``s2p-gym`` command line (also ``python -m s2p_gym``).
+
+Every subcommand is one row of :data:`COMMANDS`: its words, a help line, its typed config and
+the function that runs it. The flags are derived from the config by tyro (the docstring under
+each field is its help line; see :mod:`s2p_gym.config`), so the code and ``--help`` never
+disagree. Config classes and run functions are imported only for the command that runs, which
+keeps ``s2p-gym --help`` quick.
+"""
 
 from __future__ import annotations
 
-import argparse
-import ast
-import dataclasses
+import importlib
 import inspect
+import re
 import sys
-import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from s2p_gym.config import Positional
+
+PROG = "s2p-gym"
 
 
-def field_docstrings(config_class: type) -> dict[str, str]:
-    """The attribute docstrings of a dataclass (the string literal under each field), by name.
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: ``s2p-gym <words...> [flags]`` runs ``run(config)``, then ``report``."""
 
-    Python keeps no such docstrings at run time, so they are read from the class's source; a
-    class without source (e.g. built in a REPL) gets no help texts rather than an error.
-    """
-    try:
-        source = textwrap.dedent(inspect.getsource(config_class))
-    except (OSError, TypeError):
-        return {}
-    class_node = ast.parse(source).body[0]
-    docs: dict[str, str] = {}
-    body = getattr(class_node, "body", [])
-    for statement, following in zip(body, body[1:], strict=False):
-        if not (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)):
-            continue
-        if (
-            isinstance(following, ast.Expr)
-            and isinstance(following.value, ast.Constant)
-            and isinstance(following.value.value, str)
-        ):
-            docs[statement.target.id] = " ".join(following.value.value.split())
-    return docs
+    words: tuple[str, ...]
+    help: str
+    config: str
+    """``module:Class`` of the config dataclass the flags are derived from."""
+    run: str
+    """``module:function`` called with the parsed config; returns what ``report`` prints."""
+    report: Callable[[Any, Any], None] | None = None
+    """Prints the result for a person (given the result and the config)."""
 
 
-def _add_dataclass_arguments(
-    parser: argparse.ArgumentParser, config_class: type, skip: tuple[str, ...] = ()
-) -> None:
-    """Turns each field of a config dataclass into a ``--flag`` with its default; the field's
-    docstring is the flag's help text, so ``--help`` and the code never disagree."""
-    defaults = config_class()
-    docs = field_docstrings(config_class)
-    for field in dataclasses.fields(config_class):
-        if field.name in skip:
-            continue
-        default = getattr(defaults, field.name)
-        flag = "--" + field.name.replace("_", "-")
-        # argparse treats "%" as a format character in help texts.
-        help_text = docs.get(field.name, "").replace("%", "%%")
-        help_text = f"{help_text} (default: {default!r})".strip()
-        if isinstance(default, bool):
-            parser.add_argument(
-                flag, action=argparse.BooleanOptionalAction, default=default, help=help_text
-            )
-        else:
-            parser.add_argument(flag, type=type(default), default=default, help=help_text)
+def _load(target: str) -> Any:
+    module, _, name = target.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``s2p-gym`` and its subcommands."""
-    from s2p_gym.demo import DemoConfig
-
-    parser = argparse.ArgumentParser(
-        prog="s2p-gym", description="S2P data augmentation for pixel-based offline RL."
-    )
-    commands = parser.add_subparsers(dest="command", required=True)
-    demo = commands.add_parser("demo", help="Roll a real S2P pixel env and save its frames.")
-    _add_dataclass_arguments(demo, DemoConfig)
-    commands.add_parser("tasks", help="List the tasks and their registered env ids.")
-    datasets = commands.add_parser("datasets", help="Build and list offline datasets.")
-    dataset_commands = datasets.add_subparsers(dest="action", required=True)
-    from s2p_gym.data.build import BuildConfig
-
-    build = dataset_commands.add_parser("build", help="Build s2p/<task>-<kind> (Minari).")
-    build.add_argument("name", help="<task>-<kind>, e.g. walker-walk-mixed")
-    _add_dataclass_arguments(build, BuildConfig, skip=("name",))
-    listing = dataset_commands.add_parser("list", help="Show the s2p datasets built here.")
-    listing.add_argument("--markdown", action="store_true", help="print the cards as a table")
-    train = commands.add_parser("train", help="Train a model.").add_subparsers(
-        dest="model", required=True
-    )
-    from s2p_gym.policies.sac import SACConfig
-
-    _add_dataclass_arguments(
-        train.add_parser("sac", help="State-based SAC: the behaviour policies."), SACConfig
-    )
-    export = commands.add_parser(
-        "export-policy", help="Copy a SAC run's policies (float16) to datasets/policies/<task>."
-    )
-    export.add_argument("run", help="the --out folder of `s2p-gym train sac`")
-    export.add_argument("destination", help="e.g. datasets/policies/reacher-easy")
-    export.add_argument("--force", action="store_true", help="replace an existing folder")
-    from s2p_gym.training.generator import GeneratorTrainConfig
-
-    _add_dataclass_arguments(
-        train.add_parser("generator", help="The S2P generator I_t = G(s_t, I_t-1)."),
-        GeneratorTrainConfig,
-    )
-    from s2p_gym.training.dynamics import DynamicsEvaluateConfig, DynamicsTrainConfig
-
-    _add_dataclass_arguments(
-        train.add_parser("dynamics", help="The probabilistic dynamics ensemble (N = 7)."),
-        DynamicsTrainConfig,
-    )
-    evaluate = commands.add_parser("evaluate", help="Evaluate a model.").add_subparsers(
-        dest="model", required=True
-    )
-    _add_dataclass_arguments(
-        evaluate.add_parser("dynamics", help="Rollout error vs 'the state does not change'."),
-        DynamicsEvaluateConfig,
-    )
-    from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig
-
-    _add_dataclass_arguments(
-        evaluate.add_parser("generator", help="PSNR/SSIM of recurrent generation."),
-        EvaluateGeneratorConfig,
-    )
-    from s2p_gym.augment import AugmentConfig
-
-    _add_dataclass_arguments(
-        commands.add_parser("augment", help="S2P augmentation (Algorithm 1) of a dataset."),
-        AugmentConfig,
-    )
-    zero_shot = commands.add_parser("zero-shot", help="Pixel data for the zero-shot tasks.")
-    zero_shot_tasks = zero_shot.add_subparsers(dest="task", required=True)
-    from s2p_gym.zero_shot import CheetahJumpConfig, WalkerRunConfig
-
-    _add_dataclass_arguments(
-        zero_shot_tasks.add_parser(
-            "cheetah-jump", help="Relabel a cheetah-run dataset and augment from high states."
-        ),
-        CheetahJumpConfig,
-    )
-    _add_dataclass_arguments(
-        zero_shot_tasks.add_parser(
-            "walker-run", help="Pixels for walker-run states by a walker-walk generator."
-        ),
-        WalkerRunConfig,
-    )
-    from s2p_gym.offline.experiment import ExperimentConfig
-
-    experiment = commands.add_parser(
-        "experiment", help="One cell of the paper's Table 1: real vs real + S2P, over seeds."
-    )
-    experiment.add_argument("dataset", help="e.g. s2p/reacher-easy-random")
-    _add_dataclass_arguments(experiment, ExperimentConfig, skip=("dataset",))
-    return parser
+# -- small configs of the commands that only list or copy ----------------------------------
 
 
-def _print_card(card: dict) -> None:
-    print(
-        f"{card['dataset_id']}: {card['steps']} steps in {card['episodes']} episodes, "
-        f"{card['size_bytes'] / 2**20:.1f} MiB, written in {card['build_seconds']:.0f} s"
-    )
+@dataclass
+class TasksConfig:
+    """List the tasks of the table and their registered env ids."""
 
 
-def _print_tasks() -> None:
+@dataclass
+class ListDatasetsConfig:
+    """Show the s2p datasets built in ``MINARI_DATASETS_PATH``."""
+
+    markdown: bool = False
+    """Print the dataset cards as a Markdown table."""
+
+
+@dataclass
+class ExportPolicyConfig:
+    """Copy a SAC run's policies, as float16, to a folder of shipped behaviour policies."""
+
+    run: Positional[str]
+    """The ``--out`` folder of ``s2p-gym train sac``."""
+    destination: Positional[str]
+    """Folder to write, e.g. the package's policy folder of the task."""
+    force: bool = False
+    """Replace an existing destination folder."""
+
+
+def print_tasks(_: TasksConfig) -> None:
+    """The task table, one line per task."""
     from s2p_gym.tasks import TASKS
 
     print(f"{'task':<20}{'env id':<26}{'repeat':>7}{'steps':>7}{'state':>7}{'expert':>8}")
@@ -169,136 +82,267 @@ def _print_tasks() -> None:
         )
 
 
-def _datasets(arguments: dict) -> None:
-    from s2p_gym.data.build import (
-        BuildConfig,
-        build_dataset,
-        dataset_cards_markdown,
-        datasets_root,
-        list_datasets,
-    )
+def list_datasets(config: ListDatasetsConfig) -> None:
+    """The built s2p datasets, one line each or as a Markdown table."""
+    from s2p_gym.data.build import dataset_cards_markdown, datasets_root
+    from s2p_gym.data.build import list_datasets as cards_of_built_datasets
 
-    action = arguments.pop("action")
-    if action == "build":
-        card = build_dataset(BuildConfig(**arguments))
-        print(
-            f"{card['dataset_id']}: {card['steps']} steps, {card['episodes']} episodes, return "
-            f"{card['return_mean']:.1f} +- {card['return_std']:.1f}, "
-            f"{card['size_bytes'] / 2**20:.1f} MiB, built in {card['build_seconds']:.0f} s"
-        )
-        return
-    cards = list_datasets()
+    cards = cards_of_built_datasets()
     if not cards:
         print(f"No s2p datasets under {datasets_root()}.")
-    elif arguments["markdown"]:
+    elif config.markdown:
         print(dataset_cards_markdown(cards))
-    for card in [] if arguments["markdown"] else cards:
-        print(
-            f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes  "
-            f"return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"
-        )
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``s2p-gym`` script."""
-    arguments = vars(build_parser().parse_args(argv))
-    command = arguments.pop("command")
-    if command == "demo":
-        from s2p_gym.demo import DemoConfig, run_demo
-
-        report = run_demo(DemoConfig(**arguments))
-        print(f"wrote {report['config']['out']}/{{{','.join(report['files'])}}}")
-    elif command == "tasks":
-        _print_tasks()
-    elif command == "datasets":
-        _datasets(arguments)
-    elif command == "train":
-        model = arguments.pop("model")
-        if model == "sac":
-            from s2p_gym.policies.sac import SACConfig, train
-
-            summary = train(SACConfig(**arguments))
+    else:
+        for card in cards:
             print(
-                f"{summary['task']}: expert return {summary['expert_return_mean']:.1f} "
-                f"+- {summary['expert_return_std']:.1f} (paper {summary['paper_expert_score']})"
+                f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes"
+                f"  return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"
             )
-        elif model == "generator":
-            from s2p_gym.training.generator import GeneratorTrainConfig
-            from s2p_gym.training.generator import train as train_generator
-
-            summary = train_generator(GeneratorTrainConfig(**arguments))
-            print(
-                f"generator: {summary['steps']} steps, {summary['images_per_s']:.0f} images/s "
-                f"on {summary['device']}, losses {summary['losses']}"
-            )
-        elif model == "dynamics":
-            from s2p_gym.training.dynamics import DynamicsTrainConfig
-            from s2p_gym.training.dynamics import train as train_dynamics
-
-            summary = train_dynamics(DynamicsTrainConfig(**arguments))
-            _print_dynamics_evaluation(summary["evaluation"])
-    elif command == "export-policy":
-        from s2p_gym.policies.sac import export_policy
-
-        written = export_policy(arguments["run"], arguments["destination"], arguments["force"])
-        print(f"wrote {written}")
-    elif command == "evaluate" and arguments.pop("model") == "dynamics":
-        from s2p_gym.training.dynamics import DynamicsEvaluateConfig, evaluate_checkpoint
-
-        report = evaluate_checkpoint(DynamicsEvaluateConfig(**arguments))
-        _print_dynamics_evaluation(
-            {
-                h: {k: v["state_rmse_standardised"] for k, v in entry.items() if k != "starts"}
-                for h, entry in report["horizons"].items()
-            }
-        )
-    elif command == "evaluate":
-        from s2p_gym.evaluation.generator_quality import (
-            EvaluateGeneratorConfig,
-            evaluate_generator,
-        )
-
-        report = evaluate_generator(EvaluateGeneratorConfig(**arguments))
-        for group in ("episode", *(k for k in report if k.startswith("horizon_"))):
-            figures = report[group]
-            print(
-                f"{group:>12}: PSNR {figures['psnr']:.2f} "
-                f"(copy prev {figures['copy_prev_psnr']:.2f}, "
-                f"copy first {figures['copy_first_psnr']:.2f})  SSIM {figures['ssim']:.3f}"
-            )
-    elif command == "augment":
-        from s2p_gym.augment import AugmentConfig, augment
-
-        card = augment(AugmentConfig(**arguments))
-        _print_card(card)
-        print(
-            f"  reward {card['reward_mean']:.3f} (raw {card['raw_reward_mean']:.3f}), "
-            f"uncertainty {card['uncertainty_mean']:.3f}, {card['transitions_per_s']:.0f} "
-            "transitions/s"
-        )
-    elif command == "experiment":
-        from s2p_gym.offline.experiment import ExperimentConfig, run_experiment
-
-        config = ExperimentConfig(**arguments)
-        run_experiment(config)
-        print((config.out_dir() / "results.md").read_text())
-    elif command == "zero-shot":
-        from s2p_gym import zero_shot
-
-        if arguments.pop("task") == "cheetah-jump":
-            cards = zero_shot.cheetah_jump(zero_shot.CheetahJumpConfig(**arguments))
-            _print_card(cards["relabelled"])
-            _print_card(cards["augmented"])
-        else:
-            _print_card(zero_shot.walker_run(zero_shot.WalkerRunConfig(**arguments)))
-    return 0
 
 
-def _print_dynamics_evaluation(evaluation: dict) -> None:
+def export_policy(config: ExportPolicyConfig) -> None:
+    """Runs :func:`s2p_gym.policies.sac.export_policy`."""
+    from s2p_gym.policies.sac import export_policy as export
+
+    print(f"wrote {export(config.run, config.destination, config.force)}")
+
+
+# -- reports ---------------------------------------------------------------------------------
+
+
+def _report_card(card: dict, _config: Any = None) -> None:
+    print(
+        f"{card['dataset_id']}: {card['steps']} steps in {card['episodes']} episodes, "
+        f"{card['size_bytes'] / 2**20:.1f} MiB, written in {card['build_seconds']:.0f} s"
+    )
+
+
+def _report_build(card: dict, _config: Any) -> None:
+    print(
+        f"{card['dataset_id']}: {card['steps']} steps, {card['episodes']} episodes, return "
+        f"{card['return_mean']:.1f} +- {card['return_std']:.1f}, "
+        f"{card['size_bytes'] / 2**20:.1f} MiB, built in {card['build_seconds']:.0f} s"
+    )
+
+
+def _report_demo(report: dict, _config: Any) -> None:
+    print(f"wrote {report['config']['out']}/{{{','.join(report['files'])}}}")
+
+
+def _report_sac(summary: dict, _config: Any) -> None:
+    print(
+        f"{summary['task']}: expert return {summary['expert_return_mean']:.1f} "
+        f"+- {summary['expert_return_std']:.1f} (paper {summary['paper_expert_score']})"
+    )
+
+
+def _report_generator(summary: dict, _config: Any) -> None:
+    print(
+        f"generator: {summary['steps']} steps, {summary['images_per_s']:.0f} images/s "
+        f"on {summary['device']}, losses {summary['losses']}"
+    )
+
+
+def _report_dynamics_errors(evaluation: dict) -> None:
     """One line per horizon: standardised state RMSE of the model and of 'no change'."""
     for horizon, errors in evaluation.items():
         figures = "  ".join(f"{name} {value:.3f}" for name, value in errors.items())
         print(f"horizon {horizon}: state RMSE (standardised) {figures}")
+
+
+def _report_dynamics(summary: dict, _config: Any) -> None:
+    _report_dynamics_errors(summary["evaluation"])
+
+
+def _report_dynamics_evaluation(report: dict, _config: Any) -> None:
+    _report_dynamics_errors(
+        {
+            horizon: {k: v["state_rmse_standardised"] for k, v in entry.items() if k != "starts"}
+            for horizon, entry in report["horizons"].items()
+        }
+    )
+
+
+def _report_generator_evaluation(report: dict, _config: Any) -> None:
+    for group in ("episode", *(k for k in report if k.startswith("horizon_"))):
+        figures = report[group]
+        print(
+            f"{group:>12}: PSNR {figures['psnr']:.2f} "
+            f"(copy prev {figures['copy_prev_psnr']:.2f}, "
+            f"copy first {figures['copy_first_psnr']:.2f})  SSIM {figures['ssim']:.3f}"
+        )
+
+
+def _report_augment(card: dict, _config: Any) -> None:
+    _report_card(card)
+    print(
+        f"  reward {card['reward_mean']:.3f} (raw {card['raw_reward_mean']:.3f}), "
+        f"uncertainty {card['uncertainty_mean']:.3f}, {card['transitions_per_s']:.0f} "
+        "transitions/s"
+    )
+
+
+def _report_cards(cards: dict, _config: Any) -> None:
+    for card in cards.values():
+        _report_card(card)
+
+
+def _report_experiment(_result: Any, config: Any) -> None:
+    print((config.out_dir() / "results.md").read_text())
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command(
+        ("demo",),
+        "Run the S2P pipeline end to end on a small task and report what it gives.",
+        "s2p_gym.demo:DemoConfig",
+        "s2p_gym.demo:run_demo",
+        _report_demo,
+    ),
+    Command(("tasks",), TasksConfig.__doc__, "s2p_gym.cli:TasksConfig", "s2p_gym.cli:print_tasks"),
+    Command(
+        ("datasets", "build"),
+        "Build the offline dataset s2p/<task>-<kind> (Minari).",
+        "s2p_gym.data.build:BuildConfig",
+        "s2p_gym.data.build:build_dataset",
+        _report_build,
+    ),
+    Command(
+        ("datasets", "list"),
+        ListDatasetsConfig.__doc__,
+        "s2p_gym.cli:ListDatasetsConfig",
+        "s2p_gym.cli:list_datasets",
+    ),
+    Command(
+        ("train", "sac"),
+        "State-based SAC: the behaviour policies of the expert and mixed datasets.",
+        "s2p_gym.policies.sac:SACConfig",
+        "s2p_gym.policies.sac:train",
+        _report_sac,
+    ),
+    Command(
+        ("export-policy",),
+        ExportPolicyConfig.__doc__,
+        "s2p_gym.cli:ExportPolicyConfig",
+        "s2p_gym.cli:export_policy",
+    ),
+    Command(
+        ("train", "generator"),
+        "The S2P generator I_t = G(s_t, I_t-1).",
+        "s2p_gym.training.generator:GeneratorTrainConfig",
+        "s2p_gym.training.generator:train",
+        _report_generator,
+    ),
+    Command(
+        ("train", "dynamics"),
+        "The probabilistic dynamics ensemble of S2P's state model.",
+        "s2p_gym.training.dynamics:DynamicsTrainConfig",
+        "s2p_gym.training.dynamics:train",
+        _report_dynamics,
+    ),
+    Command(
+        ("evaluate", "generator"),
+        "PSNR/SSIM of recurrent generation on held-out episodes, beside copy baselines.",
+        "s2p_gym.evaluation.generator_quality:EvaluateGeneratorConfig",
+        "s2p_gym.evaluation.generator_quality:evaluate_generator",
+        _report_generator_evaluation,
+    ),
+    Command(
+        ("evaluate", "dynamics"),
+        "Rollout error of the dynamics ensemble against 'the state does not change'.",
+        "s2p_gym.training.dynamics:DynamicsEvaluateConfig",
+        "s2p_gym.training.dynamics:evaluate_checkpoint",
+        _report_dynamics_evaluation,
+    ),
+    Command(
+        ("augment",),
+        "S2P augmentation (the paper's Algorithm 1) of a dataset with imagined transitions.",
+        "s2p_gym.augment:AugmentConfig",
+        "s2p_gym.augment:augment",
+        _report_augment,
+    ),
+    Command(
+        ("zero-shot", "cheetah-jump"),
+        "Relabel a cheetah-run dataset for jumping and augment it from high states.",
+        "s2p_gym.zero_shot:CheetahJumpConfig",
+        "s2p_gym.zero_shot:cheetah_jump",
+        _report_cards,
+    ),
+    Command(
+        ("zero-shot", "walker-run"),
+        "Pixels for walker-run states, drawn by a walker-walk generator.",
+        "s2p_gym.zero_shot:WalkerRunConfig",
+        "s2p_gym.zero_shot:walker_run",
+        _report_card,
+    ),
+    Command(
+        ("experiment",),
+        "One cell of the paper's Table 1: real vs real + S2P data, over seeds.",
+        "s2p_gym.offline.experiment:ExperimentConfig",
+        "s2p_gym.offline.experiment:run_experiment",
+        _report_experiment,
+    ),
+)
+
+
+def _usage(prefix: tuple[str, ...] = ()) -> str:
+    """The list of subcommands (under ``prefix``), one line each."""
+    rows = [c for c in COMMANDS if c.words[: len(prefix)] == prefix]
+    width = max(len(" ".join(c.words)) for c in rows) + 2
+    lines = [f"usage: {PROG} {' '.join(prefix) + ' ' if prefix else ''}<command> [--help]", ""]
+    lines += [f"  {' '.join(c.words):<{width}}{c.help}" for c in rows]
+    lines += ["", f"`{PROG} <command> --help` lists the command's flags."]
+    return "\n".join(lines)
+
+
+def find_command(argv: Sequence[str]) -> tuple[Command | None, list[str]]:
+    """The command whose words start ``argv`` (None if none does) and the remaining flags."""
+    for command in sorted(COMMANDS, key=lambda c: -len(c.words)):
+        if tuple(argv[: len(command.words)]) == command.words:
+            return command, list(argv[len(command.words) :])
+    return None, list(argv)
+
+
+def _join_wrapped_lines(text: str) -> str:
+    """A docstring as paragraphs, each on one line.
+
+    tyro keeps the line break before every continuation line that starts with a space, which
+    every field docstring wrapped at the field's indentation does, so help texts would keep
+    the source's wrapping inside the table's narrower column.
+    """
+    paragraphs = re.split(r"\n\s*\n", inspect.cleandoc(text))
+    return "\n\n".join(" ".join(paragraph.split()) for paragraph in paragraphs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``s2p-gym`` script; returns the exit status."""
+    import tyro
+    import tyro._strings
+
+    tyro._strings.remove_single_line_breaks = _join_wrapped_lines
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command, flags = find_command(argv)
+    if command is None:
+        first = argv[0] if argv and not argv[0].startswith("-") else None
+        prefix = (first,) if any(c.words[0] == first for c in COMMANDS) else ()
+        if not argv or "-h" in argv or "--help" in argv:
+            print(_usage(prefix))
+            return 0
+        print(_usage(prefix), file=sys.stderr)
+        print(f"\n{PROG}: {' '.join(argv)!r} is not a command.", file=sys.stderr)
+        return 2
+    config_class = _load(command.config)
+    config = tyro.cli(
+        config_class,
+        args=flags,
+        prog=f"{PROG} {' '.join(command.words)}",
+        description=command.help,
+    )
+    result = _load(command.run)(config)
+    if command.report is not None:
+        command.report(result, config)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,13 +1,16 @@
-import argparse
+import ast
 import dataclasses
+import inspect
 import json
 import os
+import textwrap
+import typing
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from s2p_gym.cli import main
+from s2p_gym.cli import COMMANDS, _load, find_command, main
 from s2p_gym.io import atomic_path, frame_strip, save_gif
 
 
@@ -76,36 +79,65 @@ def test_cli_tasks(capsys):
     assert "S2P/CheetahJump-v0" in capsys.readouterr().out
 
 
-def _all_subparsers(parser: argparse.ArgumentParser):
-    """Yields every (sub)parser under ``parser``, depth first."""
-    yield parser
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for child in action.choices.values():
-                yield from _all_subparsers(child)
+def _field_docstrings(config_class: type) -> dict[str, str]:
+    """The string literal under each annotated field of a dataclass, by field name."""
+    source = textwrap.dedent(inspect.getsource(config_class))
+    body = ast.parse(source).body[0].body
+    docs = {}
+    for statement, following in zip(body, body[1:], strict=False):
+        is_field = isinstance(statement, ast.AnnAssign)
+        value = following.value if isinstance(following, ast.Expr) else None
+        if is_field and isinstance(value, ast.Constant) and isinstance(value.value, str):
+            docs[statement.target.id] = value.value
+    return docs
 
 
-def test_every_cli_flag_has_help_from_its_config_docstring() -> None:
-    from s2p_gym.cli import build_parser
-
-    missing = []
-    for sub in _all_subparsers(build_parser()):
-        for action in sub._actions:
-            if not action.option_strings or action.dest == "help":
-                continue
-            text = action.help or ""
-            # Flags made from a config field end with "(default: ...)"; the docstring precedes it.
-            if not text or text.startswith("(default"):
-                missing.append(f"{sub.prog} {action.option_strings[0]}")
-    assert not missing, f"flags without help: {missing}"
+def _configs_under(config_class: type):
+    """``config_class`` and every dataclass nested in its fields, depth first."""
+    yield config_class
+    hints = typing.get_type_hints(config_class)
+    for field in dataclasses.fields(config_class):
+        if dataclasses.is_dataclass(hints[field.name]):
+            yield from _configs_under(hints[field.name])
 
 
-def test_field_docstrings_reads_the_string_under_each_field() -> None:
-    from s2p_gym.cli import field_docstrings
-    from s2p_gym.training.generator import GeneratorTrainConfig
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c.words))
+def test_every_command_parses_and_every_flag_has_help(command, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([*command.words, "--help"])
+    assert exit_info.value.code == 0
+    assert command.help in capsys.readouterr().out
+    config_class = _load(command.config)
+    for config in _configs_under(config_class):
+        docs = _field_docstrings(config)
+        missing = [f.name for f in dataclasses.fields(config) if not docs.get(f.name, "").strip()]
+        assert not missing, f"{config.__name__} fields without a docstring: {missing}"
 
-    docs = field_docstrings(GeneratorTrainConfig)
-    assert docs["unroll"].startswith("Recurrent steps per chain")
-    # Multi-line docstrings are folded into one line.
-    assert "\n" not in docs["mapping_lr_multiplier"]
-    assert set(docs) == {field.name for field in dataclasses.fields(GeneratorTrainConfig)}
+
+def test_help_texts_are_unwrapped_paragraphs(capsys) -> None:
+    """Field docstrings wrapped in the source read as one paragraph in ``--help``."""
+    with pytest.raises(SystemExit):
+        main(["datasets", "build", "--help"])
+    assert "mixed, expert (e.g. walker-walk-mixed)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_command_table_lists_and_rejects(capsys) -> None:
+    assert main(["--help"]) == 0
+    listing = capsys.readouterr().out
+    assert all(" ".join(c.words) in listing for c in COMMANDS)
+    assert main(["train"]) == 2
+    error = capsys.readouterr().err
+    assert "train generator" in error and "datasets build" not in error
+    assert main(["no-such-command"]) == 2
+    assert find_command(["train", "generator", "--steps", "3"])[1] == ["--steps", "3"]
+
+
+def test_typed_flags_optional_choice_and_list() -> None:
+    """Real optional and list types reach the config (no stand-in defaults, no comma strings)."""
+    import tyro
+
+    from s2p_gym.data.build import BuildConfig
+
+    config = tyro.cli(BuildConfig, args=["walker-walk-mixed", "--policies", "p"])
+    assert (config.name, config.policies) == ("walker-walk-mixed", "p")
+    assert tyro.cli(BuildConfig, args=[]).policies is None

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.config import Positional
 from s2p_gym.data.behaviour import (
     KINDS,
     actor_policy,
@@ -62,8 +63,9 @@ def simulator_versions() -> dict[str, str]:
 class BuildConfig:
     """Arguments of ``s2p-gym datasets build``."""
 
-    name: str = "reacher-easy-random"
-    """``<task>-<kind>``: a task of the table and one of random, mixed, expert."""
+    name: Positional[str] = "reacher-easy-random"
+    """``<task>-<kind>``: a task of the table and one of random, mixed, expert (e.g.
+    walker-walk-mixed)."""
     steps: int = 50_000
     """Transitions to collect (rounded up to whole episodes), 50k as in the paper."""
     image_size: int = 64
@@ -74,8 +76,8 @@ class BuildConfig:
     """Processes collecting episodes in parallel (one per core is the most useful)."""
     states_only: bool = False
     """Store state observations only (no pixels): id ``s2p/<task>-<kind>-states-v0``."""
-    policies: str = ""
-    """Folder of ``<task>/`` policy folders (default: the shipped ``datasets/policies``)."""
+    policies: str | None = None
+    """Folder of ``<task>/`` policy folders; unset: the policies shipped with the package."""
     force: bool = False
     """Replace an existing dataset of the same id."""
 
@@ -293,7 +295,7 @@ def build_dataset(config: BuildConfig) -> dict:
     refuse_overwrite(dataset_id, config.force)
     folder = None
     if kind != "random":
-        folder = policy_folder(spec.name, config.policies or None)
+        folder = policy_folder(spec.name, config.policies)
     plan = episode_plan(spec, kind, config.steps, config.seed, folder)
     obs_type = "state" if config.states_only else "pixels_state"
     env_spec = _env_spec(spec, config.image_size, obs_type)
