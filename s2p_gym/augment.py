@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -38,38 +39,39 @@ class AugmentConfig:
 
     dataset: str = "s2p/reacher-easy-random"
     """Real dataset D: start frames and the env spec of the output."""
-    generator: str = ""
-    """Folder of the trained generator (``s2p-gym train generator --out``)."""
-    dynamics: str = ""
-    """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``)."""
+    generator: str | None = None
+    """Folder of the trained generator (``s2p-gym train generator --out``); required."""
+    dynamics: str | None = None
+    """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``); required."""
     policy: str = "random"
     """Rollout policy eta: ``random`` (uniform; the paper's choice for mixed/expert data) or
-    a SAC policy path stem such as ``datasets/policies/reacher-easy/expert`` (stochastic)."""
+    the path stem of a SAC policy, e.g. ``<policies>/reacher-easy/expert`` (stochastic)."""
     horizon: int = 1
     """Imagined steps per rollout, M (paper: 1; 5 tested). Frames are generated recurrently."""
-    transitions: int = 0
-    """Imagined transitions to generate; 0: as many as the real dataset holds."""
-    uncertainty: str = "max_var"
-    """Uncertainty of the penalty: ``max_var``, ``ens_var`` or ``average``."""
-    penalty: float = -1.0
-    """lambda of ``r - lambda * u``; negative: the task's value (paper: 2, finger-spin 1)."""
+    transitions: int | None = None
+    """Imagined transitions to generate; unset: as many as the real dataset holds."""
+    uncertainty: Literal["max_var", "ens_var", "average"] = "max_var"
+    """Uncertainty u of the penalty (paper, section 3.2): the largest member variance, the
+    variance of the members' means, or their average."""
+    penalty: float | None = None
+    """lambda of ``r - lambda * u``; unset: the task's value (paper, appendix: 2; finger-spin 1)."""
     context_frames: int = 3
     """Real frames stored in front of each rollout (up to and including I_t): the frame stack
     learners will use."""
     batch_size: int = 256
     """Rollouts generated in parallel."""
-    precision: str = "fp32"
-    """Generator arithmetic: ``fp32`` or ``bf16`` (faster on recent CPUs, ~0.3 uint8 levels)."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware."""
     compile: bool = False
-    """``torch.compile`` the generator (1-2 min once, then ~2x faster on CPU)."""
-    name: str = ""
-    """Output dataset id without version; empty: ``s2p/<task>-<kind>-s2p``."""
+    """``torch.compile`` the generator: a one-off compile time for faster steps after it."""
+    name: str | None = None
+    """Output dataset id without version; unset: ``s2p/<task>-<kind>-s2p``."""
     seed: int = 0
     """Seed of the start frames, the members, the policy and the dataset's bytes."""
     device: str = "auto"
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default."""
+    threads: int | None = None
+    """Torch CPU threads; unset leaves torch's default."""
     force: bool = False
     """Replace an existing output dataset."""
 
@@ -169,6 +171,70 @@ def _rollouts(imagination, data, config: AugmentConfig, policy, count: int, rng,
             episode_id += 1
 
 
+def _check(config: AugmentConfig) -> None:
+    for field in ("generator", "dynamics"):
+        if not getattr(config, field):
+            raise ValueError(f"--{field} is required: the folder of a trained {field}.")
+    for field in ("horizon", "context_frames", "batch_size"):
+        if getattr(config, field) < 1:
+            raise ValueError(f"{field} must be >= 1, got {getattr(config, field)}.")
+    if config.transitions is not None and config.transitions < 1:
+        raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
+
+
+class _RolloutStats:
+    """Rewards and uncertainties of the imagined transitions written so far, for the card."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, list[np.ndarray]] = {
+            "reward": [],
+            "raw_reward": [],
+            "uncertainty": [],
+        }
+
+    def add(self, episode) -> None:
+        imagined = episode.infos["synthetic"][1:]
+        self.values["reward"].append(episode.rewards[imagined])
+        self.values["raw_reward"].append(episode.infos["raw_reward"][1:][imagined])
+        self.values["uncertainty"].append(episode.infos["uncertainty"][1:][imagined])
+
+    def card(
+        self,
+        config: AugmentConfig,
+        output: str,
+        task: str,
+        imagination,
+        rollouts: int,
+        seconds: float,
+    ) -> dict:
+        summary = {key: np.concatenate(values) for key, values in self.values.items()}
+        reward = summary["reward"]
+        return {
+            "dataset_id": output,
+            "task": task,
+            "kind": "s2p",
+            "source_dataset": config.dataset,
+            "synthetic_transitions": rollouts * config.horizon,
+            "rollouts": rollouts,
+            "steps": int(sum(len(v) for v in self.values["reward"])),
+            "episodes": rollouts,
+            "image_size": imagination.image_size,
+            "reward_mean": float(reward.mean()),
+            "raw_reward_mean": float(summary["raw_reward"].mean()),
+            "uncertainty_mean": float(summary["uncertainty"].mean()),
+            "uncertainty_max": float(summary["uncertainty"].max()),
+            "penalty": imagination.penalty,
+            "transitions_per_s": rollouts * config.horizon / seconds,
+            "build_seconds": seconds,
+            # dataset tables expect these; per-rollout returns mean little for M = 1
+            "return_mean": float(reward.mean() * config.horizon),
+            "return_std": float(reward.std() * config.horizon),
+            "return_min": float(reward.min()),
+            "return_max": float(reward.max()),
+            "config": asdict(config),
+        }
+
+
 def augment(
     config: AugmentConfig,
     data=None,
@@ -191,15 +257,7 @@ def augment(
     from s2p_gym.envs.synthetic_env import Imagination
     from s2p_gym.tasks import get_task
 
-    for field in ("generator", "dynamics"):
-        if not getattr(config, field):
-            raise ValueError(f"--{field} is required: the folder of a trained {field}.")
-    if config.horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {config.horizon}.")
-    if config.context_frames < 1:
-        raise ValueError(f"context_frames must be >= 1, got {config.context_frames}.")
-    if config.batch_size < 1 or config.transitions < 0:
-        raise ValueError("batch_size must be >= 1 and transitions >= 0.")
+    _check(config)
     if config.threads:
         torch.set_num_threads(config.threads)
     source = minari.load_dataset(config.dataset)
@@ -212,7 +270,7 @@ def augment(
         config.generator,
         data,
         task=spec.name,
-        penalty=None if config.penalty < 0 else config.penalty,
+        penalty=config.penalty,
         uncertainty=config.uncertainty,
         start_frames=start_frames,
         reward_fn=reward_fn,
@@ -221,48 +279,19 @@ def augment(
         device=config.device,
     )
     policy = policy or rollout_policy(config.policy, imagination.action_dim)
-    transitions = config.transitions or len(data)
-    rollouts = math.ceil(transitions / config.horizon)
+    rollouts = math.ceil((config.transitions or len(data)) / config.horizon)
     rng = np.random.default_rng([config.seed, 0x52A9])
-    stats = {"reward": [], "raw_reward": [], "uncertainty": []}
-    start = time.perf_counter()
+    stats, start = _RolloutStats(), time.perf_counter()
 
     def episodes() -> Iterator:
         with tqdm(total=rollouts * config.horizon, desc=output, unit="transition") as bar:
             for episode in _rollouts(imagination, data, config, policy, rollouts, rng, bar):
-                imagined = episode.infos["synthetic"][1:]
-                stats["reward"].append(episode.rewards[imagined])
-                stats["raw_reward"].append(episode.infos["raw_reward"][1:][imagined])
-                stats["uncertainty"].append(episode.infos["uncertainty"][1:][imagined])
+                stats.add(episode)
                 yield episode
 
     def card() -> dict:
         seconds = time.perf_counter() - start
-        summary = {key: np.concatenate(values) for key, values in stats.items()}
-        return {
-            "dataset_id": output,
-            "task": spec.name,
-            "kind": "s2p",
-            "source_dataset": config.dataset,
-            "synthetic_transitions": rollouts * config.horizon,
-            "rollouts": rollouts,
-            "steps": int(sum(len(v) for v in stats["reward"])),
-            "episodes": rollouts,
-            "image_size": imagination.image_size,
-            "reward_mean": float(summary["reward"].mean()),
-            "raw_reward_mean": float(summary["raw_reward"].mean()),
-            "uncertainty_mean": float(summary["uncertainty"].mean()),
-            "uncertainty_max": float(summary["uncertainty"].max()),
-            "penalty": imagination.penalty,
-            "transitions_per_s": rollouts * config.horizon / seconds,
-            "build_seconds": seconds,
-            # dataset tables expect these; per-rollout returns mean little for M = 1
-            "return_mean": float(summary["reward"].mean() * config.horizon),
-            "return_std": float(summary["reward"].std() * config.horizon),
-            "return_min": float(summary["reward"].min()),
-            "return_max": float(summary["reward"].max()),
-            "config": asdict(config),
-        }
+        return stats.card(config, output, spec.name, imagination, rollouts, seconds)
 
     return write_minari_dataset(
         output,

@@ -113,6 +113,142 @@ def _dashed_line(draw, start, end, fill, width: int = 1, dash: int = 8) -> None:
         )
 
 
+_GRID, _AXIS, _INK = (230, 230, 230), (60, 60, 60), (20, 20, 20)
+
+
+@dataclass
+class _Axes:
+    """The plot area in pixels and the data range it shows."""
+
+    left: float
+    right: float
+    top: float
+    bottom: float
+    x_ticks: list[float]
+    y_ticks: list[float]
+
+    def px(self, x: float) -> float:
+        low, high = self.x_ticks[0], self.x_ticks[-1]
+        return self.left + (x - low) / (high - low) * (self.right - self.left)
+
+    def py(self, y: float) -> float:
+        low, high = self.y_ticks[0], self.y_ticks[-1]
+        return self.bottom - (y - low) / (high - low) * (self.bottom - self.top)
+
+
+def _ticks(series: Sequence[Series]) -> tuple[list[float], list[float]]:
+    """Round-number ticks over every point, band and reference level of ``series``."""
+    xs, ys = [], []
+    for line in series:
+        stds = line.std if line.std is not None else [None] * len(line.y)
+        for x, y, s in zip(line.x, line.y, stds, strict=True):
+            if _finite(x) and _finite(y):
+                xs.append(float(x))
+                spread = float(s) if _finite(s) else 0.0
+                ys += [float(y) - spread, float(y) + spread]
+        if _finite(line.reference):
+            ys.append(float(line.reference))
+    x_ticks = nice_ticks(min(xs, default=0.0), max(xs, default=1.0))
+    return x_ticks, nice_ticks(min(ys, default=0.0), max(ys, default=1.0))
+
+
+def _draw_grid(draw, axes: _Axes, font) -> None:
+    x_step = axes.x_ticks[1] - axes.x_ticks[0]
+    y_step = axes.y_ticks[1] - axes.y_ticks[0]
+    left, right, top, bottom = axes.left, axes.right, axes.top, axes.bottom
+    for value in axes.y_ticks:
+        y, text = axes.py(value), _format_tick(value, y_step)
+        draw.line([(left, y), (right, y)], fill=_GRID)
+        draw.line([(left - 4, y), (left, y)], fill=_AXIS)
+        text_width, text_height = _text_size(draw, text, font)
+        draw.text((left - 8 - text_width, y - text_height / 2 - 2), text, fill=_INK, font=font)
+    for value in axes.x_ticks:
+        x, text = axes.px(value), _format_tick(value, x_step)
+        draw.line([(x, top), (x, bottom)], fill=_GRID)
+        draw.line([(x, bottom), (x, bottom + 4)], fill=_AXIS)
+        text_width, _ = _text_size(draw, text, font)
+        draw.text((x - text_width / 2, bottom + 7), text, fill=_INK, font=font)
+    draw.rectangle([left, top, right, bottom], outline=_AXIS)
+
+
+def _draw_bands(image, series: Sequence[Series], axes: _Axes) -> None:
+    """The +-std bands, each translucent on its own layer."""
+    from PIL import Image, ImageDraw
+
+    for index, line in enumerate(series):
+        if line.std is None:
+            continue
+        points = [
+            (float(x), float(y), float(s))
+            for x, y, s in zip(line.x, line.y, line.std, strict=True)
+            if _finite(x) and _finite(y) and _finite(s)
+        ]
+        if len(points) < 2:
+            continue
+        upper = [(axes.px(x), axes.py(y + s)) for x, y, s in points]
+        lower = [(axes.px(x), axes.py(y - s)) for x, y, s in reversed(points)]
+        layer = Image.new("RGBA", image.size, (0, 0, 0, 0))
+        ImageDraw.Draw(layer).polygon(upper + lower, fill=(*PALETTE[index % 10], 50))
+        image.alpha_composite(layer)
+
+
+def _draw_lines(draw, series: Sequence[Series], axes: _Axes) -> None:
+    """Lines (dots where they are sparse) and dashed reference levels."""
+    for index, line in enumerate(series):
+        colour = PALETTE[index % len(PALETTE)]
+        points = [
+            (axes.px(float(x)), axes.py(float(y)))
+            for x, y in zip(line.x, line.y, strict=True)
+            if _finite(x) and _finite(y)
+        ]
+        if len(points) > 1:
+            draw.line(points, fill=colour, width=2, joint="curve")
+        for x, y in points if len(points) <= MAX_MARKED_POINTS else ():
+            draw.ellipse([x - 2.5, y - 2.5, x + 2.5, y + 2.5], fill=colour)
+        if _finite(line.reference):
+            level = axes.py(float(line.reference))
+            _dashed_line(draw, (axes.left, level), (axes.right, level), colour, width=1)
+
+
+def _draw_legend(draw, series: Sequence[Series], axes: _Axes, font) -> None:
+    """Top-left inside the axes, on a white box so that it stays readable."""
+    labelled = [(i, line) for i, line in enumerate(series) if line.label]
+    if not labelled:
+        return
+    row = max(_text_size(draw, line.label, font)[1] for _, line in labelled) + 6
+    box_width = max(_text_size(draw, line.label, font)[0] for _, line in labelled) + 36
+    x0, y0 = axes.left + 8, axes.top + 8
+    draw.rectangle(
+        [x0, y0, x0 + box_width, y0 + row * len(labelled) + 6],
+        fill=(255, 255, 255),
+        outline=(200, 200, 200),
+    )
+    for slot, (index, line) in enumerate(labelled):
+        y = y0 + 6 + slot * row + row / 2 - 3
+        colour = PALETTE[index % len(PALETTE)]
+        draw.line([(x0 + 6, y), (x0 + 24, y)], fill=colour, width=3)
+        draw.text((x0 + 30, y - row / 2 + 2), line.label, fill=_INK, font=font)
+
+
+def _draw_titles(image, draw, axes: _Axes, title: str, xlabel: str, ylabel: str) -> None:
+    from PIL import Image, ImageDraw
+
+    font, title_font = _font(13), _font(16)
+    centre = (axes.left + axes.right) / 2
+    if title:
+        text_width, _ = _text_size(draw, title, title_font)
+        draw.text((centre - text_width / 2, 8), title, fill=_INK, font=title_font)
+    if xlabel:
+        text_width, _ = _text_size(draw, xlabel, font)
+        draw.text((centre - text_width / 2, image.height - 24), xlabel, fill=_INK, font=font)
+    if ylabel:
+        text_width, text_height = _text_size(draw, ylabel, font)
+        label = Image.new("RGBA", (text_width + 4, text_height + 6), (255, 255, 255, 0))
+        ImageDraw.Draw(label).text((2, 0), ylabel, fill=_INK, font=font)
+        label = label.rotate(90, expand=True)
+        image.alpha_composite(label, (8, int((axes.top + axes.bottom - label.height) / 2)))
+
+
 def line_plot(
     path: str | os.PathLike,
     series: Sequence[Series],
@@ -127,117 +263,22 @@ def line_plot(
     width, height = size
     image = Image.new("RGBA", size, (255, 255, 255, 255))
     draw = ImageDraw.Draw(image)
-    font, title_font = _font(13), _font(16)
-
-    # Data ranges over points, bands and reference levels.
-    xs, ys = [], []
-    for line in series:
-        stds = line.std if line.std is not None else [None] * len(line.y)
-        for x, y, s in zip(line.x, line.y, stds, strict=True):
-            if _finite(x) and _finite(y):
-                xs.append(float(x))
-                spread = float(s) if _finite(s) else 0.0
-                ys += [float(y) - spread, float(y) + spread]
-        if _finite(line.reference):
-            ys.append(float(line.reference))
-    x_ticks = nice_ticks(min(xs, default=0.0), max(xs, default=1.0))
-    y_ticks = nice_ticks(min(ys, default=0.0), max(ys, default=1.0))
-    x_low, x_high, y_low, y_high = x_ticks[0], x_ticks[-1], y_ticks[0], y_ticks[-1]
-    x_step = x_ticks[1] - x_ticks[0]
+    font = _font(13)
+    x_ticks, y_ticks = _ticks(series)
     y_step = y_ticks[1] - y_ticks[0]
-
-    y_labels = [_format_tick(v, y_step) for v in y_ticks]
-    label_width = max(_text_size(draw, text, font)[0] for text in y_labels)
+    label_width = max(_text_size(draw, _format_tick(v, y_step), font)[0] for v in y_ticks)
     left = 20 + (18 if ylabel else 0) + label_width + 8
     right, top = width - 20, 20 + (24 if title else 6)
     bottom = height - 30 - (20 if xlabel else 0)
     if right - left < 50 or bottom - top < 50:
         raise ValueError(f"A plot of size {size} leaves no room for the axes.")
-
-    def px(x: float) -> float:
-        return left + (x - x_low) / (x_high - x_low) * (right - left)
-
-    def py(y: float) -> float:
-        return bottom - (y - y_low) / (y_high - y_low) * (bottom - top)
-
-    grid, axis, ink = (230, 230, 230), (60, 60, 60), (20, 20, 20)
-    for value, text in zip(y_ticks, y_labels, strict=True):
-        y = py(value)
-        draw.line([(left, y), (right, y)], fill=grid)
-        draw.line([(left - 4, y), (left, y)], fill=axis)
-        text_width, text_height = _text_size(draw, text, font)
-        draw.text((left - 8 - text_width, y - text_height / 2 - 2), text, fill=ink, font=font)
-    for value in x_ticks:
-        x = px(value)
-        draw.line([(x, top), (x, bottom)], fill=grid)
-        draw.line([(x, bottom), (x, bottom + 4)], fill=axis)
-        text = _format_tick(value, x_step)
-        text_width, _ = _text_size(draw, text, font)
-        draw.text((x - text_width / 2, bottom + 7), text, fill=ink, font=font)
-    draw.rectangle([left, top, right, bottom], outline=axis)
-
-    # Bands first (translucent, on their own layer), then lines on top of every band.
-    for index, line in enumerate(series):
-        if line.std is None:
-            continue
-        points = [
-            (float(x), float(y), float(s))
-            for x, y, s in zip(line.x, line.y, line.std, strict=True)
-            if _finite(x) and _finite(y) and _finite(s)
-        ]
-        if len(points) < 2:
-            continue
-        upper = [(px(x), py(y + s)) for x, y, s in points]
-        lower = [(px(x), py(y - s)) for x, y, s in reversed(points)]
-        layer = Image.new("RGBA", size, (0, 0, 0, 0))
-        ImageDraw.Draw(layer).polygon(upper + lower, fill=(*PALETTE[index % 10], 50))
-        image.alpha_composite(layer)
+    axes = _Axes(left, right, top, bottom, x_ticks, y_ticks)
+    _draw_grid(draw, axes, font)
+    _draw_bands(image, series, axes)  # bands first, so that every line is drawn on top
     draw = ImageDraw.Draw(image)
-    for index, line in enumerate(series):
-        colour = PALETTE[index % len(PALETTE)]
-        points = [
-            (px(float(x)), py(float(y)))
-            for x, y in zip(line.x, line.y, strict=True)
-            if _finite(x) and _finite(y)
-        ]
-        if len(points) > 1:
-            draw.line(points, fill=colour, width=2, joint="curve")
-        for x, y in points if len(points) <= MAX_MARKED_POINTS else ():
-            draw.ellipse([x - 2.5, y - 2.5, x + 2.5, y + 2.5], fill=colour)
-        if _finite(line.reference):
-            level = py(float(line.reference))
-            _dashed_line(draw, (left, level), (right, level), colour, width=1)
-
-    # Legend, top-left inside the axes, on a white box so that it stays readable.
-    labelled = [(i, line) for i, line in enumerate(series) if line.label]
-    if labelled:
-        row = max(_text_size(draw, line.label, font)[1] for _, line in labelled) + 6
-        box_width = max(_text_size(draw, line.label, font)[0] for _, line in labelled) + 36
-        x0, y0 = left + 8, top + 8
-        draw.rectangle(
-            [x0, y0, x0 + box_width, y0 + row * len(labelled) + 6],
-            fill=(255, 255, 255),
-            outline=(200, 200, 200),
-        )
-        for slot, (index, line) in enumerate(labelled):
-            y = y0 + 6 + slot * row + row / 2 - 3
-            colour = PALETTE[index % len(PALETTE)]
-            draw.line([(x0 + 6, y), (x0 + 24, y)], fill=colour, width=3)
-            draw.text((x0 + 30, y - row / 2 + 2), line.label, fill=ink, font=font)
-
-    if title:
-        text_width, _ = _text_size(draw, title, title_font)
-        draw.text(((left + right - text_width) / 2, 8), title, fill=ink, font=title_font)
-    if xlabel:
-        text_width, _ = _text_size(draw, xlabel, font)
-        draw.text(((left + right - text_width) / 2, height - 24), xlabel, fill=ink, font=font)
-    if ylabel:
-        text_width, text_height = _text_size(draw, ylabel, font)
-        label = Image.new("RGBA", (text_width + 4, text_height + 6), (255, 255, 255, 0))
-        ImageDraw.Draw(label).text((2, 0), ylabel, fill=ink, font=font)
-        label = label.rotate(90, expand=True)
-        image.alpha_composite(label, (8, int((top + bottom - label.height) / 2)))
-
+    _draw_lines(draw, series, axes)
+    _draw_legend(draw, series, axes, font)
+    _draw_titles(image, draw, axes, title, xlabel, ylabel)
     with atomic_path(path, overwrite=True) as temp:
         image.convert("RGB").save(temp, format="PNG")
     return Path(path)

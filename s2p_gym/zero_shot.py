@@ -16,11 +16,14 @@ at its end, so this is the closest reward that states determine.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.augment import AugmentConfig
+from s2p_gym.config import Inline
 from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, strip_version, write_minari_dataset
 from s2p_gym.tasks import get_task
 
@@ -51,120 +54,99 @@ def _kind(dataset_id: str) -> str:
 
 @dataclass
 class CheetahJumpConfig:
-    """Arguments of ``s2p-gym zero-shot cheetah-jump``."""
+    """Arguments of ``s2p-gym zero-shot cheetah-jump``: the augmentation's, on a cheetah-run
+    dataset, and where its imagined rollouts may start."""
 
-    dataset: str = "s2p/cheetah-run-mixed"
-    """A cheetah-run pixel dataset."""
-    generator: str = ""
-    """Generator trained on that dataset."""
-    dynamics: str = ""
-    """Dynamics ensemble trained on that dataset."""
+    augment: Inline[AugmentConfig] = field(
+        default_factory=lambda: AugmentConfig(dataset="s2p/cheetah-run-mixed")
+    )
+    """The augmentation: ``--dataset`` is the cheetah-run pixel dataset to relabel, the
+    generator and dynamics are those trained on it; ``--name`` defaults to
+    ``s2p/cheetah-jump-<kind>-s2p``."""
     min_height: float = 0.2
-    """Imagined rollouts start only from states whose torso height (rootz) exceeds this."""
-    transitions: int = 0
-    """Imagined transitions; 0: as many as the real dataset."""
-    horizon: int = 1
-    """Imagined steps per rollout."""
-    precision: str = "fp32"
-    """Generator arithmetic, ``fp32`` or ``bf16``."""
-    compile: bool = False
-    """``torch.compile`` the generator."""
-    seed: int = 0
-    """Seed of the augmentation."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default."""
-    force: bool = False
-    """Replace existing output datasets."""
+    """Imagined rollouts start only from states whose torso height (rootz) exceeds this
+    (paper, section 4.4)."""
 
 
-def cheetah_jump(config: CheetahJumpConfig) -> dict:
-    """Writes ``s2p/cheetah-jump-<kind>`` (relabelled) and ``...-s2p`` (augmented); returns
-    both cards."""
-    import minari
+def _relabelled_episodes(source, returns: list[float]):
+    """The episodes of ``source`` with the jump reward of each next state."""
     from minari.data_collector import EpisodeBuffer
 
-    from s2p_gym.augment import AugmentConfig, augment
-    from s2p_gym.data.build import refuse_overwrite, task_of_dataset
-    from s2p_gym.data.loader import load_offline_data
+    for episode in tqdm(source.iterate_episodes(), total=source.total_episodes, desc="relabel"):
+        states = episode.observations["state"]
+        rewards = jump_reward_from_states(states[1:], states[:1]).astype(np.float64)
+        returns.append(float(rewards.sum()))
+        yield EpisodeBuffer(
+            id=episode.id,
+            observations=episode.observations,
+            actions=episode.actions,
+            rewards=rewards,
+            terminations=episode.terminations,
+            truncations=episode.truncations,
+            infos=episode.infos,
+        )
 
-    if task_of_dataset(config.dataset).name != "cheetah-run":
-        raise ValueError(f"cheetah-jump relabels a cheetah-run dataset, got {config.dataset}.")
-    kind = _kind(config.dataset)
-    relabelled = f"{NAMESPACE}/cheetah-jump-{kind}-v{DATASET_VERSION}"
-    augmented = f"{NAMESPACE}/cheetah-jump-{kind}-s2p"
-    refuse_overwrite(relabelled, config.force)
-    refuse_overwrite(f"{augmented}-v{DATASET_VERSION}", config.force)
-    source = minari.load_dataset(config.dataset)
-    spec = get_task("cheetah-jump")
+
+def _relabel(config: CheetahJumpConfig, relabelled: str, kind: str) -> dict:
+    """Writes the cheetah-run dataset with jump rewards as ``relabelled``; returns its card."""
+    import minari
+
+    source_id = config.augment.dataset
+    source = minari.load_dataset(source_id)
     returns: list[float] = []
     start = time.perf_counter()
-
-    def episodes():
-        for episode in tqdm(
-            source.iterate_episodes(), total=source.total_episodes, desc=relabelled
-        ):
-            states = episode.observations["state"]
-            rewards = jump_reward_from_states(states[1:], states[:1]).astype(np.float64)
-            returns.append(float(rewards.sum()))
-            yield EpisodeBuffer(
-                id=episode.id,
-                observations=episode.observations,
-                actions=episode.actions,
-                rewards=rewards,
-                terminations=episode.terminations,
-                truncations=episode.truncations,
-                infos=episode.infos,
-            )
 
     def card() -> dict:
         return {
             "dataset_id": relabelled,
-            "task": spec.name,
+            "task": "cheetah-jump",
             "kind": kind,
-            "source_dataset": config.dataset,
+            "source_dataset": source_id,
             "steps": source.total_steps,
             "episodes": source.total_episodes,
-            "return_mean": float(np.mean(returns)),
-            "return_std": float(np.std(returns)),
-            "return_min": float(np.min(returns)),
-            "return_max": float(np.max(returns)),
+            **_return_figures(returns),
             "episode_returns": returns,
             "build_seconds": time.perf_counter() - start,
             "config": asdict(config),
         }
 
-    real_card = write_minari_dataset(
+    return write_minari_dataset(
         relabelled,
-        episodes(),
+        _relabelled_episodes(source, returns),
         card,
-        force=config.force,
+        force=config.augment.force,
         env=source.env_spec,
         eval_env=source.env_spec,
-        algorithm_name=f"{config.dataset} relabelled with the cheetah-jump reward",
+        algorithm_name=f"{source_id} relabelled with the cheetah-jump reward",
         description=(
-            f"{config.dataset} with every reward replaced by the cheetah-jump reward of its "
+            f"{source_id} with every reward replaced by the cheetah-jump reward of its "
             "next state (s2p_gym.zero_shot.jump_reward_from_states); pixels and states as is."
         ),
     )
+
+
+def cheetah_jump(config: CheetahJumpConfig) -> dict:
+    """Writes ``s2p/cheetah-jump-<kind>`` (relabelled) and ``...-s2p`` (augmented); returns
+    both cards."""
+    from s2p_gym.augment import augment
+    from s2p_gym.data.build import refuse_overwrite, task_of_dataset
+    from s2p_gym.data.loader import load_offline_data
+
+    source_id = config.augment.dataset
+    if task_of_dataset(source_id).name != "cheetah-run":
+        raise ValueError(f"cheetah-jump relabels a cheetah-run dataset, got {source_id}.")
+    kind = _kind(source_id)
+    relabelled = f"{NAMESPACE}/cheetah-jump-{kind}-v{DATASET_VERSION}"
+    augmented = config.augment.name or f"{NAMESPACE}/cheetah-jump-{kind}-s2p"
+    refuse_overwrite(relabelled, config.augment.force)  # both, before any work
+    refuse_overwrite(f"{augmented}-v{DATASET_VERSION}", config.augment.force)
+    real_card = _relabel(config, relabelled, kind)
     data = load_offline_data(relabelled)
     start_frames = np.flatnonzero(data.states[:, TORSO_HEIGHT_INDEX] > config.min_height)
     if len(start_frames) == 0:
-        raise ValueError(f"No state of {config.dataset} has a torso height > {config.min_height}.")
-    augment_config = AugmentConfig(
-        dataset=relabelled,
-        generator=config.generator,
-        dynamics=config.dynamics,
-        horizon=config.horizon,
-        transitions=config.transitions,
-        name=augmented,
-        precision=config.precision,
-        compile=config.compile,
-        seed=config.seed,
-        threads=config.threads,
-        force=config.force,
-    )
+        raise ValueError(f"No state of {source_id} has a torso height > {config.min_height}.")
     synthetic_card = augment(
-        augment_config,
+        replace(config.augment, dataset=relabelled, name=augmented),
         data=data,
         start_frames=start_frames,
         reward_fn=jump_reward_from_states,
@@ -174,6 +156,15 @@ def cheetah_jump(config: CheetahJumpConfig) -> dict:
     return {"relabelled": real_card, "augmented": synthetic_card}
 
 
+def _return_figures(returns: list[float]) -> dict:
+    return {
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "return_min": float(np.min(returns)),
+        "return_max": float(np.max(returns)),
+    }
+
+
 @dataclass
 class WalkerRunConfig:
     """Arguments of ``s2p-gym zero-shot walker-run``."""
@@ -181,18 +172,18 @@ class WalkerRunConfig:
     states_dataset: str = "s2p/walker-run-mixed-states"
     """A states-only walker-run dataset (``s2p-gym datasets build walker-run-mixed
     --states-only``); its infos hold the physics states that render each reset frame."""
-    generator: str = ""
-    """Generator trained on walker-walk pixels."""
-    episodes: int = 0
-    """Episodes to render; 0: all."""
+    generator: str | None = None
+    """Generator trained on walker-walk pixels (its run folder); required."""
+    episodes: int | None = None
+    """Episodes to render; unset: all."""
     batch_size: int = 64
     """Episodes generated in parallel."""
-    precision: str = "fp32"
-    """Generator arithmetic, ``fp32`` or ``bf16``."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Generator arithmetic: ``bf16`` autocast pays on hardware with bfloat16 units."""
     device: str = "auto"
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default."""
+    threads: int | None = None
+    """Torch CPU threads; unset leaves torch's default."""
     force: bool = False
     """Replace an existing output dataset."""
 
@@ -210,19 +201,73 @@ def _reset_frames(episodes, image_size: int) -> np.ndarray:
         env.close()
 
 
+def _generate_frames(batch, renderer, device) -> np.ndarray:
+    """``(B, T, S, S, 3)`` frames of the episodes in ``batch``, recurrently from each real reset
+    frame; episodes shorter than the longest repeat their last state (frames dropped later)."""
+    import torch
+
+    from s2p_gym.models.images import to_model_images, to_uint8_images
+
+    size = renderer.image_size
+    first = _reset_frames(batch, size)
+    states = [e.observations for e in batch]
+    length = max(len(s) for s in states)
+    frames = np.zeros((len(batch), length, size, size, 3), np.uint8)
+    frames[:, 0] = first
+    previous = to_model_images(first).to(device)
+    for t in range(1, length):
+        step = np.stack([s[min(t, len(s) - 1)] for s in states]).astype(np.float32)
+        previous = renderer(torch.from_numpy(step).to(device), previous)
+        frames[:, t] = to_uint8_images(previous)
+    return frames
+
+
+def _pixel_episodes(batch, frames: np.ndarray):
+    """The states-only episodes of ``batch`` with their generated frames."""
+    from minari.data_collector import EpisodeBuffer
+
+    for row, episode in enumerate(batch):
+        steps = len(episode.rewards)
+        synthetic = np.ones(steps + 1, bool)
+        synthetic[0] = False  # the real reset frame
+        yield EpisodeBuffer(
+            id=episode.id,
+            observations={
+                "pixels": frames[row, : steps + 1],
+                "state": episode.observations.astype(np.float32),
+            },
+            actions=episode.actions,
+            rewards=episode.rewards,
+            terminations=episode.terminations,
+            truncations=episode.truncations,
+            infos={**episode.infos, "synthetic": synthetic},
+        )
+
+
+def _batches(iterable, size: int):
+    batch = []
+    for item in iterable:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
 def walker_run(config: WalkerRunConfig) -> dict:
     """Writes ``s2p/walker-run-<kind>-s2p``: the states-only dataset with generated pixels."""
     import gymnasium as gym
     import minari
     import torch
-    from minari.data_collector import EpisodeBuffer
 
     from s2p_gym.data.build import refuse_overwrite, task_of_dataset
     from s2p_gym.devices import resolve_device
     from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.images import to_model_images, to_uint8_images
     from s2p_gym.models.inference import FrameRenderer
 
+    if not config.generator:
+        raise ValueError("--generator is required: the run folder of a walker-walk generator.")
     if task_of_dataset(config.states_dataset).name != "walker-run":
         raise ValueError(f"Expected a walker-run states dataset, got {config.states_dataset}.")
     if config.threads:
@@ -233,60 +278,27 @@ def walker_run(config: WalkerRunConfig) -> dict:
     source = minari.load_dataset(config.states_dataset)
     device = resolve_device(config.device)
     renderer = FrameRenderer(S2PGenerator.load(config.generator, device=device), config.precision)
-    size = renderer.image_size
     count = config.episodes or source.total_episodes
     spec = get_task("walker-run")
     env_spec = gym.spec(spec.env_id)
-    env_spec.kwargs = {**env_spec.kwargs, "image_size": size, "obs_type": "pixels_state"}
+    env_spec.kwargs = {
+        **env_spec.kwargs,
+        "image_size": renderer.image_size,
+        "obs_type": "pixels_state",
+    }
     returns: list[float] = []
-    total_steps: list[int] = []
+    lengths: list[int] = []
     start = time.perf_counter()
 
     def episodes():
-        batch = []
         stream = source.iterate_episodes(range(count))
         with tqdm(total=count, desc=output, unit="episode") as bar:
-            for episode in stream:
-                batch.append(episode)
-                if len(batch) == config.batch_size:
-                    yield from _render_batch(batch)
-                    bar.update(len(batch))
-                    batch = []
-            if batch:
-                yield from _render_batch(batch)
+            for batch in _batches(stream, config.batch_size):
+                for episode in _pixel_episodes(batch, _generate_frames(batch, renderer, device)):
+                    returns.append(float(episode.rewards.sum()))
+                    lengths.append(len(episode.rewards))
+                    yield episode
                 bar.update(len(batch))
-
-    def _render_batch(batch):
-        first = _reset_frames(batch, size)
-        states = [e.observations for e in batch]
-        length = max(len(s) for s in states)
-        frames = np.zeros((len(batch), length, size, size, 3), np.uint8)
-        frames[:, 0] = first
-        previous = to_model_images(first).to(device)
-        for t in range(1, length):
-            # episodes have equal lengths in these datasets; shorter ones repeat their last
-            # state, and the extra frames are dropped below
-            step = np.stack([s[min(t, len(s) - 1)] for s in states]).astype(np.float32)
-            previous = renderer(torch.from_numpy(step).to(device), previous)
-            frames[:, t] = to_uint8_images(previous)
-        for row, episode in enumerate(batch):
-            steps = len(episode.rewards)
-            returns.append(float(episode.rewards.sum()))
-            total_steps.append(steps)
-            synthetic = np.ones(steps + 1, bool)
-            synthetic[0] = False
-            yield EpisodeBuffer(
-                id=episode.id,
-                observations={
-                    "pixels": frames[row, : steps + 1],
-                    "state": episode.observations.astype(np.float32),
-                },
-                actions=episode.actions,
-                rewards=episode.rewards,
-                terminations=episode.terminations,
-                truncations=episode.truncations,
-                infos={**episode.infos, "synthetic": synthetic},
-            )
 
     def card() -> dict:
         seconds = time.perf_counter() - start
@@ -296,14 +308,11 @@ def walker_run(config: WalkerRunConfig) -> dict:
             "kind": f"{kind}-s2p",
             "source_dataset": config.states_dataset,
             "generator": config.generator,
-            "steps": int(sum(total_steps)),
+            "steps": sum(lengths),
             "episodes": count,
-            "image_size": size,
-            "return_mean": float(np.mean(returns)),
-            "return_std": float(np.std(returns)),
-            "return_min": float(np.min(returns)),
-            "return_max": float(np.max(returns)),
-            "frames_per_s": (sum(total_steps) + len(total_steps)) / seconds,
+            "image_size": renderer.image_size,
+            **_return_figures(returns),
+            "frames_per_s": (sum(lengths) + len(lengths)) / seconds,
             "build_seconds": seconds,
             "config": asdict(config),
         }

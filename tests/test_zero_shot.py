@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from s2p_gym.augment import AugmentConfig
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig
@@ -59,13 +60,10 @@ def test_jump_reward_counts_the_policy_step_when_the_torso_is_high_enough():
 def test_cheetah_jump_relabels_and_augments_from_high_states(tmp_path):
     build_dataset(BuildConfig(name="cheetah-run-random", steps=250, image_size=SIZE))
     generator, dynamics = save_tiny_models(tmp_path, 17, 6)
-    config = CheetahJumpConfig(
-        dataset="s2p/cheetah-run-random",
-        generator=generator,
-        dynamics=dynamics,
-        min_height=-0.1,
-        transitions=8,
+    augmentation = AugmentConfig(
+        dataset="s2p/cheetah-run-random", generator=generator, dynamics=dynamics, transitions=8
     )
+    config = CheetahJumpConfig(augment=augmentation, min_height=-0.1)
     cards = cheetah_jump(config)
     relabelled = load_offline_data("s2p/cheetah-jump-random", progress=False)
     source = load_offline_data("s2p/cheetah-run-random", progress=False)
@@ -83,7 +81,7 @@ def test_cheetah_jump_relabels_and_augments_from_high_states(tmp_path):
         raw = episode.infos["raw_reward"][flags]
         assert set(np.unique(raw)) <= {0.0, 4.0}  # the jump reward, not the ensemble's
     with pytest.raises(ValueError, match="cheetah-run"):
-        cheetah_jump(CheetahJumpConfig(dataset="s2p/walker-walk-mixed"))
+        cheetah_jump(CheetahJumpConfig(AugmentConfig(dataset="s2p/walker-walk-mixed")))
 
 
 def test_walker_run_pixels_start_from_the_real_reset_frame(tmp_path):
