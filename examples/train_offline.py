@@ -22,7 +22,7 @@ import torch
 import s2p_gym  # noqa: F401  (registers the envs, resolves version-less dataset ids)
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.devices import resolve_device
-from s2p_gym.offline.algorithms import IQL, Hyper
+from s2p_gym.offline.algorithms import IQL, IQLConfig
 from s2p_gym.offline.evaluation import evaluate_policy
 from s2p_gym.offline.experiment import parse_dataset
 
@@ -60,7 +60,7 @@ device = resolve_device(args.device)
 agent = IQL(
     obs_shape=(3 * args.frame_stack, image_size, image_size),
     action_dim=real.actions.shape[1],
-    hyper=Hyper(hidden=args.hidden, expectile=0.7, temperature=3.0),
+    config=IQLConfig(hidden=args.hidden, expectile=0.7, temperature=3.0),
     device=device,
     seed=args.seed,
 )

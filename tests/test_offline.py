@@ -6,7 +6,10 @@ units wide) so that the file stays well under a minute on two shared cores.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,16 +18,30 @@ import torch.nn.functional as F
 
 from s2p_gym.data.loader import OfflineData
 from s2p_gym.offline.adapters import d3rlpy_arrays, export_arrays, load_npz, to_d3rlpy, to_npz
-from s2p_gym.offline.algorithms import Hyper, load_algorithm, make_algorithm
+from s2p_gym.offline.algorithms import (
+    BCConfig,
+    CQLConfig,
+    IQLConfig,
+    load_algorithm,
+    make_algorithm,
+)
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
 from s2p_gym.offline.evaluation import FrameStacker, evaluate_policy
 from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
 from s2p_gym.plot import PALETTE, Series, line_plot, nice_ticks
 from s2p_gym.tasks import get_task, normalized_score
+from s2p_gym.training.run import RunConfig
 
 SIZE = 32
 TINY = {"hidden": 32, "feature_dim": 16, "encoder_channels": 8}
+CONFIGS = {"bc": BCConfig, "iql": IQLConfig, "cql": CQLConfig}
+LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "offline"
+"""Folders written by the code before per-learner configs and the shared run scaffold
+(made by ``make_legacy_runs.py`` there)."""
+LEGACY_IQL = {"hidden": 16, "feature_dim": 8, "encoder_channels": 4}
+LEGACY_IQL |= {"expectile": 0.8, "temperature": 2.0, "max_weight": 50.0, "gamma": 0.9}
+"""The settings of the legacy IQL runs."""
 
 
 @pytest.fixture(autouse=True)
@@ -106,7 +123,7 @@ def test_encoder_shapes_at_several_sizes():
 @pytest.mark.parametrize(
     ("algo", "loss_key", "overrides"),
     [
-        ("bc", "bc_mse", {"lr_q": 3e-3}),
+        ("bc", "bc_mse", {"lr": 3e-3}),
         # gamma 0 makes the critic's target the constant reward: its loss must fall.
         ("iql", "critic", {"lr_q": 3e-3, "gamma": 0.0}),
         ("cql", "bellman", {"lr_q": 3e-3, "gamma": 0.0}),
@@ -115,7 +132,7 @@ def test_encoder_shapes_at_several_sizes():
 def test_learner_losses_are_finite_and_fall(algo, loss_key, overrides):
     data = tiny_data()
     torch.manual_seed(0)
-    learner = make_algorithm(algo, (9, SIZE, SIZE), 2, Hyper(**TINY, **overrides), seed=0)
+    learner = make_algorithm(algo, (9, SIZE, SIZE), 2, CONFIGS[algo](**TINY, **overrides), seed=0)
     rng = np.random.default_rng(0)
     history = []
     for _ in range(60):
@@ -131,16 +148,47 @@ def test_learner_losses_are_finite_and_fall(algo, loss_key, overrides):
 def test_learner_save_and_load_act_the_same(tmp_path):
     data = tiny_data()
     for algo in ("bc", "iql", "cql"):
-        learner = make_algorithm(algo, (9, SIZE, SIZE), 2, Hyper(**TINY))
+        config = CONFIGS[algo](**TINY, augment=False)
+        learner = make_algorithm(algo, (9, SIZE, SIZE), 2, config)
         learner.update(data.sample(8, np.random.default_rng(0), 3))
         learner.save(tmp_path, algo)
         loaded = load_algorithm(tmp_path, algo)
+        assert loaded.config == config
         pixels = data.batch(np.arange(4))["pixels"]
         np.testing.assert_array_equal(loaded.act(pixels), learner.act(pixels))
 
 
+def test_legacy_policy_files_load_with_their_settings():
+    """Policy files whose JSON holds one ``hyper`` dict of every learner's settings."""
+    expected = {
+        "bc": BCConfig(hidden=16, feature_dim=8, encoder_channels=4, lr=3e-3, augment=False),
+        "cql": CQLConfig(
+            hidden=16,
+            feature_dim=8,
+            encoder_channels=4,
+            alpha=2.0,
+            sampled_actions=4,
+            initial_temperature=0.2,
+            tau=0.01,
+        ),
+    }
+    actions = json.loads((LEGACY / "policies" / "actions.json").read_text())
+    pixels = tiny_data().batch(np.arange(4))["pixels"]
+    for algo, config in expected.items():
+        loaded = load_algorithm(LEGACY / "policies", algo)
+        assert loaded.config == config
+        np.testing.assert_allclose(loaded.act(pixels), actions[algo], rtol=0, atol=1e-6)
+    iql = load_algorithm(LEGACY / "iql-run-3-steps")
+    assert iql.config == IQLConfig(**LEGACY_IQL)
+
+
+def test_learner_rejects_a_config_of_another_learner():
+    with pytest.raises(TypeError, match="IQLConfig"):
+        make_algorithm("iql", (9, SIZE, SIZE), 2, BCConfig(**TINY))
+
+
 def test_learner_rejects_a_batch_of_the_wrong_shape():
-    learner = make_algorithm("bc", (3, SIZE, SIZE), 2, Hyper(**TINY))
+    learner = make_algorithm("bc", (3, SIZE, SIZE), 2, BCConfig(**TINY))
     with pytest.raises(ValueError, match="frame_stack or image size"):
         learner.update(tiny_data().sample(4, np.random.default_rng(0), 3))
 
@@ -200,7 +248,7 @@ def test_frame_stacker_needs_a_reset():
 
 
 def test_evaluation_on_the_real_env_runs():
-    learner = make_algorithm("iql", (9, SIZE, SIZE), 1, Hyper(**TINY))
+    learner = make_algorithm("iql", (9, SIZE, SIZE), 1, IQLConfig(**TINY))
     result = evaluate_policy(
         learner, "cartpole-swingup", episodes=1, image_size=SIZE, max_episode_steps=3
     )
@@ -215,22 +263,21 @@ def test_evaluation_on_the_real_env_runs():
 
 
 def tiny_config(**overrides) -> OfflineTrainConfig:
-    base = {
-        "task": "reacher-easy",
-        "algo": "iql",
-        "steps": 6,
-        "batch_size": 16,
-        "eval_every": 3,
-        "log_every": 2,
-        "device": "cpu",
-        **TINY,
-    }
-    return OfflineTrainConfig(**{**base, **overrides})
+    base = {"algo": "iql", "steps": 6, "batch_size": 16, "eval_every": 3, "log_every": 2}
+    return OfflineTrainConfig(**{**base, "iql": IQLConfig(**TINY), **overrides})
+
+
+def tiny_run(path, resume: bool = False) -> RunConfig:
+    return RunConfig(out=str(path), resume=resume, device="cpu")
+
+
+def tiny_train(config: OfflineTrainConfig, out, resume: bool = False) -> dict:
+    """Trains on :func:`tiny_data` with the fixed evaluator, task reacher-easy, seed 0."""
+    return train(config, tiny_data(), tiny_run(out, resume), "reacher-easy", 0, fake_evaluator)
 
 
 def test_train_writes_logs_and_resumes_exactly(tmp_path):
-    data = tiny_data()
-    straight = train(tiny_config(), data, tmp_path / "a", fake_evaluator, progress=False)
+    straight = tiny_train(tiny_config(), tmp_path / "a")
     assert straight["steps"] == 6
     rows = read_eval_log(tmp_path / "a" / "eval.csv")
     assert [row["step"] for row in rows] == [3, 6]
@@ -239,18 +286,59 @@ def test_train_writes_logs_and_resumes_exactly(tmp_path):
     )
     for name in ("curve.png", "summary.json", "config.json", "train.csv", "policy.safetensors"):
         assert (tmp_path / "a" / name).is_file()
-    with pytest.raises(FileExistsError):
-        train(tiny_config(), data, tmp_path / "a", fake_evaluator, progress=False)
+    assert [p.name for p in (tmp_path / "a" / "checkpoints").iterdir()] == ["step_000000006"]
+    with pytest.raises(FileExistsError, match="--resume"):
+        tiny_train(tiny_config(), tmp_path / "a")
 
-    train(tiny_config(steps=3), data, tmp_path / "b", fake_evaluator, progress=False)
-    resumed = train(tiny_config(resume=True), data, tmp_path / "b", fake_evaluator, progress=False)
+    tiny_train(tiny_config(steps=3), tmp_path / "b")
+    resumed = tiny_train(tiny_config(), tmp_path / "b", resume=True)
     assert [row["step"] for row in resumed["evaluations"]] == [3, 6]
-    a, b = load_algorithm(tmp_path / "a"), load_algorithm(tmp_path / "b")
-    for key, value in a.tensors(optimizers=False)[0].items():
-        torch.testing.assert_close(b.tensors(optimizers=False)[0][key], value, rtol=0, atol=0)
+    assert_same_policy(tmp_path / "a", tmp_path / "b", atol=0)
+
+
+def assert_same_policy(a, b, atol: float) -> None:
+    first, second = load_algorithm(a), load_algorithm(b)
+    assert first.config == second.config
+    second_tensors = second.tensors(optimizers=False)[0]
+    for key, value in first.tensors(optimizers=False)[0].items():
+        torch.testing.assert_close(second_tensors[key], value, rtol=0, atol=atol)
+
+
+def test_legacy_run_folder_resumes_bit_for_bit(tmp_path):
+    """A run folder of the old trainer (its checkpoint in ``checkpoint/``) resumes from its
+    step 3 to step 6 as if it had never stopped."""
+    old = tmp_path / "old"
+    shutil.copytree(LEGACY / "iql-run-3-steps", old)
+    config = tiny_config(iql=IQLConfig(**LEGACY_IQL))
+    with pytest.raises(FileExistsError, match="--resume"):
+        tiny_train(config, old)
+    resumed = tiny_train(config, old, resume=True)
+    assert [row["step"] for row in resumed["evaluations"]] == [3, 6]
+    assert not (old / "checkpoint").exists()  # superseded by checkpoints/step_000000006
+    assert [p.name for p in (old / "checkpoints").iterdir()] == ["step_000000006"]
+    assert [row["step"] for row in read_eval_log(old / "eval.csv")] == [3, 6]
+
+    tiny_train(config, tmp_path / "straight")
+    assert_same_policy(tmp_path / "straight", old, atol=0)
+    # The old trainer's own 6-step run: the same networks (to float rounding across CPUs).
+    assert_same_policy(LEGACY / "iql-run-6-steps", old, atol=1e-6)
 
 
 # -- experiment runner -------------------------------------------------------------------------
+
+
+def tiny_experiment(out, **overrides) -> ExperimentConfig:
+    train_config = OfflineTrainConfig(steps=3, batch_size=8, eval_every=3, iql=IQLConfig(hidden=16))
+    return ExperimentConfig(
+        **{
+            "dataset": "s2p/reacher-easy-random",
+            "variants": ("real", "real+s2p"),
+            "seeds": 2,
+            "train": train_config,
+            "run": RunConfig(out=str(out), device="cpu"),
+            **overrides,
+        }
+    )
 
 
 def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
@@ -260,19 +348,8 @@ def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
         calls.append(variant)
         return tiny_data(seed=len(calls))
 
-    config = ExperimentConfig(
-        dataset="s2p/reacher-easy-random",
-        algo="iql",
-        variants="real,real+s2p",
-        seeds=2,
-        steps=3,
-        out=str(tmp_path / "exp"),
-        batch_size=8,
-        hidden=16,
-        eval_every=3,
-        device="cpu",
-    )
-    results = run_experiment(config, make_source, fake_evaluator, progress=False)
+    config = tiny_experiment(tmp_path / "exp")
+    results = run_experiment(config, make_source, fake_evaluator)
     assert calls == ["real", "real", "real+s2p", "real+s2p"]
     out = tmp_path / "exp"
     for variant in ("real", "real+s2p"):
@@ -287,10 +364,42 @@ def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
     assert "| real+s2p |" in markdown and "70.45" in markdown and "33.75" in markdown
     assert (out / "curves.png").is_file() and (out / "results.json").is_file()
 
+    with pytest.raises(FileExistsError, match="--resume"):
+        run_experiment(config, make_source, fake_evaluator)
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("*/seed*/summary.json")}
-    run_experiment(config, make_source, fake_evaluator, progress=False)
+    resumed = dataclasses.replace(config, run=dataclasses.replace(config.run, resume=True))
+    run_experiment(resumed, make_source, fake_evaluator)
     assert len(calls) == 4  # nothing retrained
     assert {p: p.stat().st_mtime_ns for p in out.glob("*/seed*/summary.json")} == mtimes
+    other = dataclasses.replace(resumed, train=dataclasses.replace(config.train, algo="cql"))
+    with pytest.raises(ValueError, match="choose another --out"):
+        run_experiment(other, make_source, fake_evaluator)
+
+
+def test_experiment_flags_set_every_learner_setting(tmp_path):
+    """Each field of each learner's config is a ``--<algo>.<field>`` flag of the command."""
+    import tyro
+
+    args = ["s2p/cheetah-run-mixed", "--algo", "cql", "--variants", "real", "s2p"]
+    args += ["--out", str(tmp_path), "--resume", "--threads", "2", "--steps", "7"]
+    expected = {}
+    for algo, config_class in CONFIGS.items():
+        values = {}
+        for config_field in dataclasses.fields(config_class):
+            flag = f"--{algo}.{config_field.name.replace('_', '-')}"
+            default = config_field.default
+            if isinstance(default, bool):
+                values[config_field.name] = not default
+                args.append(flag if not default else f"--{algo}.no-{flag[len(algo) + 3 :]}")
+            else:
+                values[config_field.name] = default * 2
+                args += [flag, str(default * 2)]
+        expected[algo] = config_class(**values)
+    config = tyro.cli(ExperimentConfig, args=args)
+    assert (config.train.bc, config.train.iql, config.train.cql) == tuple(expected.values())
+    assert config.train.learner() == expected["cql"] and config.train.steps == 7
+    assert config.variants == ("real", "s2p") and config.dataset == "s2p/cheetah-run-mixed"
+    assert config.run == RunConfig(out=str(tmp_path), resume=True, threads=2)
 
 
 def test_default_batch_sources_mix_and_cache(monkeypatch):
@@ -325,11 +434,15 @@ def test_experiment_config_ids_and_errors():
     assert parse_dataset("s2p/walker-walk-expert-v0") == ("walker-walk", "expert")
     assert parse_dataset("runs/d100k/s2p/cheetah-run-mixed-v0") == ("cheetah-run", "mixed")
     assert config.synthetic_id() == "s2p/walker-walk-expert-s2p"
-    assert config.train_config("real", 2).task == "walker-walk"
+    assert config.task == "walker-walk"
+    assert config.out_dir() == Path("runs/offline/walker-walk-expert-iql")
+    assert config.run_config("real", 2).out == "runs/offline/walker-walk-expert-iql/real/seed2"
     with pytest.raises(ValueError, match="--steps 100000"):
         config.real100k_id()
-    with pytest.raises(ValueError, match="Unknown variants"):
-        ExperimentConfig(variants="real,fake").variant_list()
+    with pytest.raises(ValueError, match="distinct variants"):
+        ExperimentConfig(dataset="s2p/walker-walk-expert", variants=("real", "real"))
+    with pytest.raises(ValueError, match="seeds"):
+        ExperimentConfig(dataset="s2p/walker-walk-expert", seeds=0)
 
 
 # -- exports -------------------------------------------------------------------------------------

@@ -7,8 +7,9 @@ policy cannot reshape the features to its liking. Target critics are target *hea
 online encoder's features of the next observation (DrQ-v2 does the same), which saves a
 second encoder per learner.
 
-A learner is built from the observation shape ``(3k, H, W)``, the action size and a
-:class:`Hyper`; it offers
+A learner is built from the observation shape ``(3k, H, W)``, the action size and its own
+config (:class:`BCConfig`, :class:`IQLConfig`, :class:`CQLConfig`, whose docstrings give the
+losses); it offers
 
 - ``update(batch) -> dict[str, float]``: one gradient step on a batch in the layout of
   :meth:`s2p_gym.data.loader.OfflineData.sample` (``pixels``, ``next_pixels``, ``action``,
@@ -25,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -47,48 +49,124 @@ __all__ = [
     "BC",
     "CQL",
     "IQL",
-    "Hyper",
+    "ActorCriticConfig",
+    "Algo",
+    "BCConfig",
+    "CQLConfig",
+    "IQLConfig",
+    "LearnerConfig",
     "OfflineAlgorithm",
+    "config_from_saved",
     "load_algorithm",
     "make_algorithm",
 ]
 
+Algo = Literal["bc", "iql", "cql"]
+"""The learners' names."""
+
 
 @dataclass
-class Hyper:
-    """Hyperparameters of the learners (the fields of the same names in ``OfflineTrainConfig``).
+class LearnerConfig:
+    """What every learner shares: the pixel encoder, the MLP width and the augmentation.
 
-    The paper's values: MLPs 1024x1024, Adam 3e-4 (Q) and 1e-4 (pi), batch 128.
+    The paper's learners use MLPs of 1024x1024 on a pretrained latent; here a small DrQ-style
+    encoder is trained end to end by the learner's own loss.
     """
 
     hidden: int = 256
-    """Width of the two hidden layers of actor, critics and value (paper: 1024)."""
+    """Width of the two hidden layers of every MLP (paper: 1024; 256 keeps CPU runs short)."""
     feature_dim: int = 50
     """Size of the encoder's feature (DrQ: 50)."""
     encoder_channels: int = 32
-    """Channels of each of the encoder's four convolutions."""
+    """Channels of each of the encoder's four stride-2 convolutions."""
+    augment: bool = True
+    """Random-shift (pad 4, random crop) both observations of every batch, as in DrQ."""
+
+
+@dataclass
+class BCConfig(LearnerConfig):
+    """Behaviour cloning: regress the dataset's actions from pixels.
+
+    ``pi(z) = tanh(mlp(z))`` with ``z = enc(aug(o))``; encoder and actor minimise together
+
+    ``L = E_(o,a)~D || pi(z) - a ||^2``
+
+    with one Adam. No reward is used: BC is the floor an offline RL method should beat on
+    mixed and expert data.
+    """
+
+    lr: float = 3e-4
+    """Adam learning rate of encoder and actor."""
+
+
+@dataclass
+class ActorCriticConfig(LearnerConfig):
+    """What IQL and CQL share: twin critics with Polyak target heads, an actor, two Adams.
+
+    The critics' loss alone trains the encoder (with the critics, at ``lr_q``); the actor
+    reads the features detached. The paper's optimiser: Adam 3e-4 (Q) and 1e-4 (pi).
+    """
+
     lr_q: float = 3e-4
-    """Adam learning rate of encoder, critics and value (BC: of encoder and actor)."""
+    """Adam learning rate of encoder and critics (IQL: and value)."""
     lr_pi: float = 1e-4
-    """Adam learning rate of the actor (and of CQL's entropy temperature)."""
+    """Adam learning rate of the actor (CQL: and of the entropy temperature)."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
-    """Polyak rate of the target critic heads."""
-    augment: bool = True
-    """Random-shift (pad 4, random crop) both observations of every batch, as in DrQ."""
+    """Polyak rate of the target critic heads: ``Q-bar <- (1 - tau) Q-bar + tau Q``."""
+
+
+@dataclass
+class IQLConfig(ActorCriticConfig):
+    """Implicit Q-Learning (Kostrikov et al., 2022) on pixel features.
+
+    With ``z = enc(aug(o))``, ``z' = enc(aug(o'))`` (no gradient) and target heads ``Q-bar``:
+
+    - value, an upper expectile of the in-sample Q (no action outside the data is queried):
+      ``L_V = E[ |expectile - 1(u < 0)| u^2 ]``, ``u = min_i Q-bar_i(z, a) - V(z)``;
+    - twin critics towards the value of the next observation:
+      ``L_Q = sum_i E[ (Q_i(z, a) - r - gamma (1 - d) V(z'))^2 ]``; this loss alone trains the
+      encoder;
+    - advantage-weighted regression of a Gaussian policy with a tanh-squashed mean:
+      ``L_pi = -E[ min(exp(temperature (min_i Q-bar_i(z, a) - V(z))), max_weight)
+      log pi(a | z) ]``.
+    """
+
     expectile: float = 0.7
-    """IQL: expectile of the value regression (0.5 would be the mean, SARSA)."""
+    """Expectile of the value regression (0.5 would be the mean, SARSA)."""
     temperature: float = 3.0
-    """IQL: inverse temperature beta of the advantage weights exp(beta * A)."""
+    """Inverse temperature beta of the advantage weights ``exp(beta * A)``."""
     max_weight: float = 100.0
-    """IQL: clip of the advantage weights."""
-    cql_alpha: float = 1.0
-    """CQL: weight of the conservative penalty (fixed; no Lagrange tuning)."""
-    cql_actions: int = 10
-    """CQL: actions sampled per state for each of the three logsumexp proposals."""
-    initial_entropy: float = 0.1
-    """CQL: initial SAC entropy temperature (tuned towards entropy -|A|)."""
+    """Clip of the advantage weights."""
+
+
+@dataclass
+class CQLConfig(ActorCriticConfig):
+    """Conservative Q-Learning, CQL(H) (Kumar et al., 2020), on a SAC learner over pixels.
+
+    With ``z = enc(aug(o))``, ``z' = enc(aug(o'))`` (no gradient), a tanh-Gaussian actor and
+    the SAC temperature ``T`` (tuned towards entropy ``-|A|``):
+
+    - soft Bellman target: ``y = r + gamma (1 - d) (min_i Q-bar_i(z', a') - T log pi(a'|z'))``
+      with ``a' ~ pi(.|z')``;
+    - conservative penalty, pushing Q down on actions the policy and a uniform proposal like
+      and up on the dataset's: ``P_i = E_s[ log int exp Q_i(z, a) da - Q_i(z, a_data) ]``.
+      The log-integral is importance-sampled from ``N = sampled_actions`` actions of each of
+      three proposals, uniform on ``[-1, 1]^|A|``, ``pi(.|z)`` and ``pi(.|z')``, as
+      ``logsumexp_j (Q_i(z, a_j) - log q(a_j)) - log 3N``;
+    - critics (and encoder): ``L_Q = sum_i E[(Q_i(z, a) - y)^2] + alpha sum_i P_i``;
+    - actor after the critic step: ``L_pi = E[T log pi(a~|z) - min_i Q_i(z, a~)]``,
+      ``a~ ~ pi(.|z)`` reparameterised, ``z`` detached;
+    - temperature: ``L_T = -E[log T (log pi(a~|z) - |A|)]``.
+    """
+
+    alpha: float = 1.0
+    """Weight of the conservative penalty, fixed (the paper's Lagrange variant tunes it)."""
+    sampled_actions: int = 10
+    """Actions sampled per state for each of the penalty's three proposals."""
+    initial_temperature: float = 0.1
+    """Initial SAC entropy temperature ``T``."""
 
 
 class _Scalar(nn.Module):
@@ -127,6 +205,12 @@ def _soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             target_param.lerp_(param, tau)
 
 
+def _gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+
+
 class OfflineAlgorithm:
     """What the three learners share: batches to tensors, augmentation, act, save and load.
 
@@ -136,28 +220,35 @@ class OfflineAlgorithm:
     Args:
         obs_shape: ``(3 * frame_stack, H, W)`` of the pixel observations.
         action_dim: Size of the actions (in ``[-1, 1]``).
-        hyper: Hyperparameters (defaults: :class:`Hyper`).
+        config: The learner's settings, an instance of its :attr:`config_class` (default:
+            that class's defaults).
         device: Torch device the networks live on.
         seed: Seeds the augmentation's shifts (network initialisation and policy sampling use
             the global torch RNG: call ``torch.manual_seed`` before building).
     """
 
-    name = ""
+    name: ClassVar[str] = ""
+    config_class: ClassVar[type[LearnerConfig]] = LearnerConfig
 
     def __init__(
         self,
         obs_shape: tuple[int, int, int],
         action_dim: int,
-        hyper: Hyper | None = None,
+        config: LearnerConfig | None = None,
         device: str | torch.device = "cpu",
         seed: int = 0,
     ) -> None:
         channels, height, width = obs_shape
         if height != width:
             raise ValueError(f"Expected square frames, got observations of shape {obs_shape}.")
+        if config is not None and type(config) is not self.config_class:
+            raise TypeError(
+                f"{type(self).__name__} takes a {self.config_class.__name__}, got a "
+                f"{type(config).__name__}."
+            )
         self.obs_shape = (int(channels), int(height), int(width))
         self.action_dim = int(action_dim)
-        self.hyper = hyper or Hyper()
+        self.config = config or self.config_class()
         self.device = torch.device(device)
         # Shifts are drawn on the CPU whatever the device: one generator state to checkpoint.
         self.augment_generator = torch.Generator().manual_seed(seed)
@@ -189,13 +280,13 @@ class OfflineAlgorithm:
         return PixelEncoder(
             self.obs_shape[0],
             self.obs_shape[1],
-            channels=self.hyper.encoder_channels,
-            feature_dim=self.hyper.feature_dim,
+            channels=self.config.encoder_channels,
+            feature_dim=self.config.feature_dim,
         )
 
     def _build_encoder_and_critics(self) -> None:
         """The encoder, twin critic heads and their frozen Polyak copy (IQL and CQL)."""
-        feature, hidden = self.hyper.feature_dim, self.hyper.hidden
+        feature, hidden = self.config.feature_dim, self.config.hidden
         self.networks["encoder"] = self._encoder()
         self.networks["critic"] = TwinCritic(feature, self.action_dim, hidden)
         self.networks["critic_target"] = TwinCritic(feature, self.action_dim, hidden)
@@ -226,7 +317,7 @@ class OfflineAlgorithm:
         return out
 
     def _augment(self, pixels: torch.Tensor) -> torch.Tensor:
-        if not self.hyper.augment:
+        if not self.config.augment:
             return pixels
         return random_shift(pixels, 4, self.augment_generator)
 
@@ -242,13 +333,13 @@ class OfflineAlgorithm:
         action = self._policy_action(self.networks["encoder"](tensor)).float().cpu().numpy()
         return action[0] if single else action
 
-    def config(self) -> dict:
-        """What :func:`load_algorithm` needs to rebuild this learner."""
+    def description(self) -> dict:
+        """What :func:`load_algorithm` needs to rebuild this learner (JSON-able)."""
         return {
             "algo": self.name,
             "obs_shape": list(self.obs_shape),
             "action_dim": self.action_dim,
-            "hyper": asdict(self.hyper),
+            "config": asdict(self.config),
         }
 
     def tensors(self, optimizers: bool = True) -> tuple[dict[str, torch.Tensor], dict]:
@@ -275,30 +366,26 @@ class OfflineAlgorithm:
     def save(self, directory: str | Path, name: str = "policy", extra: dict | None = None) -> Path:
         """Writes the networks (no optimisers) as ``<name>.safetensors`` + ``<name>.json``."""
         tensors, _ = self.tensors(optimizers=False)
-        return save_tensors(directory, name, tensors, {**self.config(), **(extra or {})})
+        return save_tensors(directory, name, tensors, {**self.description(), **(extra or {})})
 
 
 class BC(OfflineAlgorithm):
-    """Behaviour cloning: regress the dataset's actions from pixels.
-
-    ``pi(z) = tanh(mlp(z))`` with ``z = encoder(aug(o))``; the encoder and the actor minimise
-    the mean squared error ``E_(o,a)~D || pi(z) - a ||^2`` together (one Adam at ``lr_q``).
-    No reward is used: BC is the floor an offline RL method should beat on mixed and expert
-    data.
-    """
+    """Behaviour cloning; the loss is that of :class:`BCConfig`."""
 
     name = "bc"
+    config_class = BCConfig
+    config: BCConfig
 
     def _build(self) -> None:
-        hyper = self.hyper
+        config = self.config
         self.networks["encoder"] = self._encoder()
         self.networks["actor"] = nn.Sequential(
-            mlp(hyper.feature_dim, self.action_dim, hyper.hidden), nn.Tanh()
+            mlp(config.feature_dim, self.action_dim, config.hidden), nn.Tanh()
         )
 
     def _make_optimizers(self) -> None:
         parameters = [p for name in ("encoder", "actor") for p in self.networks[name].parameters()]
-        self.optimizers["bc"] = torch.optim.Adam(parameters, lr=self.hyper.lr_q)
+        self.optimizers["bc"] = torch.optim.Adam(parameters, lr=self.config.lr)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return self.networks["actor"](z)
@@ -308,70 +395,59 @@ class BC(OfflineAlgorithm):
         data = self._tensors_of(batch)
         prediction = self.networks["actor"](self.networks["encoder"](data["pixels"]))
         loss = F.mse_loss(prediction, data["action"])
-        self.optimizers["bc"].zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizers["bc"].step()
+        _gradient_step(self.optimizers["bc"], loss)
         return {"bc_mse": loss.item()}
 
 
 class IQL(OfflineAlgorithm):
-    """Implicit Q-Learning (Kostrikov et al., 2022) on pixel features.
-
-    With ``z = enc(aug(o))``, ``z' = enc(aug(o'))`` (no gradient), target heads ``Q-bar``:
-
-    - value, an upper expectile of the in-sample Q (no action outside the data is queried):
-      ``L_V = E[ |tau - 1(u < 0)| u^2 ]``, ``u = min_i Q-bar_i(z, a) - V(z)``, ``tau = 0.7``;
-    - twin critics towards the value of the next observation:
-      ``L_Q = sum_i E[ (Q_i(z, a) - r - gamma (1 - d) V(z'))^2 ]``; this loss alone trains the
-      encoder;
-    - advantage-weighted regression of the policy:
-      ``L_pi = -E[ min(exp(beta (min_i Q-bar_i(z, a) - V(z))), 100) log pi(a | z) ]``, with
-      ``beta = 3`` and :class:`GaussianPolicy`;
-    - ``Q-bar <- (1 - 0.005) Q-bar + 0.005 Q`` after each step.
+    """Implicit Q-Learning; the losses are those of :class:`IQLConfig`.
 
     Value and actor read ``z`` detached, so the three losses touch disjoint parameters and one
-    backward pass of their sum gives each optimiser its own gradient.
+    backward pass of their sum gives each optimiser its own gradient. The policy is a
+    :class:`GaussianPolicy`.
     """
 
     name = "iql"
+    config_class = IQLConfig
+    config: IQLConfig
 
     def _build(self) -> None:
-        hyper, feature = self.hyper, self.hyper.feature_dim
+        config, feature = self.config, self.config.feature_dim
         self._build_encoder_and_critics()
-        self.networks["value"] = mlp(feature, 1, hyper.hidden)
-        self.networks["actor"] = GaussianPolicy(feature, self.action_dim, hyper.hidden)
+        self.networks["value"] = mlp(feature, 1, config.hidden)
+        self.networks["actor"] = GaussianPolicy(feature, self.action_dim, config.hidden)
 
     def _make_optimizers(self) -> None:
-        hyper, net = self.hyper, self.networks
+        config, net = self.config, self.networks
         critic_parameters = [*net["encoder"].parameters(), *net["critic"].parameters()]
-        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=hyper.lr_q)
-        self.optimizers["value"] = torch.optim.Adam(net["value"].parameters(), lr=hyper.lr_q)
-        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=hyper.lr_pi)
+        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=config.lr_q)
+        self.optimizers["value"] = torch.optim.Adam(net["value"].parameters(), lr=config.lr_q)
+        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=config.lr_pi)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return self.networks["actor"](z)
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One IQL step on value, actor and critics (see the class docstring)."""
-        hyper, net, data = self.hyper, self.networks, self._tensors_of(batch)
+        config, net, data = self.config, self.networks, self._tensors_of(batch)
         action = data["action"]
         z = net["encoder"](data["pixels"])
         z_detached = z.detach()
         with torch.no_grad():
             next_value = net["value"](net["encoder"](data["next_pixels"])).squeeze(-1)
-            target = data["reward"] + hyper.gamma * data["not_done"] * next_value
+            target = data["reward"] + config.gamma * data["not_done"] * next_value
             target_q = torch.min(*net["critic_target"](z_detached, action))
 
         value = net["value"](z_detached).squeeze(-1)
         difference = target_q - value
-        expectile_weight = torch.abs(hyper.expectile - (difference < 0).float())
+        expectile_weight = torch.abs(config.expectile - (difference < 0).float())
         value_loss = (expectile_weight * difference.square()).mean()
 
         with torch.no_grad():
             advantage = target_q - value
             # exp(min(x, log w_max)) == min(exp(x), w_max), without overflowing to inf.
             weight = torch.exp(
-                (hyper.temperature * advantage).clamp(max=math.log(hyper.max_weight))
+                (config.temperature * advantage).clamp(max=math.log(config.max_weight))
             )
         actor_loss = -(weight * net["actor"].log_prob(z_detached, action)).mean()
 
@@ -383,7 +459,7 @@ class IQL(OfflineAlgorithm):
         (value_loss + actor_loss + critic_loss).backward()
         for optimizer in self.optimizers.values():
             optimizer.step()
-        _soft_update(net["critic_target"], net["critic"], hyper.tau)
+        _soft_update(net["critic_target"], net["critic"], config.tau)
         return {
             "critic": critic_loss.item(),
             "value": value_loss.item(),
@@ -394,40 +470,28 @@ class IQL(OfflineAlgorithm):
 
 
 class CQL(OfflineAlgorithm):
-    """Conservative Q-Learning, CQL(H) (Kumar et al., 2020), on a SAC learner over pixels.
+    """Conservative Q-Learning; the losses are those of :class:`CQLConfig`.
 
-    With ``z = enc(aug(o))``, ``z' = enc(aug(o'))`` (no gradient), a tanh-Gaussian actor and
-    the SAC temperature ``alpha`` (tuned towards entropy ``-|A|``):
-
-    - soft Bellman error: ``y = r + gamma (1 - d) (min_i Q-bar_i(z', a') - alpha log pi(a'|z'))``
-      with ``a' ~ pi(.|z')``;
-    - conservative penalty, pushing Q down on actions the policy and a uniform proposal like
-      and up on the dataset's: ``P_i = E_s[ log int exp Q_i(z, a) da - Q_i(z, a_data) ]``.
-      The log-integral is importance-sampled from ``N`` (``cql_actions``) actions of each of
-      three proposals, uniform on ``[-1, 1]^|A|``, ``pi(.|z)`` and ``pi(.|z')``, as
-      ``logsumexp_j (Q_i(z, a_j) - log q(a_j)) - log 3N``;
-    - critics (and encoder): ``L_Q = sum_i E[(Q_i(z, a) - y)^2] + cql_alpha sum_i P_i``,
-      ``cql_alpha`` fixed (1.0 by default; the paper's Lagrange variant is not implemented);
-    - actor after the critic step: ``L_pi = E[alpha log pi(a~|z) - min_i Q_i(z, a~)]``,
-      ``a~ ~ pi(.|z)`` reparameterised, ``z`` detached;
-    - temperature: ``L_alpha = -E[log alpha (log pi(a~|z) - |A|)]``; Polyak target heads.
+    The SAC temperature is the learnable scalar ``log_alpha`` (the name its checkpoints use).
     """
 
     name = "cql"
+    config_class = CQLConfig
+    config: CQLConfig
 
     def _build(self) -> None:
-        hyper, feature = self.hyper, self.hyper.feature_dim
+        config, feature = self.config, self.config.feature_dim
         self._build_encoder_and_critics()
-        self.networks["actor"] = Actor(feature, self.action_dim, hyper.hidden)
-        self.networks["log_alpha"] = _Scalar(math.log(hyper.initial_entropy))
+        self.networks["actor"] = Actor(feature, self.action_dim, config.hidden)
+        self.networks["log_alpha"] = _Scalar(math.log(config.initial_temperature))
         self.target_entropy = -float(self.action_dim)
 
     def _make_optimizers(self) -> None:
-        hyper, net = self.hyper, self.networks
+        config, net = self.config, self.networks
         critic_parameters = [*net["encoder"].parameters(), *net["critic"].parameters()]
-        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=hyper.lr_q)
-        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=hyper.lr_pi)
-        self.optimizers["alpha"] = torch.optim.Adam(net["log_alpha"].parameters(), lr=hyper.lr_pi)
+        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=config.lr_q)
+        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=config.lr_pi)
+        self.optimizers["alpha"] = torch.optim.Adam(net["log_alpha"].parameters(), lr=config.lr_pi)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.networks["actor"](z)[0])
@@ -436,73 +500,85 @@ class CQL(OfflineAlgorithm):
         """``repeats`` policy actions per row of ``z`` (row-major), with their log-probs."""
         return self.networks["actor"].sample(z.repeat_interleave(repeats, dim=0))
 
+    def _proposals(
+        self, z: torch.Tensor, z_next: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The penalty's ``3N`` actions per state (uniform, ``pi(.|z)``, ``pi(.|z')``; stacked
+        proposal-major, ``(3 B N, |A|)``) and their log-densities ``(B, 3N)``."""
+        batch_size, samples = len(z), self.config.sampled_actions
+        uniform = torch.rand(batch_size * samples, self.action_dim, device=self.device) * 2 - 1
+        uniform_log_density = torch.full(
+            (batch_size, samples), -self.action_dim * math.log(2.0), device=self.device
+        )
+        policy_action, policy_log_prob = self._sample_repeated(z, samples)
+        next_policy_action, next_policy_log_prob = self._sample_repeated(z_next, samples)
+        proposals = torch.cat([uniform, policy_action, next_policy_action])
+        log_density = torch.cat(
+            [
+                uniform_log_density,
+                policy_log_prob.view(batch_size, samples),
+                next_policy_log_prob.view(batch_size, samples),
+            ],
+            dim=1,
+        )
+        return proposals, log_density
+
+    def _conservative_penalty(
+        self,
+        z: torch.Tensor,
+        data_q: tuple[torch.Tensor, torch.Tensor],
+        proposals: torch.Tensor,
+        log_density: torch.Tensor,
+    ) -> torch.Tensor:
+        """``sum_i P_i`` of :class:`CQLConfig`, importance-sampled from the proposals."""
+        batch_size, samples = len(z), self.config.sampled_actions
+        # All 3N proposals at the current observation, in one critic call (gradient to z).
+        z_repeated = z.repeat_interleave(samples, dim=0).repeat(3, 1)
+        proposal_q = self.networks["critic"](z_repeated, proposals)
+        penalty = torch.zeros((), device=self.device)
+        for q_data, q_proposal in zip(data_q, proposal_q, strict=True):
+            # (3, B, N) -> (B, 3N) in the order of log_density.
+            q_proposal = q_proposal.view(3, batch_size, samples).permute(1, 0, 2)
+            q_proposal = q_proposal.reshape(batch_size, 3 * samples)
+            log_integral = torch.logsumexp(q_proposal - log_density, dim=1) - math.log(3 * samples)
+            penalty = penalty + (log_integral - q_data).mean()
+        return penalty
+
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One CQL step on critics (with encoder), actor and temperature."""
-        hyper, net, data = self.hyper, self.networks, self._tensors_of(batch)
-        action, batch_size, samples = data["action"], len(data["action"]), hyper.cql_actions
-        alpha = net["log_alpha"].value.exp().detach()
+        config, net, data = self.config, self.networks, self._tensors_of(batch)
+        temperature = net["log_alpha"].value.exp().detach()
         z = net["encoder"](data["pixels"])
         z_detached = z.detach()
         with torch.no_grad():
             z_next = net["encoder"](data["next_pixels"])
             next_action, next_log_prob = net["actor"].sample(z_next)
             next_q = torch.min(*net["critic_target"](z_next, next_action))
-            target = data["reward"] + hyper.gamma * data["not_done"] * (
-                next_q - alpha * next_log_prob
-            )
-            # The three proposals of the logsumexp and their log-densities, (B, N) each.
-            uniform = torch.rand(batch_size * samples, self.action_dim, device=self.device)
-            uniform = uniform * 2 - 1
-            uniform_log_density = torch.full(
-                (batch_size, samples), -self.action_dim * math.log(2.0), device=self.device
-            )
-            policy_action, policy_log_prob = self._sample_repeated(z_detached, samples)
-            next_policy_action, next_policy_log_prob = self._sample_repeated(z_next, samples)
-            proposals = torch.cat([uniform, policy_action, next_policy_action])
-            log_density = torch.cat(
-                [
-                    uniform_log_density,
-                    policy_log_prob.view(batch_size, samples),
-                    next_policy_log_prob.view(batch_size, samples),
-                ],
-                dim=1,
-            )
+            soft_next_value = next_q - temperature * next_log_prob
+            target = data["reward"] + config.gamma * data["not_done"] * soft_next_value
+            proposals, log_density = self._proposals(z_detached, z_next)
 
-        q1, q2 = net["critic"](z, action)
+        q1, q2 = net["critic"](z, data["action"])
         bellman = F.mse_loss(q1, target) + F.mse_loss(q2, target)
-        # All 3N proposals at the current observation, in one critic call (gradient to z).
-        z_repeated = z.repeat_interleave(samples, dim=0).repeat(3, 1)
-        proposal_q = net["critic"](z_repeated, proposals)
-        penalty = torch.zeros((), device=self.device)
-        for q_data, q_proposal in zip((q1, q2), proposal_q, strict=True):
-            # (3, B, N) -> (B, 3N) in the order of log_density.
-            q_proposal = q_proposal.view(3, batch_size, samples).permute(1, 0, 2)
-            q_proposal = q_proposal.reshape(batch_size, 3 * samples)
-            log_integral = torch.logsumexp(q_proposal - log_density, dim=1) - math.log(3 * samples)
-            penalty = penalty + (log_integral - q_data).mean()
-        critic_loss = bellman + hyper.cql_alpha * penalty
-        self.optimizers["critic"].zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.optimizers["critic"].step()
+        penalty = self._conservative_penalty(z, (q1, q2), proposals, log_density)
+        critic_loss = bellman + config.alpha * penalty
+        _gradient_step(self.optimizers["critic"], critic_loss)
 
         new_action, log_prob = net["actor"].sample(z_detached)
-        actor_loss = (alpha * log_prob - torch.min(*net["critic"](z_detached, new_action))).mean()
-        self.optimizers["actor"].zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.optimizers["actor"].step()
+        new_q = torch.min(*net["critic"](z_detached, new_action))
+        actor_loss = (temperature * log_prob - new_q).mean()
+        _gradient_step(self.optimizers["actor"], actor_loss)
 
-        log_alpha = net["log_alpha"].value
-        alpha_loss = -(log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-        self.optimizers["alpha"].zero_grad(set_to_none=True)
-        alpha_loss.backward()
-        self.optimizers["alpha"].step()
-        _soft_update(net["critic_target"], net["critic"], hyper.tau)
+        log_temperature = net["log_alpha"].value
+        temperature_loss = -(log_temperature * (log_prob.detach() + self.target_entropy)).mean()
+        _gradient_step(self.optimizers["alpha"], temperature_loss)
+        _soft_update(net["critic_target"], net["critic"], config.tau)
         return {
             "critic": critic_loss.item(),
             "bellman": bellman.item(),
             "cql_penalty": penalty.item(),
             "actor": actor_loss.item(),
-            "alpha": alpha.item(),
+            "temperature": temperature.item(),
             "q_mean": q1.mean().item(),
         }
 
@@ -511,28 +587,60 @@ ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {"bc": BC, "iql": IQL, "cql": CQ
 
 
 def make_algorithm(
-    algo: str,
+    algo: Algo,
     obs_shape: tuple[int, int, int],
     action_dim: int,
-    hyper: Hyper | None = None,
+    config: LearnerConfig | None = None,
     device: str | torch.device = "cpu",
     seed: int = 0,
 ) -> OfflineAlgorithm:
-    """Builds ``"bc"``, ``"iql"`` or ``"cql"``."""
+    """Builds ``"bc"``, ``"iql"`` or ``"cql"`` (``config``: its :attr:`config_class`)."""
     if algo not in ALGORITHMS:
         raise ValueError(f"Unknown algorithm {algo!r}; choose one of {', '.join(ALGORITHMS)}.")
-    return ALGORITHMS[algo](obs_shape, action_dim, hyper, device, seed)
+    return ALGORITHMS[algo](obs_shape, action_dim, config, device, seed)
+
+
+_LEGACY_NAMES = {
+    "bc": {"lr_q": "lr"},
+    "cql": {
+        "cql_alpha": "alpha",
+        "cql_actions": "sampled_actions",
+        "initial_entropy": "initial_temperature",
+    },
+}
+"""Field names of the single settings dict (``hyper``) of older policy files, per learner."""
+
+
+def config_from_saved(algo: Algo, saved: dict[str, Any]) -> LearnerConfig:
+    """The learner config of a policy file's JSON: its ``config``, or the ``hyper`` dict of
+    all learners' settings that older files hold (renamed where a field was)."""
+    config_class = ALGORITHMS[algo].config_class
+    if "config" in saved:
+        return config_class(**saved["config"])
+    renamed = _LEGACY_NAMES.get(algo, {})
+    values = {renamed.get(key, key): value for key, value in saved["hyper"].items()}
+    return config_class(
+        **{f.name: values[f.name] for f in fields(config_class) if f.name in values}
+    )
 
 
 def load_algorithm(
     directory: str | Path, name: str = "policy", device: str | torch.device = "cpu"
 ) -> OfflineAlgorithm:
     """Rebuilds a learner written by :meth:`OfflineAlgorithm.save`, ready to ``act``."""
-    tensors, config = load_tensors(directory, name)
-    known = {f.name for f in fields(Hyper)}
-    hyper = Hyper(**{k: v for k, v in config["hyper"].items() if k in known})
+    tensors, saved = load_tensors(directory, name)
+    algo = saved["algo"]
+    if algo not in ALGORITHMS:
+        raise ValueError(
+            f"{directory}/{name}.json names learner {algo!r}; expected one of "
+            f"{', '.join(ALGORITHMS)}."
+        )
     algorithm = make_algorithm(
-        config["algo"], tuple(config["obs_shape"]), config["action_dim"], hyper, device
+        algo,
+        tuple(saved["obs_shape"]),
+        saved["action_dim"],
+        config_from_saved(algo, saved),
+        device,
     )
     algorithm.load_tensors({k: v.float() for k, v in tensors.items()})
     return algorithm

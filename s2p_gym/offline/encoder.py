@@ -92,7 +92,7 @@ class PixelEncoder(nn.Module):
         """``(B, 3k, H, W)`` uint8 (or already-float ``[-0.5, 0.5]``) -> ``(B, feature_dim)``."""
         if pixels.dtype == torch.uint8:
             pixels = to_float_pixels(pixels)
-        # Channels-last convolutions are ~25% faster on CPU (oneDNN) and no slower on GPU.
+        # oneDNN's CPU convolutions run fastest on channels-last tensors; GPUs do not mind.
         pixels = pixels.contiguous(memory_format=torch.channels_last)
         return self.head(self.convs(pixels))
 

@@ -1,16 +1,18 @@
 """The paper's Table 1 experiment: one learner on real, real + S2P and 100k real data.
 
 :func:`run_experiment` trains ``variants x seeds`` runs of :func:`s2p_gym.offline.train.train`,
-each in ``<out>/<variant>/seed<k>/`` (its ``config.json``, ``eval.csv``, ``curve.png``,
-``summary.json``), skipping runs that already finished and resuming interrupted ones, then
-writes
+each in its own run folder ``<out>/<variant>/seed<k>/`` (its ``config.json``, ``eval.csv``,
+``curve.png``, ``summary.json``, checkpoints), then writes
 
 - ``results.json``: every run's final score and each variant's mean and std over seeds;
 - ``results.md``: the Markdown table of those numbers beside the paper's;
 - ``curves.png``: mean normalised score over seeds (+- std band) against gradient steps, one
   line per variant, the paper's final value dashed in the same colour.
 
-Variants (``variants="real,real+s2p,real100k"``):
+With ``--resume`` it continues an experiment folder: finished runs are skipped, interrupted
+ones resume from their newest checkpoint.
+
+Variants (``--variants real real+s2p real100k``):
 
 - ``real``: the real dataset (the paper's 50k transitions);
 - ``real+s2p``: batches of ``ratio`` real and ``1 - ratio`` synthetic transitions
@@ -22,23 +24,25 @@ Variants (``variants="real,real+s2p,real100k"``):
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import os
-import re
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from s2p_gym.config import Inline, Positional
+from s2p_gym.data.ids import DatasetId
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
-from s2p_gym.tasks import TASKS
+from s2p_gym.training.run import RunConfig
 
 __all__ = [
     "PAPER_TABLE1",
     "VARIANTS",
+    "Variant",
     "DatasetBatchSources",
     "ExperimentConfig",
     "load_dataset_source",
@@ -46,11 +50,13 @@ __all__ = [
     "run_experiment",
 ]
 
-VARIANTS = ("real", "real+s2p", "real100k", "s2p")
+Variant = Literal["real", "real+s2p", "real100k", "s2p"]
+"""The data a run of the experiment trains on (see the module docstring)."""
+VARIANTS: tuple[Variant, ...] = ("real", "real+s2p", "real100k", "s2p")
 
-# Table 1 of the S2P paper (normalised scores; REFERENCE.md section 5), the cells quoted there:
-# "real" = the algorithm on 50k real transitions, "real+s2p" = 50k real + 50k S2P, "real100k" =
-# the parenthesised values, the algorithm on 100k real transitions.
+# Table 1 of the S2P paper (normalised scores): "real" = the algorithm on 50k real
+# transitions, "real+s2p" = 50k real + 50k S2P, "real100k" = the parenthesised values, the
+# algorithm on 100k real transitions.
 PAPER_TABLE1: dict[tuple[str, str], dict[str, float]] = {
     ("reacher-easy-random", "iql"): {"real": 33.75, "real+s2p": 70.45, "real100k": 55.33},
     ("reacher-easy-random", "cql"): {"real": 52.32, "real+s2p": 75.01, "real100k": 81.48},
@@ -66,83 +72,54 @@ PAPER_TABLE1: dict[tuple[str, str], dict[str, float]] = {
     ("walker-walk-expert", "cql"): {"real": 95.43, "real+s2p": 97.97, "real100k": 98.47},
 }
 
-_VERSION = re.compile(r"-v\d+$")
-
 MakeBatchSource = Callable[[str, "ExperimentConfig"], BatchSource]
 
 
 def parse_dataset(dataset: str) -> tuple[str, str]:
     """``"s2p/reacher-easy-random[-v0]"`` (or a dataset folder) -> ``("reacher-easy",
     "random")``; the kind is whatever follows the task (``"random-s2p"`` for synthetic ids)."""
-    name = Path(dataset.rstrip("/")).name if os.sep in dataset.removeprefix("s2p/") else dataset
-    name = _VERSION.sub("", name.removeprefix("s2p/"))
-    for task in sorted(TASKS, key=len, reverse=True):  # "walker-walk" before "walker"
-        if name.startswith(task + "-"):
-            return task, name[len(task) + 1 :]
-    raise ValueError(
-        f"Cannot tell the task of dataset {dataset!r}: expected s2p/<task>-<kind> with a task "
-        f"of {', '.join(TASKS)}."
-    )
+    parsed = DatasetId.from_id_or_folder(dataset)
+    return parsed.task, parsed.name.removeprefix(f"{parsed.task}-")
+
+
+OUT_TEMPLATE = "runs/offline/{dataset}-{algo}"
+"""The default experiment folder; ``{dataset}`` (``<task>-<kind>``) and ``{algo}`` are filled in."""
 
 
 @dataclass
 class ExperimentConfig:
-    """Arguments of the Table 1 experiment: one learner, variants x seeds."""
+    """One cell of the paper's Table 1: one learner on each variant's data, over seeds."""
 
-    dataset: str = "s2p/reacher-easy-random"
+    dataset: Positional[str]
     """The real dataset (Minari id, or a dataset folder): ``s2p/<task>-<kind>``."""
-    algo: str = "iql"
-    """Learner: ``bc``, ``iql`` or ``cql``."""
-    variants: str = "real,real+s2p,real100k"
-    """Comma-separated variants: ``real``, ``real+s2p``, ``real100k``, ``s2p``."""
+    variants: tuple[Variant, ...] = ("real", "real+s2p", "real100k")
+    """Variants to train, in this order: real, real+s2p, real100k, s2p."""
     seeds: int = 3
     """Seeds per variant (seeds 0 .. seeds-1)."""
-    steps: int = 100_000
-    """Gradient steps per run."""
-    out: str = ""
-    """Experiment folder (default ``runs/offline/<task>-<kind>-<algo>``)."""
-    synthetic_dataset: str = ""
-    """The S2P dataset for ``real+s2p`` and ``s2p`` (default ``s2p/<task>-<kind>-s2p``)."""
-    real100k_dataset: str = ""
+    synthetic_dataset: str | None = None
+    """The S2P dataset for ``real+s2p`` and ``s2p`` (unset: ``s2p/<task>-<kind>-s2p``)."""
+    real100k_dataset: str | None = None
     """A real dataset of 100k transitions (id or folder) for ``real100k``; required by it."""
     ratio: float = 0.5
     """Share f of real transitions in each ``real+s2p`` batch (paper: 0.5)."""
-    batch_size: int = 128
-    """Transitions per gradient step (paper: 128)."""
-    hidden: int = 256
-    """MLP width (paper: 1024; 256 is the CPU default)."""
-    lr_q: float = 3e-4
-    """Adam learning rate of encoder and critics (paper: 3e-4)."""
-    lr_pi: float = 1e-4
-    """Adam learning rate of the actor (paper: 1e-4)."""
-    expectile: float = 0.7
-    """IQL expectile."""
-    temperature: float = 3.0
-    """IQL inverse temperature."""
-    cql_alpha: float = 1.0
-    """CQL penalty weight."""
-    frame_stack: int = 3
-    """Frames per observation."""
-    augment: bool = True
-    """DrQ random-shift augmentation."""
-    eval_every: int = 10_000
-    """Gradient steps between evaluations."""
-    eval_episodes: int = 10
-    """Episodes per evaluation."""
-    device: str = "auto"
-    """Torch device (``auto``: CUDA when available)."""
-    threads: int = 1
-    """Torch CPU threads per run."""
+    train: Inline[OfflineTrainConfig] = field(default_factory=OfflineTrainConfig)
+    """The learner, its settings and the schedule, the same for every run."""
+    run: Inline[RunConfig] = field(default_factory=lambda: RunConfig(out=OUT_TEMPLATE, threads=1))
+    """The experiment folder (``{dataset}`` and ``{algo}`` in it are filled in), and the
+    resume flag, device and threads of every run."""
 
-    def variant_list(self) -> list[str]:
-        """The variants, validated, in the given order."""
-        variants = [v.strip() for v in self.variants.split(",") if v.strip()]
-        unknown = [v for v in variants if v not in VARIANTS]
-        if unknown or not variants:
+    def __post_init__(self) -> None:
+        unknown = [variant for variant in self.variants if variant not in VARIANTS]
+        if unknown or not self.variants or len(set(self.variants)) < len(self.variants):
             raise ValueError(
-                f"Unknown variants {unknown or self.variants!r}; choose from {', '.join(VARIANTS)}."
+                f"Expected distinct variants of {', '.join(VARIANTS)}, got "
+                f"{' '.join(self.variants) or 'none'}."
             )
-        return list(dict.fromkeys(variants))
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}.")
+        if not 0.0 <= self.ratio <= 1.0:
+            raise ValueError(f"ratio is a share of each batch, in [0, 1]; got {self.ratio}.")
+        parse_dataset(self.dataset)  # a dataset the runner cannot name fails here
 
     @property
     def task(self) -> str:
@@ -157,7 +134,12 @@ class ExperimentConfig:
 
     def out_dir(self) -> Path:
         """The experiment folder."""
-        return Path(self.out or f"runs/offline/{self.dataset_name}-{self.algo}")
+        out = self.run.out.replace("{dataset}", self.dataset_name)
+        return Path(out.replace("{algo}", self.train.algo))
+
+    def run_config(self, variant: Variant, seed: int) -> RunConfig:
+        """The run folder and settings of one run."""
+        return dataclasses.replace(self.run, out=str(self.out_dir() / variant / f"seed{seed}"))
 
     def synthetic_id(self) -> str:
         """The S2P dataset: given, or ``s2p/<task>-<kind>-s2p``."""
@@ -176,7 +158,7 @@ class ExperimentConfig:
             f"{root}/s2p/{self.dataset_name}-v0 (a dataset folder is accepted as well as an id)."
         )
 
-    def data_description(self, variant: str) -> str:
+    def data_description(self, variant: Variant) -> str:
         """What a variant trains on, for the results table."""
         return {
             "real": self.dataset,
@@ -184,30 +166,6 @@ class ExperimentConfig:
             "real100k": self.real100k_dataset or "(not given)",
             "s2p": self.synthetic_id(),
         }[variant]
-
-    def train_config(self, variant: str, seed: int) -> OfflineTrainConfig:
-        """The :class:`OfflineTrainConfig` of one run (resuming whatever it left)."""
-        del variant  # every variant trains with the same arguments; only the data differ
-        return OfflineTrainConfig(
-            task=self.task,
-            algo=self.algo,
-            steps=self.steps,
-            batch_size=self.batch_size,
-            lr_q=self.lr_q,
-            lr_pi=self.lr_pi,
-            hidden=self.hidden,
-            expectile=self.expectile,
-            temperature=self.temperature,
-            cql_alpha=self.cql_alpha,
-            frame_stack=self.frame_stack,
-            augment=self.augment,
-            eval_every=self.eval_every,
-            eval_episodes=self.eval_episodes,
-            seed=seed,
-            device=self.device,
-            threads=self.threads,
-            resume=True,
-        )
 
 
 def load_dataset_source(dataset: str, progress: bool = True):
@@ -305,13 +263,14 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
         for run in entry["runs"]
     )
     metric = "normalised score" if scored else "return"
+    train_config = config.train
     lines = [
-        f"# Offline RL on {config.dataset_name}: {config.algo.upper()}",
+        f"# Offline RL on {config.dataset_name}: {train_config.algo.upper()}",
         "",
-        f"Final {metric} after {config.steps} gradient steps, mean +- std over seeds "
-        f"(std with ddof 0); each seed evaluated on {config.eval_episodes} episodes of the real "
-        "environment. Paper: Table 1 of the S2P paper (real = 50k real transitions, real+s2p = "
-        "50k real + 50k S2P, real100k = the parenthesised values).",
+        f"Final {metric} after {train_config.steps} gradient steps, mean +- std over seeds "
+        f"(std with ddof 0); each seed evaluated on {train_config.eval_episodes} episodes of "
+        "the real environment. Paper: Table 1 of the S2P paper (real = 50k real transitions, "
+        "real+s2p = 50k real + 50k S2P, real100k = the parenthesised values).",
         "",
         "| variant | data | seeds | ours | paper |",
         "|---|---|---|---|---|",
@@ -323,94 +282,125 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
             f"{_format_score(entry['mean'], entry['std'])} | "
             f"{'-' if paper is None else f'{paper:.2f}'} |"
         )
+    settings = ", ".join(
+        f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+        for k, v in asdict(train_config.learner()).items()
+    )
     lines += [
         "",
-        f"Learner: hidden {config.hidden}, batch {config.batch_size}, Adam {config.lr_q:g} (Q) / "
-        f"{config.lr_pi:g} (pi), frame stack {config.frame_stack}, random shift "
-        f"{'on' if config.augment else 'off'}; a small DrQ-style encoder trained end to end by "
-        "the critic, not the paper's pretrained SLAC latent model, so scores are comparable in "
+        f"Learner: {settings}; batch {train_config.batch_size}, frame stack "
+        f"{train_config.frame_stack}. A small DrQ-style encoder trained end to end by the "
+        "critic, not the paper's pretrained SLAC latent model, so scores are comparable in "
         "trend rather than to the decimal.",
         "",
     ]
     return "\n".join(lines)
 
 
+def _train_or_reuse(
+    config: ExperimentConfig,
+    variant: Variant,
+    seed: int,
+    make_batch_source: MakeBatchSource,
+    evaluator: Evaluator | None,
+) -> dict[str, Any]:
+    """The summary of one run: trained (or resumed) now, or read if it finished earlier."""
+    run_config = config.run_config(variant, seed)
+    summary_path = Path(run_config.out) / "summary.json"
+    if summary_path.is_file() and config.run.resume:
+        print(f"{variant} seed {seed}: finished earlier, skipped")
+        return json.loads(summary_path.read_text())
+    source = make_batch_source(variant, config)
+    metadata = {
+        "variant": variant,
+        "data": config.data_description(variant),
+        "transitions": len(source) if hasattr(source, "__len__") else None,
+        "experiment": str(config.out_dir()),
+    }
+    return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
+
+
+def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list[dict]) -> dict:
+    """A variant's runs, mean and std of their final scores, its curve and the paper's cell."""
+    finals = [
+        s["final_return_mean"]
+        if s["final_normalized_score"] is None
+        else s["final_normalized_score"]
+        for s in summaries
+    ]
+    runs = [
+        {
+            "seed": s["seed"],
+            "dir": str(config.out_dir() / variant / f"seed{s['seed']}"),
+            "steps": s["steps"],
+            "final_normalized_score": s["final_normalized_score"],
+            "final_return_mean": s["final_return_mean"],
+            "transitions": s.get("metadata", {}).get("transitions"),
+        }
+        for s in summaries
+    ]
+    curve = dict(zip(("steps", "mean", "std"), _aggregate_curve(summaries), strict=True))
+    return {
+        "data": config.data_description(variant),
+        "finished": len(summaries),
+        "runs": runs,
+        "mean": float(np.mean(finals)) if finals else None,
+        "std": float(np.std(finals)) if finals else None,
+        "paper": PAPER_TABLE1.get((config.dataset_name, config.train.algo), {}).get(variant),
+        "curve": curve,
+    }
+
+
+def _start_experiment(config: ExperimentConfig) -> Path:
+    """The experiment folder, made or, with ``--resume``, checked to hold this experiment."""
+    out = config.out_dir()
+    record = out / "experiment.json"
+    if record.is_file():
+        if not config.run.resume:
+            raise FileExistsError(
+                f"{out} holds an experiment; pass --resume to continue it (finished runs are "
+                "skipped, interrupted ones resume), or choose another --out."
+            )
+        saved = json.loads(record.read_text())
+        saved_algo = saved.get("train", saved).get("algo")  # flat in older experiment.json
+        if (saved.get("dataset"), saved_algo) != (config.dataset, config.train.algo):
+            raise ValueError(
+                f"{out} holds the experiment of {saved_algo} on {saved.get('dataset')}, not of "
+                f"{config.train.algo} on {config.dataset}; choose another --out."
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(record, asdict(config))
+    return out
+
+
 def run_experiment(
     config: ExperimentConfig,
     make_batch_source: MakeBatchSource | None = None,
     evaluator: Evaluator | None = None,
-    progress: bool = True,
 ) -> dict[str, Any]:
-    """Runs (or resumes) every variant x seed and writes the results; returns results.json.
+    """Runs (or, with ``--resume``, continues) every variant x seed and writes the results;
+    returns what ``results.json`` holds.
 
     Args:
         config: The experiment.
         make_batch_source: ``(variant, config) -> batch source``; called once per run that
             still has to train (not for finished runs). Default: :class:`DatasetBatchSources`.
         evaluator: Passed to :func:`~s2p_gym.offline.train.train` (default: the real env).
-        progress: Show progress bars.
-    """
-    variants = config.variant_list()
-    if make_batch_source is None and "real100k" in variants:
-        config.real100k_id()  # fail before training anything, naming the build command
-    out = config.out_dir()
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "experiment.json", asdict(config))
-    make_batch_source = make_batch_source or DatasetBatchSources(progress)
-    table = PAPER_TABLE1.get((config.dataset_name, config.algo), {})
 
-    results: dict[str, dict] = {}
-    for variant in variants:
-        summaries = []
-        for seed in range(config.seeds):
-            run_dir = out / variant / f"seed{seed}"
-            summary_path = run_dir / "summary.json"
-            if summary_path.is_file():
-                summary = json.loads(summary_path.read_text())
-                if progress:
-                    print(f"{variant} seed {seed}: finished earlier, skipped")
-            else:
-                source = make_batch_source(variant, config)
-                metadata = {
-                    "variant": variant,
-                    "data": config.data_description(variant),
-                    "transitions": len(source) if hasattr(source, "__len__") else None,
-                    "experiment": str(out),
-                }
-                summary = train(
-                    config.train_config(variant, seed),
-                    source,
-                    run_dir,
-                    evaluator=evaluator,
-                    progress=progress,
-                    metadata=metadata,
-                )
-            summaries.append(summary)
-        finals = [
-            s["final_normalized_score"]
-            if s["final_normalized_score"] is not None
-            else s["final_return_mean"]
-            for s in summaries
+    Raises:
+        FileExistsError: The experiment folder holds an experiment and ``resume`` is off.
+    """
+    if make_batch_source is None and "real100k" in config.variants:
+        config.real100k_id()  # fail before training anything, naming the build command
+    out = _start_experiment(config)
+    make_batch_source = make_batch_source or DatasetBatchSources()
+    results = {}
+    for variant in config.variants:
+        summaries = [
+            _train_or_reuse(config, variant, seed, make_batch_source, evaluator)
+            for seed in range(config.seeds)
         ]
-        results[variant] = {
-            "data": config.data_description(variant),
-            "finished": len(summaries),
-            "runs": [
-                {
-                    "seed": s["seed"],
-                    "dir": str(out / variant / f"seed{s['seed']}"),
-                    "steps": s["steps"],
-                    "final_normalized_score": s["final_normalized_score"],
-                    "final_return_mean": s["final_return_mean"],
-                    "transitions": s.get("metadata", {}).get("transitions"),
-                }
-                for s in summaries
-            ],
-            "mean": float(np.mean(finals)) if finals else None,
-            "std": float(np.std(finals)) if finals else None,
-            "paper": table.get(variant),
-            "curve": dict(zip(("steps", "mean", "std"), _aggregate_curve(summaries), strict=True)),
-        }
+        results[variant] = _variant_results(config, variant, summaries)
 
     payload = {"config": asdict(config), "dataset": config.dataset_name, "variants": results}
     write_json(out / "results.json", payload)
@@ -441,7 +431,8 @@ def _plot_curves(path: Path, config: ExperimentConfig, results: dict[str, dict])
     line_plot(
         path,
         series,
-        title=f"{config.dataset_name}: {config.algo.upper()}, mean +- std over {config.seeds} "
+        title=f"{config.dataset_name}: {config.train.algo.upper()}, mean +- std over "
+        f"{config.seeds} "
         "seeds (dashed: paper)",
         xlabel="gradient steps",
         ylabel="normalised score" if scored else "return",
