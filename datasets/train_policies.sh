@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
-# Reproduces the behaviour policies shipped in datasets/policies/<task>/ (state-based SAC,
-# one CPU thread each, about 20 min per 100k steps on a free core). The steps are what the
-# shipped policies were trained with on a 2-core CPU budget; the paper's mixed recipe is 500k
-# for cheetah and finger and 100k for the others: raise them when you can (expert returns and
-# the shortfalls are in datasets/README.md).
+# Trains the behaviour policies of the expert and mixed datasets (state-based SAC, one CPU
+# thread each) and exports them, float16, into the package: s2p_gym/policies/shipped/<task>/.
+# STEPS are the budgets of the shipped policies; the paper's mixed recipe is 500k for cheetah
+# and finger and 100k for the others (datasets/README.md).
 #
 #   bash datasets/train_policies.sh reacher-easy        # one task
 #   bash datasets/train_policies.sh                     # every task below, one after another
@@ -22,5 +21,7 @@ declare -A STEPS=(
 
 for task in "${@:-${!STEPS[@]}}"; do
   s2p-gym train sac --task "$task" --total-steps "${STEPS[$task]}" --out "runs/sac/$task"
-  s2p-gym export-policy "runs/sac/$task" "datasets/policies/$task" --force
+  destination="s2p_gym/policies/shipped/$task"
+  s2p-gym export-policy "runs/sac/$task" "$destination" --force
+  cp "runs/sac/$task/eval.csv" "$destination/eval.csv"  # the learning curve, beside the card
 done

@@ -1,24 +1,28 @@
 import importlib.metadata
 import json
+from pathlib import Path
 
 import minari
 import numpy as np
 import pytest
 import torch
 
+import s2p_gym
 from s2p_gym.data import build as build_module
-from s2p_gym.data.behaviour import mixed_components
+from s2p_gym.data.behaviour import SHIPPED_POLICIES, actor_policy, mixed_components, policy_folder
 from s2p_gym.data.build import (
     BuildConfig,
     build_dataset,
+    build_target,
     dataset_cards_markdown,
     list_datasets,
-    parse_dataset_name,
+    task_of_dataset,
 )
+from s2p_gym.data.ids import FORM, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.minari_ids import resolve_dataset_id
 from s2p_gym.policies.sac import Actor, save_actor, snapshot_weights
-from s2p_gym.tasks import get_task
+from s2p_gym.tasks import TASKS, get_task
 
 
 @pytest.fixture(autouse=True)
@@ -215,7 +219,17 @@ def test_states_only_dataset():
 @pytest.mark.parametrize("name", ["cheetah-walk-random", "reacher-easy-best", "random"])
 def test_bad_names(name):
     with pytest.raises(ValueError, match="<task>-<kind>"):
-        parse_dataset_name(name)
+        build_dataset(tiny(name))
+
+
+@pytest.mark.parametrize(
+    "name", ["walker-walk-mixed-states", "walker-walk-mixed-s2p", "walker-walk-mixed-v1"]
+)
+def test_build_takes_a_plain_task_and_kind(name):
+    with pytest.raises(ValueError, match="takes <task>-<kind>.*--states-only"):
+        build_target(tiny(name))
+    states = build_target(tiny("walker-walk-mixed", states_only=True))
+    assert str(states) == "s2p/walker-walk-mixed-states-v0"
 
 
 def test_snapshot_weights_follow_the_replay_buffer():
@@ -241,3 +255,120 @@ def test_a_relative_datasets_path_works(tmp_path, monkeypatch):
     card = build_dataset(tiny("cartpole-swingup-random", steps=10))
     assert (tmp_path / "relative/minari" / card["dataset_id"]).is_dir()
     assert minari.load_dataset("s2p/cartpole-swingup-random").total_steps == 125
+
+
+# -- dataset ids ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("s2p/walker-walk-mixed-v0", DatasetId("walker-walk", "mixed", version=0)),
+        ("s2p/ball-in-cup-catch-random", DatasetId("ball-in-cup-catch", "random")),
+        ("reacher-easy-expert", DatasetId("reacher-easy", "expert")),
+        # states only (`datasets build --states-only`), the zero-shot walker-run's input
+        ("s2p/walker-run-mixed-states", DatasetId("walker-run", "mixed", states_only=True)),
+        # augmented (`s2p-gym augment`)
+        ("s2p/cheetah-run-mixed-s2p", DatasetId("cheetah-run", "mixed", augmented=True)),
+        # zero-shot outputs: relabelled cheetah-jump, and both generated-pixel datasets
+        ("s2p/cheetah-jump-mixed-v0", DatasetId("cheetah-jump", "mixed", version=0)),
+        ("s2p/cheetah-jump-expert-s2p-v0", DatasetId("cheetah-jump", "expert", False, True, 0)),
+        ("s2p/walker-run-mixed-s2p-v3", DatasetId("walker-run", "mixed", False, True, 3)),
+    ],
+)
+def test_dataset_ids_parse_and_print_back(text, expected):
+    parsed = DatasetId.parse(text)
+    assert parsed == expected
+    assert str(parsed) == (text if text.startswith("s2p/") else f"s2p/{text}")
+    assert DatasetId.parse(str(parsed)) == parsed
+    assert task_of_dataset(text).name == expected.task
+
+
+def test_dataset_id_versions_names_and_folders():
+    mixed = DatasetId.parse("s2p/cheetah-run-mixed-s2p")
+    assert str(mixed.with_version(2)) == "s2p/cheetah-run-mixed-s2p-v2"
+    assert mixed.with_version(2).with_version(None) == mixed
+    assert mixed.name == "cheetah-run-mixed-s2p"
+    for folder in ("runs/d100k/s2p/cheetah-run-mixed-v0", "runs/d100k/s2p/cheetah-run-mixed-v0/"):
+        assert DatasetId.from_id_or_folder(folder) == DatasetId("cheetah-run", "mixed", version=0)
+    assert DatasetId.from_id_or_folder(Path("s2p/walker-walk-expert")).kind == "expert"
+    assert DatasetId.from_id_or_folder("s2p/walker-walk-expert") == DatasetId(
+        "walker-walk", "expert"
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ("s2p/cheetah-walk-random", "'cheetah-walk' is not a task"),
+        ("s2p/reacher-easy-best-v0", "'best' is not a kind"),
+        ("random", "it names no task"),
+        ("s2p/reacher-easy-random-vx", "'vx' is not a kind"),
+        ("s2p/reacher-easy-random-s2p-states", "'s2p' is not a kind"),  # suffixes in order
+        ("D4RL/door/human", "not in the 's2p' namespace"),
+        ("other/reacher-easy-random", "not in the 's2p' namespace"),
+    ],
+)
+def test_bad_dataset_ids_say_what_was_expected(text, problem):
+    with pytest.raises(ValueError) as error:
+        DatasetId.parse(text)
+    message = str(error.value)
+    assert problem in message and repr(text) in message and FORM in message
+    assert "ball-in-cup-catch" in message and "random, mixed, expert" in message
+
+
+def test_dataset_ids_are_checked_when_made_directly():
+    with pytest.raises(ValueError, match="'walk' is not a task"):
+        DatasetId("walk", "mixed")
+    with pytest.raises(ValueError, match="'best' is not a kind"):
+        DatasetId("walker-walk", "best")
+    with pytest.raises(ValueError, match="version must be >= 0"):
+        DatasetId("walker-walk", "mixed", version=-1)
+    with pytest.raises(ValueError, match="version must be an integer"):
+        DatasetId("walker-walk", "mixed", version="0")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("dataset_id", "command"),
+    [
+        ("s2p/reacher-easy-random-states", "datasets build reacher-easy-random --states-only`"),
+        ("s2p/reacher-easy-random-s2p", "s2p-gym augment --dataset s2p/reacher-easy-random "),
+        ("s2p/walker-run-mixed-s2p", "zero-shot walker-run --states-dataset "),
+        ("s2p/cheetah-jump-mixed-s2p", "zero-shot cheetah-jump --dataset s2p/cheetah-run-mixed "),
+        ("s2p/cheetah-jump-expert", "zero-shot cheetah-jump --dataset s2p/cheetah-run-expert "),
+        ("s2p/my-augmentation", "s2p-gym augment --dataset ... "),  # augment --name: any id
+    ],
+)
+def test_a_missing_dataset_names_the_command_that_makes_it(tmp_path, dataset_id, command):
+    with pytest.raises(FileNotFoundError, match="Make it with") as error:
+        resolve_dataset_id(dataset_id, tmp_path)
+    assert command in str(error.value)
+
+
+# -- shipped behaviour policies ------------------------------------------------------------------
+
+
+def test_shipped_policies_are_package_data():
+    """Every paper task with a dataset has a shipped policy inside the package, and every
+    shipped file is declared as package data, so that a wheel carries it."""
+    tomllib = pytest.importorskip("tomllib")
+    package = Path(s2p_gym.__file__).parent
+    assert SHIPPED_POLICIES.is_relative_to(package)
+    for spec in TASKS.values():
+        if spec.name != "cheetah-jump":  # relabelled cheetah-run data (zero_shot.py)
+            folder = policy_folder(spec.name)
+            assert (folder / "expert.safetensors").is_file() and (folder / "eval.csv").is_file()
+    pyproject = tomllib.loads((package.parent / "pyproject.toml").read_text())
+    declared = pyproject["tool"]["setuptools"]["package-data"]["s2p_gym.policies"]
+    policies_package = package / "policies"
+    shipped = [p for p in SHIPPED_POLICIES.rglob("*") if p.is_file()]
+    assert shipped
+    for path in shipped:
+        relative = path.relative_to(policies_package)
+        assert any(relative.match(pattern) for pattern in declared), relative
+
+
+def test_a_shipped_expert_acts():
+    act = actor_policy(policy_folder("reacher-easy") / "expert")
+    action = act(np.zeros(get_task("reacher-easy").state_dim, np.float32), np.random.default_rng(0))
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)

@@ -1,7 +1,8 @@
 """Behaviour policies of the datasets: random, expert and mixed (the replay-buffer stand-in).
 
-A policy folder is what ``s2p-gym train sac`` leaves in ``<out>/policy`` (and what ships in
-``datasets/policies/<task>``): ``expert.*``, ``snapshot_<step>.*`` and ``card.json``.
+A policy folder is what ``s2p-gym train sac`` leaves in ``<out>/policy`` (and what ships, as
+package data, in ``s2p_gym/policies/shipped/<task>``): ``expert.*``, ``snapshot_<step>.*`` and
+``card.json``.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ import numpy as np
 
 KINDS = ("random", "mixed", "expert")
 
-# The shipped policies live beside the package in a source checkout.
-SHIPPED_POLICIES = Path(__file__).resolve().parents[2] / "datasets" / "policies"
+# Package data (pyproject.toml), so that an installed wheel builds expert and mixed datasets too.
+SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "policies" / "shipped"
 
 Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
@@ -28,9 +29,9 @@ def policy_folder(task: str, policies_root: str | Path | None = None) -> Path:
         raise FileNotFoundError(
             f"No trained behaviour policy for {task!r} in {folder} (expected card.json, "
             f"expert.safetensors and snapshot_*.safetensors). Train one with "
-            f"`s2p-gym train sac --task {task} --out runs/sac/{task}` and pass "
-            f"--policies runs/sac/{task}/.. with the policy folder named {task}, or copy "
-            f"runs/sac/{task}/policy to {folder}."
+            f"`s2p-gym train sac --task {task} --out runs/sac/{task}`, export it with "
+            f"`s2p-gym export-policy runs/sac/{task} policies/{task}` and pass "
+            "--policies policies."
         )
     return folder
 

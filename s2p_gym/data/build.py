@@ -35,16 +35,15 @@ from tqdm import tqdm
 
 from s2p_gym.config import Positional
 from s2p_gym.data.behaviour import (
-    KINDS,
     actor_policy,
     mixed_components,
     policy_folder,
     uniform_random_policy,
 )
+from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
 from s2p_gym.io import write_json
-from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
+from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
-NAMESPACE = "s2p"
 DATASET_VERSION = 0
 CODE_URL = "https://github.com/s2p-gym/s2p-gym"
 CARD_FILE = "card.json"
@@ -52,8 +51,8 @@ CARD_FILE = "card.json"
 
 def simulator_versions() -> dict[str, str]:
     """Installed versions of the packages that simulate a dataset's episodes. Another MuJoCo
-    release rounds the physics differently (4.1.0 leaves 4.0.1's walker trajectory after two
-    steps), so the same seed then gives other episodes: each dataset records them."""
+    release rounds the physics differently, so the same seed then gives other episodes: each
+    dataset records them."""
     from importlib.metadata import version
 
     return {name: version(name) for name in ("mujoco", "dm-control")}
@@ -82,34 +81,30 @@ class BuildConfig:
     """Replace an existing dataset of the same id."""
 
 
-def parse_dataset_name(name: str) -> tuple[TaskSpec, str]:
-    """Splits ``"walker-walk-mixed"`` into the task and the kind, with clear errors."""
-    task, _, kind = name.rpartition("-")
-    if kind not in KINDS or task not in TASKS:
+def build_target(config: BuildConfig) -> DatasetId:
+    """The id that ``config`` builds: its name must be a plain ``<task>-<kind>``.
+
+    Raises:
+        ValueError: for an id of another form (or a name that is no id), saying what to pass.
+    """
+    target = DatasetId.parse(config.name)
+    if target != DatasetId(target.task, target.kind):
         raise ValueError(
-            f"Dataset name {name!r} is not <task>-<kind>: tasks are {', '.join(TASKS)}; "
-            f"kinds are {', '.join(KINDS)} (e.g. walker-walk-mixed)."
+            f"`s2p-gym datasets build` takes <task>-<kind> (e.g. walker-walk-mixed), got "
+            f"{config.name!r}: pass --states-only for a states dataset; -s2p datasets come from "
+            f"`s2p-gym augment`; a build is always version v{DATASET_VERSION}."
         )
-    return get_task(task), kind
+    return dataclasses.replace(target, states_only=config.states_only, version=DATASET_VERSION)
 
 
 def strip_version(name: str) -> str:
     """``"cheetah-run-mixed-v0"`` -> ``"cheetah-run-mixed"`` (unchanged without a version)."""
-    head, _, version = name.rpartition("-v")
-    return head if head and version.isdigit() else name
+    return split_version(name)[0]
 
 
 def task_of_dataset(dataset_id: str) -> TaskSpec:
-    """The task of an s2p dataset id: ``s2p/cheetah-run-mixed(-states|-s2p)(-v0)``."""
-    name = strip_version(dataset_id.split("/", 1)[-1])
-    for suffix in ("-states", "-s2p"):
-        name = name.removesuffix(suffix)
-    return parse_dataset_name(name)[0]
-
-
-def dataset_name(task: str, kind: str, states_only: bool = False) -> str:
-    """The version-less dataset name, ``s2p/<task>-<kind>[-states]``."""
-    return f"{NAMESPACE}/{task}-{kind}" + ("-states" if states_only else "")
+    """The task of an s2p dataset id (:class:`~s2p_gym.data.ids.DatasetId` reads it)."""
+    return get_task(DatasetId.parse(dataset_id).task)
 
 
 def datasets_root() -> Path:
@@ -286,11 +281,10 @@ def _env_spec(spec: TaskSpec, image_size: int, obs_type: str):
 
 def build_dataset(config: BuildConfig) -> dict:
     """Builds the dataset of ``config`` and returns its card (also written as card.json)."""
-    spec, kind = parse_dataset_name(config.name)
+    target = build_target(config)
+    spec, kind, dataset_id = get_task(target.task), target.kind, str(target)
     if config.workers < 1:
         raise ValueError(f"workers must be >= 1, got {config.workers}.")
-    name = dataset_name(spec.name, kind, config.states_only)
-    dataset_id = f"{name}-v{DATASET_VERSION}"
     # Checked before any worker starts; checked again when the dataset is moved into place.
     refuse_overwrite(dataset_id, config.force)
     folder = None

@@ -5,17 +5,17 @@ Minari 0.5 requires ``-vN`` in every id and resolves an id by joining it onto
 plain call work, but it crashes ``minari.list_local_datasets()`` (and ``minari list local``),
 which parse a version out of every folder name. So instead ``import s2p_gym`` wraps
 ``minari.load_dataset`` once: ids in the ``s2p/`` namespace without a version resolve to the
-newest local ``-vN``; every other id goes to Minari untouched.
+newest local ``-vN``; every other id goes to Minari untouched. Ids are read by
+:mod:`s2p_gym.data.ids`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-import re
 from pathlib import Path
 
-NAMESPACE_PREFIX = "s2p/"
-_VERSIONED = re.compile(r"-v(\d+)$")
+from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
 
 
 def resolve_dataset_id(dataset_id: str, root: Path) -> str:
@@ -23,25 +23,46 @@ def resolve_dataset_id(dataset_id: str, root: Path) -> str:
 
     Raises:
         FileNotFoundError: for a version-less s2p id with no local version, naming the
-            command that builds it.
+            command that makes it.
     """
-    if not dataset_id.startswith(NAMESPACE_PREFIX) or _VERSIONED.search(dataset_id):
+    name, version = split_version(dataset_id)
+    if not name.startswith(f"{NAMESPACE}/") or version is not None:
         return dataset_id
-    name = dataset_id[len(NAMESPACE_PREFIX) :]
+    name = name.removeprefix(f"{NAMESPACE}/")
     versions = []
-    namespace = root / NAMESPACE_PREFIX.rstrip("/")
+    namespace = root / NAMESPACE
     if namespace.is_dir():
         for path in namespace.iterdir():
-            match = _VERSIONED.search(path.name)
-            if match and path.name[: match.start()] == name and (path / "data").is_dir():
-                versions.append(int(match.group(1)))
+            stem, local_version = split_version(path.name)
+            if local_version is not None and stem == name and (path / "data").is_dir():
+                versions.append(local_version)
     if not versions:
         raise FileNotFoundError(
-            f"No local version of dataset {dataset_id} under {root}. Build it with "
-            f"`s2p-gym datasets build {name.removesuffix('-states')}` "
-            "(or point MINARI_DATASETS_PATH at the folder that holds it)."
+            f"No local version of dataset {dataset_id} under {root}. Make it with "
+            f"`{command_that_makes(dataset_id)}` (or point MINARI_DATASETS_PATH at the folder "
+            "that holds it)."
         )
     return f"{dataset_id}-v{max(versions)}"
+
+
+def command_that_makes(dataset_id: str) -> str:
+    """The ``s2p-gym`` command that writes ``dataset_id`` (an id of another form: the
+    augmentation, whose ``--name`` may be any id)."""
+    try:
+        target = DatasetId.parse(dataset_id)
+    except ValueError:
+        return f"s2p-gym augment --dataset ... --generator ... --dynamics ... --name {dataset_id}"
+    real = f"{NAMESPACE}/cheetah-run-{target.kind}"
+    if target.task == "cheetah-jump":
+        return f"s2p-gym zero-shot cheetah-jump --dataset {real} --generator ... --dynamics ..."
+    if target.augmented and target.task == "walker-run" and not target.states_only:
+        states = f"{NAMESPACE}/walker-run-{target.kind}-states"
+        return f"s2p-gym zero-shot walker-run --states-dataset {states} --generator ..."
+    if target.augmented:
+        source = dataclasses.replace(target, augmented=False, version=None)
+        return f"s2p-gym augment --dataset {source} --generator ... --dynamics ..."
+    states = " --states-only" if target.states_only else ""
+    return f"s2p-gym datasets build {target.task}-{target.kind}{states}"
 
 
 def install_versionless_ids() -> None:
