@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import os
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -20,6 +21,10 @@ from typing import Any
 from s2p_gym.config import Positional
 
 PROG = "s2p-gym"
+USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError)
+"""What bad input raises (the message says what to do): printed as one line, not a traceback."""
+TRACEBACK_VARIABLE = "S2P_GYM_TRACEBACK"
+"""Set this environment variable to see the traceback of such an error."""
 
 
 @dataclass(frozen=True)
@@ -332,14 +337,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(_usage(prefix), file=sys.stderr)
         print(f"\n{PROG}: {' '.join(argv)!r} is not a command.", file=sys.stderr)
         return 2
-    config_class = _load(command.config)
-    config = tyro.cli(
-        config_class,
-        args=flags,
-        prog=f"{PROG} {' '.join(command.words)}",
-        description=command.help,
-    )
-    result = _load(command.run)(config)
+    prog = f"{PROG} {' '.join(command.words)}"
+    try:
+        config = tyro.cli(_load(command.config), args=flags, prog=prog, description=command.help)
+        result = _load(command.run)(config)
+    except USER_ERRORS as error:
+        if os.environ.get(TRACEBACK_VARIABLE):
+            raise
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
     if command.report is not None:
         command.report(result, config)
     return 0

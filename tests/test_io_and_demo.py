@@ -70,8 +70,8 @@ def test_demo_runs_the_whole_pipeline_and_writes_its_report(tmp_path, capsys):
     augmented = out / "datasets" / "s2p" / "reacher-easy-random-s2p-v0"
     assert (augmented / "card.json").is_file()
     assert "report.json" in capsys.readouterr().out
-    with pytest.raises(FileExistsError, match="--force"):
-        main(["demo", "--out", str(out), *TINY_DEMO])
+    assert main(["demo", "--out", str(out), *TINY_DEMO]) == 2
+    assert "--force" in capsys.readouterr().err
 
 
 def test_cli_tasks(capsys):
@@ -130,6 +130,15 @@ def test_command_table_lists_and_rejects(capsys) -> None:
     assert "train generator" in error and "datasets build" not in error
     assert main(["no-such-command"]) == 2
     assert find_command(["train", "generator", "--steps", "3"])[1] == ["--steps", "3"]
+
+
+def test_bad_input_is_one_line_not_a_traceback(capsys, monkeypatch) -> None:
+    assert main(["datasets", "build", "walker-walk-mixd"]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("s2p-gym datasets build: error:") and "'mixd' is not a kind" in error
+    monkeypatch.setenv("S2P_GYM_TRACEBACK", "1")
+    with pytest.raises(ValueError, match="mixd"):
+        main(["datasets", "build", "walker-walk-mixd"])
 
 
 def test_typed_flags_optional_choice_and_list() -> None:
