@@ -80,7 +80,16 @@ def test_cli_tasks(capsys):
 
 
 def _field_docstrings(config_class: type) -> dict[str, str]:
-    """The string literal under each annotated field of a dataclass, by field name."""
+    """The string literal under each annotated field of a dataclass (or of the dataclass it
+    inherits the field from), by field name."""
+    docs = {}
+    for base in reversed(config_class.__mro__):
+        if dataclasses.is_dataclass(base):
+            docs |= _own_field_docstrings(base)
+    return docs
+
+
+def _own_field_docstrings(config_class: type) -> dict[str, str]:
     source = textwrap.dedent(inspect.getsource(config_class))
     body = ast.parse(source).body[0].body
     docs = {}
