@@ -18,14 +18,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, strip_version, write_minari_dataset
+from s2p_gym.data.build import DATASET_VERSION, write_minari_dataset
+from s2p_gym.data.ids import DatasetId
 
 __all__ = ["AugmentConfig", "augment", "rollout_policy", "augmented_dataset_name"]
 
@@ -78,7 +79,13 @@ class AugmentConfig:
 
 def augmented_dataset_name(dataset_id: str) -> str:
     """``s2p/cheetah-run-mixed(-v0)`` -> ``s2p/cheetah-run-mixed-s2p``."""
-    return f"{NAMESPACE}/{strip_version(dataset_id.split('/', 1)[-1])}-s2p"
+    source = DatasetId.parse(dataset_id)
+    if source.augmented or source.states_only:
+        raise ValueError(
+            f"{dataset_id} is not a real pixel dataset; augment one such as "
+            f"s2p/{source.task}-{source.kind}, or name the output with --name."
+        )
+    return str(replace(source, augmented=True, version=None))
 
 
 def rollout_policy(policy: str, action_dim: int) -> BatchPolicy:
@@ -91,7 +98,7 @@ def rollout_policy(policy: str, action_dim: int) -> BatchPolicy:
     if not stem.with_suffix(".safetensors").is_file():
         raise FileNotFoundError(
             f"No policy at {stem}.safetensors; pass 'random' or a path stem like "
-            "datasets/policies/reacher-easy/expert."
+            "<policies>/reacher-easy/expert."
         )
     from s2p_gym.data.behaviour import actor_policy
 

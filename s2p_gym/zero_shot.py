@@ -24,7 +24,8 @@ from tqdm import tqdm
 
 from s2p_gym.augment import AugmentConfig
 from s2p_gym.config import Inline
-from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, strip_version, write_minari_dataset
+from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, write_minari_dataset
+from s2p_gym.data.ids import DatasetId
 from s2p_gym.tasks import get_task
 
 __all__ = [
@@ -46,10 +47,6 @@ def jump_reward_from_states(next_states: np.ndarray, initial_states: np.ndarray)
     gain = next_states[..., TORSO_HEIGHT_INDEX] - initial_states[..., TORSO_HEIGHT_INDEX]
     repeat = get_task("cheetah-jump").action_repeat
     return (repeat * (gain >= JUMP_HEIGHT)).astype(np.float32)
-
-
-def _kind(dataset_id: str) -> str:
-    return strip_version(dataset_id.split("/", 1)[-1]).removesuffix("-states").rsplit("-", 1)[-1]
 
 
 @dataclass
@@ -135,7 +132,7 @@ def cheetah_jump(config: CheetahJumpConfig) -> dict:
     source_id = config.augment.dataset
     if task_of_dataset(source_id).name != "cheetah-run":
         raise ValueError(f"cheetah-jump relabels a cheetah-run dataset, got {source_id}.")
-    kind = _kind(source_id)
+    kind = DatasetId.parse(source_id).kind
     relabelled = f"{NAMESPACE}/cheetah-jump-{kind}-v{DATASET_VERSION}"
     augmented = config.augment.name or f"{NAMESPACE}/cheetah-jump-{kind}-s2p"
     refuse_overwrite(relabelled, config.augment.force)  # both, before any work
@@ -272,7 +269,7 @@ def walker_run(config: WalkerRunConfig) -> dict:
         raise ValueError(f"Expected a walker-run states dataset, got {config.states_dataset}.")
     if config.threads:
         torch.set_num_threads(config.threads)
-    kind = _kind(config.states_dataset)
+    kind = DatasetId.parse(config.states_dataset).kind
     output = f"{NAMESPACE}/walker-run-{kind}-s2p-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)
     source = minari.load_dataset(config.states_dataset)

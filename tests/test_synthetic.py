@@ -232,3 +232,10 @@ def test_augment_writes_a_plain_minari_dataset_of_flagged_imagined_transitions(t
         augment(config)
     sampler = MixedSampler(real, data)
     assert sampler.sample(64, np.random.default_rng(0))["synthetic"].sum() > 0
+
+
+def test_augmented_dataset_name_of_real_pixel_datasets_only():
+    assert augmented_dataset_name("s2p/cheetah-run-mixed-v0") == "s2p/cheetah-run-mixed-s2p"
+    for not_real_pixels in ("s2p/cheetah-run-mixed-s2p", "s2p/walker-run-mixed-states"):
+        with pytest.raises(ValueError, match="--name"):
+            augmented_dataset_name(not_real_pixels)
