@@ -16,9 +16,9 @@ import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
-from s2p_gym.config import Positional
+from s2p_gym.config import Positional, shown_as
 
 PROG = "s2p-gym"
 USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError)
@@ -66,9 +66,9 @@ class ListDatasetsConfig:
 class ExportPolicyConfig:
     """Copy a SAC run's policies, as float16, to a folder of shipped behaviour policies."""
 
-    run: Positional[str]
+    run: Annotated[Positional[str], shown_as("RUN")]
     """The ``--out`` folder of ``s2p-gym train sac``."""
-    destination: Positional[str]
+    destination: Annotated[Positional[str], shown_as("DESTINATION")]
     """Folder to write, e.g. the package's policy folder of the task."""
     force: bool = False
     """Replace an existing destination folder."""

@@ -29,11 +29,12 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.config import Positional
+from s2p_gym.config import Positional, shown_as
 from s2p_gym.data.behaviour import (
     actor_policy,
     mixed_components,
@@ -62,7 +63,7 @@ def simulator_versions() -> dict[str, str]:
 class BuildConfig:
     """Arguments of ``s2p-gym datasets build``."""
 
-    name: Positional[str] = "reacher-easy-random"
+    name: Annotated[Positional[str], shown_as("TASK-KIND")] = "reacher-easy-random"
     """``<task>-<kind>``: a task of the table and one of random, mixed, expert (e.g.
     walker-walk-mixed)."""
     steps: int = 50_000

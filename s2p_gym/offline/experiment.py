@@ -29,11 +29,11 @@ import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 
-from s2p_gym.config import Inline, Positional
+from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
@@ -90,7 +90,7 @@ OUT_TEMPLATE = "runs/offline/{dataset}-{algo}"
 class ExperimentConfig:
     """One cell of the paper's Table 1: one learner on each variant's data, over seeds."""
 
-    dataset: Positional[str]
+    dataset: Annotated[Positional[str], shown_as("DATASET")]
     """The real dataset (Minari id, or a dataset folder): ``s2p/<task>-<kind>``."""
     variants: tuple[Variant, ...] = ("real", "real+s2p", "real100k")
     """Variants to train, in this order: real, real+s2p, real100k, s2p."""
