@@ -11,7 +11,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["append_csv_row", "atomic_path", "write_json", "save_gif", "save_strip", "frame_strip"]
+__all__ = [
+    "append_csv_row",
+    "atomic_path",
+    "frame_strip",
+    "process_alive",
+    "save_gif",
+    "save_strip",
+    "write_json",
+]
 
 
 class atomic_path:
@@ -44,6 +52,18 @@ class atomic_path:
             os.replace(self._temp, self.path)
         else:
             self._temp.unlink(missing_ok=True)
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this machine: tells a staging folder whose writer died
+    (removable) from one still being written."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
 
 
 def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) -> Path:

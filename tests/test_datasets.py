@@ -1,5 +1,8 @@
+import functools
 import importlib.metadata
 import json
+import os
+import time
 from pathlib import Path
 
 import minari
@@ -372,3 +375,43 @@ def test_a_shipped_expert_acts():
     act = actor_policy(policy_folder("reacher-easy") / "expert")
     action = act(np.zeros(get_task("reacher-easy").state_dim, np.float32), np.random.default_rng(0))
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+
+
+def test_download_true_builds_a_missing_dataset_as_the_cli_does(minari_root, tmp_path, monkeypatch):
+    with pytest.raises(FileNotFoundError, match="download=True") as missing:
+        minari.load_dataset("s2p/cartpole-swingup-random")
+    assert "s2p-gym datasets build cartpole-swingup-random" in str(missing.value)
+    # The default is the paper's 50k steps; one episode keeps the test short.
+    monkeypatch.setattr(build_module, "BuildConfig", functools.partial(BuildConfig, steps=125))
+    loaded = minari.load_dataset("s2p/cartpole-swingup-random", download=True)
+    assert loaded.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
+    assert minari.load_dataset("s2p/cartpole-swingup-random-v0").total_steps == 125
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "cli"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=125))
+    by_cli = minari.load_dataset("s2p/cartpole-swingup-random")
+    for ours, theirs in zip(loaded.iterate_episodes(), by_cli.iterate_episodes(), strict=True):
+        np.testing.assert_array_equal(ours.observations["pixels"], theirs.observations["pixels"])
+        np.testing.assert_array_equal(ours.actions, theirs.actions)
+
+
+def test_download_true_names_the_command_for_ids_that_need_models(minari_root):
+    with pytest.raises(FileNotFoundError, match="s2p-gym augment --dataset s2p/cheetah-run-mixed"):
+        minari.load_dataset("s2p/cheetah-run-mixed-s2p", download=True)
+    with pytest.raises(FileNotFoundError, match="zero-shot cheetah-jump"):
+        minari.load_dataset("s2p/cheetah-jump-mixed", download=True)
+
+
+def test_dead_builds_staging_folders_are_removed_and_only_those(minari_root):
+    dead = minari_root / f"{build_module.STAGING_PREFIX}999999999-abcd1234"
+    alive = minari_root / f"{build_module.STAGING_PREFIX}{os.getpid()}-abcd1234"
+    old_unnamed = minari_root / f"{build_module.STAGING_PREFIX}oldabcd1"
+    fresh_unnamed = minari_root / f"{build_module.STAGING_PREFIX}newabcd1"
+    for folder in (dead, alive, old_unnamed, fresh_unnamed):
+        (folder / "s2p").mkdir(parents=True)
+        (folder / "s2p" / "part.hdf5").write_bytes(b"x")
+    long_ago = time.time() - 2 * build_module.LEGACY_STAGING_AGE_S
+    for path in (old_unnamed, old_unnamed / "s2p", old_unnamed / "s2p" / "part.hdf5"):
+        os.utime(path, (long_ago, long_ago))
+    assert list_datasets() == []
+    assert not dead.exists() and not old_unnamed.exists()
+    assert alive.exists() and fresh_unnamed.exists()

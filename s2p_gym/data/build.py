@@ -42,7 +42,7 @@ from s2p_gym.data.behaviour import (
     uniform_random_policy,
 )
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
-from s2p_gym.io import write_json
+from s2p_gym.io import process_alive, write_json
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
 DATASET_VERSION = 0
@@ -358,7 +358,8 @@ def write_minari_dataset(
     root = datasets_root()
     final = refuse_overwrite(dataset_id, force)
     root.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".s2p-staging-", dir=root))
+    remove_dead_staging(root)
+    staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=root))
     try:
         stream = iter(episodes)
         try:
@@ -447,8 +448,42 @@ def _move_into_place(staged: Path, final: Path, force: bool) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+STAGING_PREFIX = ".s2p-staging-"
+"""Hidden folder a dataset is written into before it is renamed into place; the writer's pid
+follows, so that the folders of builds that died (SIGKILL, power loss) can be told apart."""
+LEGACY_STAGING_AGE_S = 24 * 3600
+"""Staging folders without a pid (older versions) count as dead when nothing in them changed
+for this long; a live build writes into its folder at every episode."""
+
+
+def remove_dead_staging(root: Path | None = None) -> list[Path]:
+    """Deletes the staging folders under ``root`` (default: Minari's root) whose build died,
+    and the replaced datasets a dead build left; returns what it deleted. Folders of builds
+    still running (on this machine) are kept."""
+    root = root or datasets_root()
+    dead = []
+    for path in [*root.glob(f"{STAGING_PREFIX}*"), *root.glob(f"{NAMESPACE}/.*.replaced-*")]:
+        writer = path.name.removeprefix(STAGING_PREFIX).rsplit("replaced-", 1)[-1]
+        pid = writer.split("-", 1)[0]
+        if pid.isdigit() and len(pid) < 10:
+            alive = process_alive(int(pid))
+        else:  # mkdtemp's random suffix: a pre-pid staging folder
+            alive = time.time() - _newest_mtime(path) < LEGACY_STAGING_AGE_S
+        if not alive:
+            shutil.rmtree(path, ignore_errors=True)
+            dead.append(path)
+    return dead
+
+
+def _newest_mtime(path: Path) -> float:
+    return max((p.stat().st_mtime for p in path.rglob("*")), default=path.stat().st_mtime)
+
+
 def list_datasets(root: Path | None = None) -> list[dict]:
-    """The cards of the s2p datasets built under ``root`` (default: Minari's root)."""
+    """The cards of the s2p datasets built under ``root`` (default: Minari's root); removes the
+    staging folders of dead builds on the way (:func:`remove_dead_staging`)."""
+    if (root or datasets_root()).is_dir():
+        remove_dead_staging(root)
     namespace = (root or datasets_root()) / NAMESPACE
     if not namespace.is_dir():
         return []

@@ -7,6 +7,10 @@ which parse a version out of every folder name. So instead ``import s2p_gym`` wr
 ``minari.load_dataset`` once: ids in the ``s2p/`` namespace without a version resolve to the
 newest local ``-vN``; every other id goes to Minari untouched. Ids are read by
 :mod:`s2p_gym.data.ids`.
+
+Nothing can be downloaded (the datasets are simulated, not hosted), so for an s2p id that is
+not built yet, ``download=True`` builds it here instead: the same bytes as
+``s2p-gym datasets build <task>-<kind>``, one worker per core, with a progress bar.
 """
 
 from __future__ import annotations
@@ -65,6 +69,35 @@ def command_that_makes(dataset_id: str) -> str:
     return f"s2p-gym datasets build {target.task}-{target.kind}{states}"
 
 
+def build_on_first_load(dataset_id: str) -> str:
+    """Builds the real dataset ``dataset_id`` names (at its default size, one worker per core)
+    and returns its versioned id.
+
+    Raises:
+        FileNotFoundError: for an id that only trained models can make (``-s2p``, zero-shot),
+            naming the command that does.
+    """
+    import os
+
+    from s2p_gym.data.build import DATASET_VERSION, BuildConfig, build_dataset
+
+    target = DatasetId.parse(dataset_id)
+    buildable = not target.augmented and target.task != "cheetah-jump"
+    if not buildable or target.version not in (None, DATASET_VERSION):
+        raise FileNotFoundError(
+            f"Dataset {dataset_id} cannot be built on first load: make it with "
+            f"`{command_that_makes(dataset_id)}`."
+        )
+    config = BuildConfig(
+        name=f"{target.task}-{target.kind}",
+        states_only=target.states_only,
+        workers=len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else os.cpu_count() or 1,
+    )
+    return build_dataset(config)["dataset_id"]
+
+
 def install_versionless_ids() -> None:
     """Wraps ``minari.load_dataset`` (idempotent); see the module docstring."""
     import minari
@@ -78,7 +111,23 @@ def install_versionless_ids() -> None:
     def load_dataset(dataset_id: str, download: bool = False):
         from s2p_gym.data.build import datasets_root
 
-        return original(resolve_dataset_id(dataset_id, datasets_root()), download)
+        if not dataset_id.startswith(f"{NAMESPACE}/"):
+            return original(dataset_id, download)
+        try:
+            resolved = resolve_dataset_id(dataset_id, datasets_root())
+            missing = not (datasets_root() / resolved / "data").is_dir()
+        except FileNotFoundError as error:
+            if not download:
+                raise FileNotFoundError(f"{error} Or pass download=True to build it now.") from None
+            missing = True
+        if missing:
+            if not download:
+                raise FileNotFoundError(
+                    f"Dataset {dataset_id} is not built under {datasets_root()}. Build it with "
+                    f"`{command_that_makes(dataset_id)}`, or pass download=True."
+                )
+            resolved = build_on_first_load(dataset_id)
+        return original(resolved, False)
 
     load_dataset.resolves_s2p_versionless_ids = True  # type: ignore[attr-defined]
     minari.load_dataset = load_dataset

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from s2p_gym.io import append_csv_row, write_json
+from s2p_gym.io import append_csv_row, process_alive, write_json
 
-__all__ = ["Run", "RunConfig"]
+__all__ = ["Run", "RunConfig", "latest_checkpoint"]
 
 CHECKPOINTS = "checkpoints"
 """Folder of a run's checkpoints, one ``step_<N>`` folder each."""
@@ -101,6 +101,7 @@ class Run:
         self.config, self.name, self.marker = config, name, checkpoint_marker
         self.out = Path(config.out)
         self._legacy = [self.out / folder for folder in legacy_checkpoints]
+        self._legacy_names = tuple(legacy_checkpoints)
         self.device = resolve_device(config.device)
         if config.threads is not None:
             import torch
@@ -124,22 +125,7 @@ class Run:
 
     def latest_checkpoint(self) -> Path | None:
         """The newest complete checkpoint folder of the run (a legacy one if it has no other)."""
-        root = self.out / CHECKPOINTS
-        complete = []
-        if root.is_dir():
-            for path in root.iterdir():
-                step = _folder_step(path)
-                if step is not None and (path / self.marker).is_file():
-                    complete.append((step, path))
-        if complete:
-            return max(complete)[1]
-        from s2p_gym.checkpoint import recover_interrupted_swap
-
-        for folder in self._legacy:
-            recover_interrupted_swap(folder)
-            if (folder / self.marker).is_file():
-                return folder
-        return None
+        return latest_checkpoint(self.out, self.marker, self._legacy_names)
 
     def save_checkpoint(self, step: int, write: Callable[[Path], None]) -> Path:
         """Calls ``write(folder)`` on an empty staging folder, then publishes it as the
@@ -178,7 +164,7 @@ class Run:
             return
         for path in root.glob(f"{STAGING_PREFIX}*"):
             pid = path.name[len(STAGING_PREFIX) :].split("-", 1)[0]
-            if not (pid.isdigit() and _process_alive(int(pid))):
+            if not (pid.isdigit() and process_alive(int(pid))):
                 shutil.rmtree(path, ignore_errors=True)
 
     # Logs, progress, summary --------------------------------------------------------------
@@ -188,17 +174,28 @@ class Run:
         :func:`s2p_gym.io.append_csv_row`)."""
         append_csv_row(self.out / f"{name}.csv", list(row), list(row.values()))
 
-    def steps(self, total: int, initial: int = 0, unit: str = "step") -> Iterator[int]:
+    def steps(self, total: int | None, initial: int = 0, unit: str = "step") -> Iterator[int]:
         """Yields the 1-based steps ``initial + 1 .. total`` under a progress bar; use
-        :meth:`postfix` and :meth:`write` to show figures beside it."""
+        :meth:`postfix` and :meth:`write` to show figures beside it.
+
+        ``total`` None yields steps until the caller breaks (a trainer that stops early).
+        A step the caller breaks out of counts as done (in :meth:`finish`)."""
+        import itertools
+
         from tqdm import tqdm
 
         self._first_step, self._last_step = initial, initial
         self._started = time.perf_counter()
         self._bar = tqdm(total=total, initial=initial, desc=self.name, unit=unit)
+        steps = itertools.count(initial + 1) if total is None else range(initial + 1, total + 1)
         try:
-            for step in range(initial + 1, total + 1):
-                yield step
+            for step in steps:
+                try:
+                    yield step
+                except GeneratorExit:  # the caller broke out of its loop after this step
+                    self._last_step = step
+                    self._bar.update(1)
+                    raise
                 self._last_step = step
                 self._bar.update(1)
         finally:
@@ -237,11 +234,29 @@ class Run:
         return full
 
 
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+def latest_checkpoint(
+    out: str | os.PathLike, marker: str, legacy_checkpoints: Sequence[str | os.PathLike] = ()
+) -> Path | None:
+    """The newest complete checkpoint folder of the run folder ``out`` (a legacy one, relative
+    to ``out``, if it has no other), or None; for code that reads a run without training it
+    (a fine-tune's source, a lineage). ``marker`` and ``legacy_checkpoints`` as for :class:`Run`.
+    """
+    out = Path(out)
+    root = out / CHECKPOINTS
+    complete = []
+    if root.is_dir():
+        for path in root.iterdir():
+            step = _folder_step(path)
+            if step is not None and (path / marker).is_file():
+                complete.append((step, path))
+    if complete:
+        return max(complete)[1]
+    from s2p_gym.checkpoint import recover_interrupted_swap
+
+    for folder in legacy_checkpoints:
+        folder = out / folder
+        recover_interrupted_swap(folder)
+        if (folder / marker).is_file():
+            return folder
+    return None
+
