@@ -1,4 +1,5 @@
-# The README's two set-up commands, spelled out. CI runs `make test` (see .ci/run).
+# The README's two set-up commands, spelled out. CI runs `make test` (see .ci/run); the tests
+# install the torchrl extra too, since the torchrl adapter is tested against torchrl itself.
 PYTHON ?= python
 # The CPU build of torch comes first: a bare "torch" requirement may pull a multi-GB CUDA build.
 INSTALL = $(PYTHON) -m pip install torch==2.13.0 -e
@@ -9,7 +10,7 @@ demo:
 	$(INSTALL) . && s2p-gym demo --out runs/demo
 
 test:
-	$(INSTALL) ".[dev]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
+	$(INSTALL) ".[dev,torchrl]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
 
 # A wheel, installed in a fresh environment outside the checkout, builds and loads a dataset
 # (CI runs it after `make test`).

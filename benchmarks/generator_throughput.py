@@ -1,11 +1,11 @@
 """Generator speed on this machine (a benchmark, not a test).
 
 Parameter counts; training images/s of ``s2p-gym train generator``'s own step
-(:func:`s2p_gym.training.generator.train_step`: one generator + two-scale discriminator update,
-hinge + L1 + feature matching) for each training recipe; inference images/s of recurrent
-``generate`` at batch 1 and 256 trajectories; and the exact MAT shortcut against the plain
-concatenated conv it replaces. 64 and 128 px, the CPU default config and the paper-wide one
-(w 512 is StyleGAN's, 32..256 channels, MAT hidden 64).
+(:meth:`s2p_gym.training.generator.GeneratorTrainer.step`: one generator + two-scale
+discriminator update, hinge + L1 + feature matching) for each training recipe; inference
+images/s of recurrent ``generate`` at batch 1 and 256 trajectories; and the exact MAT shortcut
+against the plain concatenated conv it replaces. 64 and 128 px, the CPU default config and the
+paper-wide one (w 512 is StyleGAN's, 32..256 channels, MAT hidden 64).
 
 Recipes: ``paper`` (16 teacher-forced pairs, float32), ``default-fp32`` (3 chains of 6
 recurrent steps, float32) and ``default`` (the same in bfloat16 autocast, the CLI's choice on
@@ -26,7 +26,7 @@ from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import MultiScaleDiscriminator
 from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
 from s2p_gym.models.norm import MAT
-from s2p_gym.training.generator import GeneratorTrainConfig, train_step
+from s2p_gym.training.generator import GeneratorTrainConfig, GeneratorTrainer
 
 CONFIGS = {
     "cpu-default": dict(w_dim=128, base_channels=16, max_channels=128, mat_hidden=32),
@@ -50,17 +50,15 @@ def timed(function, repeats: int) -> float:
 
 
 def training_images_per_s(generator, recipe: str, size: int, repeats: int) -> float:
-    """Frames per second that ``train_step`` trains with ``recipe`` on random data."""
+    """Frames per second that ``GeneratorTrainer.step`` trains with ``recipe`` on random data."""
     config = GeneratorTrainConfig(**RECIPES[recipe])
     discriminator = MultiScaleDiscriminator(STATE_DIM, base_channels=32)
-    g_opt = torch.optim.Adam(generator.parameters(), 2e-4)
-    d_opt = torch.optim.Adam(discriminator.parameters(), 2e-4)
+    trainer = GeneratorTrainer(config, generator, discriminator, None, config.precision)
     frames = config.batch_size * config.unroll
     state = torch.randn(frames, STATE_DIM)
     real = torch.rand(frames, 3, size, size) * 2 - 1
     first = torch.rand(config.batch_size, 3, size, size) * 2 - 1
-    args = (config, generator, g_opt, discriminator, d_opt, None, state, real, first)
-    seconds = timed(lambda: train_step(*args, config.precision), repeats)
+    seconds = timed(lambda: trainer.step(state, real, first), repeats)
     return frames / seconds
 
 

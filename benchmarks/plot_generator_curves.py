@@ -16,15 +16,19 @@ import argparse
 from pathlib import Path
 
 from s2p_gym.plot import line_plot
-from s2p_gym.training.generator import holdout_curve_series, run_start_step
+from s2p_gym.training.generator import holdout_curve_series, run_checkpoint, run_start_step
 
 
 def _parse_run(argument: str) -> tuple[str, Path]:
     """``LABEL=FOLDER`` or a bare ``FOLDER`` (labelled by its name)."""
     label, _, folder = argument.rpartition("=")
     path = Path(folder)
-    if not (path / "log.csv").is_file() or not (path / "trainer.json").is_file():
-        raise SystemExit(f"{path} is not a generator run folder (needs log.csv and trainer.json).")
+    try:
+        run_checkpoint(path)
+    except FileNotFoundError as error:
+        raise SystemExit(str(error)) from None
+    if not (path / "log.csv").is_file():
+        raise SystemExit(f"{path} is not a generator run folder (needs log.csv).")
     return label or path.name, path
 
 

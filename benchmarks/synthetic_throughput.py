@@ -119,7 +119,9 @@ def main() -> None:
         generator = (
             S2PGenerator.load(args.generator)
             if args.generator
-            else S2PGenerator(GeneratorConfig(spec.state_dim, args.size, **CPU_DEFAULT)).eval()
+            else S2PGenerator(
+                GeneratorConfig(state_dim=spec.state_dim, image_size=args.size, **CPU_DEFAULT)
+            ).eval()
         )
         dynamics = (
             DynamicsEnsemble.load(args.dynamics)

@@ -170,6 +170,7 @@ def run_demo(config: DemoConfig) -> dict:
     from s2p_gym.training.dynamics import train as train_dynamics
     from s2p_gym.training.generator import GeneratorTrainConfig
     from s2p_gym.training.generator import train as train_generator
+    from s2p_gym.training.run import RunConfig
 
     spec = get_task(config.task)
     if config.episodes < 2:
@@ -208,12 +209,10 @@ def run_demo(config: DemoConfig) -> dict:
             dynamics = train_dynamics(
                 DynamicsTrainConfig(
                     dataset=dataset_id,
-                    out=str(out / "dynamics"),
                     max_steps=config.dynamics_steps,
-                    threads=threads,
                     evaluation_fraction=1 / config.episodes,
                     seed=config.seed,
-                    force=True,
+                    run=RunConfig(out=str(out / "dynamics"), threads=threads or None),
                 )
             )
         if not config.generator:
@@ -221,14 +220,13 @@ def run_demo(config: DemoConfig) -> dict:
                 generator_summary = train_generator(
                     GeneratorTrainConfig(
                         dataset=dataset_id,
-                        out=str(generator_dir),
                         steps=config.generator_steps,
                         batch_size=config.generator_batch_size,
                         holdout_fraction=1 / config.episodes,
                         checkpoint_every=config.generator_steps,
                         sample_every=config.generator_steps,
                         seed=config.seed,
-                        threads=threads,
+                        run=RunConfig(out=str(generator_dir), threads=threads or None),
                     )
                 )
         with _timed(stages, "generator evaluation"):
@@ -236,7 +234,7 @@ def run_demo(config: DemoConfig) -> dict:
                 EvaluateGeneratorConfig(
                     checkpoint=str(generator_dir),
                     dataset=dataset_id,
-                    horizons="1,5",
+                    horizons=(1, 5),
                     max_episodes=2,
                     json=str(out / "generator_evaluation.json"),
                     gif=str(out / "generator_evaluation.gif"),

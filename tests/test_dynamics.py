@@ -4,10 +4,13 @@ Everything is built in memory (no Minari): one small ensemble is trained once pe
 """
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import tyro
 
 from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData
@@ -29,8 +32,12 @@ from s2p_gym.training.dynamics import (
     train,
     train_on_data,
 )
+from s2p_gym.training.run import RunConfig
 
 NS, NA = 4, 2
+LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "dynamics" / "linear"
+"""A run folder in the layout before ``checkpoints/``: the ensemble, split, log, evaluation and
+``train_summary.json`` in the folder itself (:func:`legacy_config` on ``linear_data(6, 30)``)."""
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -77,17 +84,14 @@ def linear_data(episodes: int = 12, steps: int = 100, seed: int = 0) -> OfflineD
     )
 
 
-def small_config(**overrides) -> DynamicsTrainConfig:
+def small_config(out: Path | None = None, resume: bool = False, **overrides):
     values = dict(
-        members=5,
-        hidden=64,
-        layers=3,
+        model=EnsembleConfig(members=5, hidden=64, layers=3),
         batch_size=64,
         lr=3e-3,
         max_steps=600,
         patience=20,
-        device="cpu",
-        progress=False,
+        run=RunConfig(out=str(out or "unused"), resume=resume, device="cpu"),
     )
     values.update(overrides)
     return DynamicsTrainConfig(**values)
@@ -124,8 +128,10 @@ def holdout_nll(model: DynamicsEnsemble, data: OfflineData, rows: np.ndarray) ->
 def test_config_round_trip_and_defaults():
     config = EnsembleConfig(17, 6)
     assert (config.members, config.hidden, config.layers) == (7, 256, 3)
-    assert config.weight_decay == (2.5e-5, 5e-5, 7.5e-5, 1e-4)
-    assert EnsembleConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    assert config.layer_decay == (2.5e-5, 5e-5, 7.5e-5, 1e-4)
+    assert EnsembleConfig(17, 6, layers=4).layer_decay == (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+    restored = EnsembleConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    assert restored.to_dict() == config.to_dict() and restored.weight_decay is not None
     with pytest.raises(ValueError, match="Unknown"):
         EnsembleConfig.from_dict({**config.to_dict(), "extra": 1})
     with pytest.raises(ValueError, match="weight-decay"):
@@ -287,12 +293,14 @@ def test_beats_the_no_change_baseline(data, split, model):
 def test_train_command_writes_its_outputs(tmp_path, data, monkeypatch):
     monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
     out = tmp_path / "run"
-    config = small_config(dataset="synthetic/linear", out=str(out), max_steps=60, elites=3)
+    config = small_config(out, dataset="synthetic/linear", max_steps=60, elites=3)
     summary = train(config)
     written = ["dynamics.safetensors", "dynamics.json", "split.json", "log.csv"]
-    for name in [*written, "evaluation.json", "train_summary.json"]:
+    for name in [*written, "evaluation.json", "summary.json"]:
         assert (out / name).is_file(), name
     assert summary["steps"] == 60 and len(summary["elites"]) == 3
+    assert summary["stop_reason"] == "max_steps" and summary["evaluation"].keys() == {"1", "5"}
+    assert json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(summary))
     split = json.loads((out / "split.json").read_text())
     held_out = np.asarray(split["holdout_episode_starts"])
     assert split["train_transitions"] == len(data) - 100 * len(held_out)
@@ -307,3 +315,99 @@ def test_train_command_writes_its_outputs(tmp_path, data, monkeypatch):
     )
     assert results["held_out"] and results["episodes"] == len(held_out)
     assert json.loads((tmp_path / "e.json").read_text())["horizons"].keys() == {"1", "5"}
+
+
+def test_configs_parse_with_the_flags_of_the_cli():
+    config = tyro.cli(
+        DynamicsTrainConfig,
+        args=["--members", "3", "--max-steps", "50", "--horizons", "1", "2", "--elites", "2"],
+    )
+    assert (config.model.members, config.max_steps, config.horizons) == (3, 50, (1, 2))
+    assert config.model.hidden == EnsembleConfig().hidden and config.max_epochs is None
+    assert config.model.state_dim is None, "set from the data, not a flag"
+    deeper = tyro.cli(DynamicsTrainConfig, args=["--layers", "4"]).model
+    assert len(deeper.layer_decay) == 5, "the default decay follows --layers"
+    evaluate_config = tyro.cli(DynamicsEvaluateConfig, args=["--json", "e.json"])
+    assert evaluate_config.json == "e.json" and DynamicsEvaluateConfig().json is None
+    for bad in [{"elites": 8}, {"horizons": ()}, {"max_steps": 0}]:
+        with pytest.raises(ValueError):
+            DynamicsTrainConfig(**bad)
+
+
+def test_an_interrupted_fit_resumes_exactly(tmp_path, data, monkeypatch):
+    """Checkpoints at epoch ends carry the optimiser, best snapshots, counters and RNG: a
+    run stopped at a checkpoint and resumed ends where an uninterrupted one does."""
+    monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
+    settings = dict(dataset="synthetic/linear", max_steps=60, checkpoint_every=20)
+    whole = train(small_config(tmp_path / "whole", **settings))
+
+    class Interrupted(Exception):
+        pass
+
+    save_checkpoint = dynamics_training.Run.save_checkpoint
+
+    def save_then_stop(run, step, write):
+        save_checkpoint(run, step, write)
+        raise Interrupted
+
+    with monkeypatch.context() as patch:
+        patch.setattr(dynamics_training.Run, "save_checkpoint", save_then_stop)
+        with pytest.raises(Interrupted):
+            train(small_config(tmp_path / "parts", **settings))
+    (checkpoint,) = (tmp_path / "parts" / "checkpoints").iterdir()
+    assert 20 <= int(checkpoint.name.split("_")[1]) < 60, "the first epoch end past step 20"
+    resumed = train(small_config(tmp_path / "parts", resume=True, **settings))
+    assert resumed["steps"] == whole["steps"] == 60
+    for key in ("holdout_mse", "holdout_nll", "elites", "evaluation"):
+        assert resumed[key] == whole[key], key
+    a = DynamicsEnsemble.load(tmp_path / "whole").state_dict()
+    b = DynamicsEnsemble.load(tmp_path / "parts").state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    whole_log = (tmp_path / "whole" / "log.csv").read_text().splitlines()
+    parts_log = (tmp_path / "parts" / "log.csv").read_text().splitlines()
+    assert len(parts_log) == len(whole_log)
+
+
+def legacy_config(out: Path, **overrides) -> DynamicsTrainConfig:
+    """The config of the run in :data:`LEGACY`."""
+    values = dict(
+        dataset="synthetic/linear",
+        model=EnsembleConfig(members=2, hidden=8, layers=2),
+        batch_size=32,
+        max_steps=30,
+        elites=1,
+        evaluation_fraction=0.2,
+        run=RunConfig(out=str(out), device="cpu", threads=1),
+    )
+    return DynamicsTrainConfig(**(values | overrides))
+
+
+def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, monkeypatch):
+    data = linear_data(episodes=6, steps=30)
+    monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
+    out = tmp_path / "old"
+    shutil.copytree(LEGACY, out)
+    report = evaluate_checkpoint(
+        DynamicsEvaluateConfig(checkpoint=str(out), dataset="synthetic/linear", json=None)
+    )
+    expected = json.loads((LEGACY / "evaluation.json").read_text())
+    assert report == expected | {"checkpoint": str(out)}
+    loaded = DynamicsEnsemble.load(out)  # what the synthetic env and augment load
+    assert (
+        loaded.elites.tolist() == json.loads((LEGACY / "train_summary.json").read_text())["elites"]
+    )
+    # The same config fits the same ensemble: the fit's numerics are those of the old run.
+    split = json.loads((LEGACY / "split.json").read_text())
+    rows = episode_transitions(
+        data, np.setdiff1d(data.episode_start, split["holdout_episode_starts"])
+    )
+    refit = train_on_data(data, legacy_config(out), transitions=rows)
+    for key, value in loaded.state_dict().items():
+        torch.testing.assert_close(refit.state_dict()[key], value, rtol=0, atol=0, msg=key)
+    before = (out / "dynamics.safetensors").read_bytes()
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(legacy_config(out))
+    with pytest.raises(FileExistsError, match="no training state"):
+        train(legacy_config(out, run=RunConfig(out=str(out), resume=True, device="cpu")))
+    assert (out / "dynamics.safetensors").read_bytes() == before

@@ -1,7 +1,10 @@
 import copy
+import dataclasses
 import importlib.metadata
 import json
+import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,20 +21,27 @@ from s2p_gym.evaluation.generator_quality import (
     running_mean,
 )
 from s2p_gym.models.backbones import file_sha256
-from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.models.generator import GeneratorArchitecture, S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
     GeneratorTrainConfig,
+    GeneratorTrainer,
     chain_batch,
     chain_indices,
     holdout_curve_series,
+    run_checkpoint,
     run_start_step,
     train,
-    train_step,
     unrolled_frames,
 )
+from s2p_gym.training.run import RunConfig
 
 DATASET = "s2p/cartpole-swingup-random"
+LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "generator" / "run"
+"""A generator run folder written by the code before the run scaffold (``trainer.*`` beside
+``generator.*``, ``split.json``, ``log.csv``, ``train_summary.json``): 2 L1-only steps of a
+16 px model on :func:`dataset`'s episodes (``make_legacy_run.py`` beside it)."""
+LEGACY_MODEL = dict(w_dim=8, base_channels=4, max_channels=8, mat_hidden=4, pe_frequencies=2)
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +52,18 @@ def dataset(tmp_path_factory):
         patch.setenv("MINARI_DATASETS_PATH", str(root))
         build_dataset(BuildConfig(name="cartpole-swingup-random", steps=375, image_size=32))
         yield load_offline_data(DATASET, progress=False), root
+
+
+def config_of(**values) -> GeneratorTrainConfig:
+    """A training config from flat arguments, as the command line's flags name them."""
+    names = {
+        kind: {f.name for f in dataclasses.fields(kind)}
+        for kind in (GeneratorArchitecture, RunConfig)
+    }
+    model = {k: v for k, v in values.items() if k in names[GeneratorArchitecture]}
+    run = {k: v for k, v in values.items() if k in names[RunConfig]}
+    rest = {k: v for k, v in values.items() if k not in model and k not in run}
+    return GeneratorTrainConfig(model=GeneratorArchitecture(**model), run=RunConfig(**run), **rest)
 
 
 def tiny(out, **overrides) -> GeneratorTrainConfig:
@@ -61,7 +83,12 @@ def tiny(out, **overrides) -> GeneratorTrainConfig:
         threads=1,
     )
     values.update(overrides)
-    return GeneratorTrainConfig(**values)
+    return config_of(**values)
+
+
+def trainer_meta(run) -> dict:
+    """The trainer.json of a run folder's newest checkpoint."""
+    return json.loads((run_checkpoint(run) / "trainer.json").read_text())
 
 
 def training_l1(generator: S2PGenerator, data, targets) -> float:
@@ -111,7 +138,12 @@ def test_training_lowers_l1_and_resumes(dataset, tmp_path, monkeypatch):
     summary = train(tiny(out, steps=60, adversarial_weight=0.0, resume=True))
     after = training_l1(S2PGenerator.load(out), data, targets)
     assert summary["steps"] == 60 and after < before
-    assert json.loads((out / "trainer.json").read_text())["step"] == 60
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert {"steps", "images_per_s", "device", "losses", "precision"} <= set(summary)
+    # One checkpoint, the newest, in checkpoints/; the drop-in model at the top of the run.
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["step_000000060"]
+    assert trainer_meta(out)["step"] == 60
+    assert not (out / "trainer.json").exists()
     assert (out / "samples" / "step_0000060.png").is_file()
     log = (out / "log.csv").read_text().splitlines()
     assert log[0].startswith("step,images_per_s,lr,l1,l2,holdout_psnr_h25,copy_prev_psnr_h25")
@@ -156,8 +188,7 @@ def test_train_step_scores_each_generated_frame_against_its_own_target(dataset):
     expected_l1 = (generated - real).abs().mean().item()
     expected_l2 = (generated - real).square().mean().item()
     config = GeneratorTrainConfig(batch_size=3, unroll=4, adversarial_weight=0.0)
-    optimizer = torch.optim.Adam(generator.parameters(), 1e-3)
-    losses = train_step(config, generator, optimizer, None, None, None, state, real, first, "fp32")
+    losses = GeneratorTrainer(config, generator, None, None, "fp32").step(state, real, first)
     assert losses == {
         "l1": pytest.approx(expected_l1, rel=1e-5),
         "l2": pytest.approx(expected_l2, rel=1e-5),
@@ -182,8 +213,7 @@ def test_pixel_loss_weights_set_the_generator_gradient(dataset, l1_weight, l2_we
     config = GeneratorTrainConfig(
         batch_size=2, unroll=3, adversarial_weight=0.0, l1_weight=l1_weight, l2_weight=l2_weight
     )
-    optimizer = torch.optim.Adam(generator.parameters(), 1e-3)
-    train_step(config, generator, optimizer, None, None, None, state, real, first, "fp32")
+    GeneratorTrainer(config, generator, None, None, "fp32").step(state, real, first)
     fake = unrolled_frames(reference, state.view(2, 3, -1), first).flatten(0, 1)
     loss = l1_weight * (fake - real).abs().mean() + l2_weight * (fake - real).square().mean()
     loss.backward()
@@ -254,18 +284,53 @@ def test_learning_rate_decays_linearly_at_the_end():
 )
 def test_config_rejects_bad_arguments(overrides, message):
     with pytest.raises(ValueError, match=message):
-        GeneratorTrainConfig(**overrides)
+        config_of(**overrides)
 
 
 def test_config_builds_the_generator_it_names():
-    config = GeneratorTrainConfig(pe_frequencies=4, image_encoder=True, output_blend=True)
+    config = config_of(pe_frequencies=4, image_encoder=True, output_blend=True)
     built = config.generator_config(state_dim=6, image_size=32)
     assert (built.pe_frequencies, built.image_encoder, built.output_blend) == (4, True, True)
     assert built.state_dim == 6 and built.image_size == 32
-    assert built.mapping_lr_multiplier == config.mapping_lr_multiplier
+    assert built.mapping_lr_multiplier == config.model.mapping_lr_multiplier == 1.0
 
 
-@pytest.mark.parametrize("horizons", ["", "0,5", "1,x", "-1"])
+def test_command_line_flags_keep_their_names():
+    import tyro
+
+    args = "--dataset d --out o --resume --threads 2 --w-dim 64 --unroll 3 --init-from src"
+    args += " --image-encoder --no-positional-encoding --pe-frequencies 4 --l2-weight 2.5"
+    args += " --precision fp32 --discriminator-norm instance --image-size 32 --vgg-weights v"
+    config = tyro.cli(GeneratorTrainConfig, args=args.split())
+    assert (config.run.out, config.run.resume, config.run.threads) == ("o", True, 2)
+    assert (config.model.w_dim, config.model.pe_frequencies) == (64, 4)
+    assert config.model.image_encoder and not config.model.positional_encoding
+    assert config.model.mapping_input_norm is None  # follows the encoding: off
+    assert (config.unroll, config.init_from, config.l2_weight) == (3, "src", 2.5)
+    assert (config.precision, config.discriminator_norm) == ("fp32", "instance")
+    assert (config.image_size, config.vgg_weights) == (32, "v")
+    defaults = tyro.cli(GeneratorTrainConfig, args=[])
+    assert defaults.init_from is None and defaults.image_size is None
+    assert defaults.vgg_weights is None and defaults.model == GeneratorArchitecture()
+    evaluate = tyro.cli(
+        EvaluateGeneratorConfig,
+        args=[
+            "--checkpoint",
+            "c",
+            "--horizons",
+            "1",
+            "5",
+            "--gif-frames",
+            "4",
+            "--lpips-net",
+            "none",
+        ],
+    )
+    assert evaluate.horizons == (1, 5) and evaluate.gif_frames == 4
+    assert evaluate.json is None and evaluate.lpips_lin is None
+
+
+@pytest.mark.parametrize("horizons", [(), (0, 5), (1, "x"), (-1,)])
 def test_evaluation_rejects_bad_horizons_before_loading_anything(horizons):
     # The checkpoint does not exist: the error must come from the config, not from loading.
     with pytest.raises(ValueError, match="positive ints"):
@@ -273,6 +338,10 @@ def test_evaluation_rejects_bad_horizons_before_loading_anything(horizons):
 
 
 def test_evaluation_checks_its_lpips_arguments_before_loading_anything(tmp_path):
+    from s2p_gym.evaluation.generator_quality import LPIPS_NETS
+    from s2p_gym.evaluation.lpips import LPIPS_BACKBONES
+
+    assert set(LPIPS_NETS) == {*LPIPS_BACKBONES, "none"}  # the flag's choices: every backbone
     with pytest.raises(ValueError, match="lpips_net must be 'none' or one of"):
         EvaluateGeneratorConfig(checkpoint="/nonexistent", lpips_net="squeeze")
     # A weights file the user named must exist; no checkpoint or dataset is opened.
@@ -295,8 +364,8 @@ def test_evaluation_skips_lpips_only_where_the_user_did_not_ask_for_it(fake_lpip
     assert model is None and "skipped" in why_not
 
 
-def test_evaluation_parses_horizons():
-    assert EvaluateGeneratorConfig(horizons="1, 5,25,").horizon_list() == [1, 5, 25]
+def test_evaluation_takes_horizons_as_ints():
+    assert EvaluateGeneratorConfig(horizons=[1, np.int64(5), 25]).horizons == (1, 5, 25)
 
 
 def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
@@ -313,7 +382,7 @@ def test_resume_refuses_another_architecture(dataset, tmp_path, monkeypatch):
     # An L1-only start may go on with discriminators: they start fresh and are saved from then.
     summary = train(tiny(out, steps=2, resume=True, holdout_eval_episodes=0))
     assert summary["steps"] == 2 and {"d", "adv"} <= set(summary["losses"])
-    assert "d_opt" in json.loads((out / "trainer.json").read_text())
+    assert "d_opt" in trainer_meta(out)
     # Its discriminators have spectral norm alone: instance-norm ones would load the same
     # tensors without error and compute another function.
     with pytest.raises(ValueError, match="discriminator_norm: saved 'none', asked 'instance'"):
@@ -348,7 +417,7 @@ def test_runs_record_every_build_of_their_dataset_and_warn_on_another(
     # The fine-tune's weights carry both builds, so scoring it warns as well.
     lineage = json.loads((tuned / "split.json").read_text())["trained_on_requirements"]
     assert lineage == [other, installed]
-    evaluate = dict(dataset=DATASET, horizons="1", max_episodes=1, gif_frames=5)
+    evaluate = dict(dataset=DATASET, horizons=(1,), max_episodes=1, gif_frames=5)
     with pytest.warns(UserWarning, match=differ):
         report = evaluate_generator(EvaluateGeneratorConfig(checkpoint=str(tuned), **evaluate))
     assert report["training_dataset_requirements"] == [other, installed]
@@ -379,7 +448,7 @@ def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_pa
     train(tiny(out, steps=1, **settings))
     saved = {
         k[len("generator.") :]: v
-        for k, v in load_file(str(out / "trainer.safetensors")).items()
+        for k, v in load_file(str(run_checkpoint(out) / "trainer.safetensors")).items()
         if k.startswith("generator.")
     }
     # Simulate the crash: generator.safetensors now holds other weights than the trainer's.
@@ -413,7 +482,7 @@ def test_init_from_starts_a_new_run_from_another_runs_weights(dataset, tmp_path,
     started = dict(S2PGenerator.load(tuned).named_parameters())
     for name, value in S2PGenerator.load(source).named_parameters():
         assert torch.allclose(started[name], value, atol=1e-6), name
-    saved = json.loads((tuned / "trainer.json").read_text())
+    saved = trainer_meta(tuned)
     assert saved["step"] == 1 and saved["config"]["init_from"] == str(source)
     # On a shared step axis the fine-tune's log starts where its source stopped.
     assert run_start_step(source) == 0 and run_start_step(tuned) == 3
@@ -421,10 +490,12 @@ def test_init_from_starts_a_new_run_from_another_runs_weights(dataset, tmp_path,
     # The discriminators come along too; a fresh run of the same seed holds other weights.
     from safetensors.torch import load_file
 
-    source_d, tuned_d = (load_file(str(run / "trainer.safetensors")) for run in (source, tuned))
+    source_d, tuned_d = (
+        load_file(str(run_checkpoint(run) / "trainer.safetensors")) for run in (source, tuned)
+    )
     fresh = tmp_path / "fresh"
     train(tiny(fresh, steps=1, lr=1e-12, **settings))
-    fresh_d = load_file(str(fresh / "trainer.safetensors"))
+    fresh_d = load_file(str(run_checkpoint(fresh) / "trainer.safetensors"))
     d_names = [n for n in source_d if n.startswith("d.") and not n.endswith(("_u", "_v"))]
     assert d_names
     assert all(torch.allclose(tuned_d[n], source_d[n], atol=1e-6) for n in d_names)
@@ -464,7 +535,7 @@ def test_adversarial_training_runs_and_evaluation_reports(
         warnings.simplefilter("always")
         report = evaluate_generator(
             EvaluateGeneratorConfig(
-                checkpoint=str(out), dataset=DATASET, horizons="1,5", stride=20, gif_frames=10
+                checkpoint=str(out), dataset=DATASET, horizons=(1, 5), stride=20, gif_frames=10
             )
         )
     assert not [w for w in caught if "episodes differ" in str(w.message)]
@@ -507,7 +578,7 @@ def test_adversarial_training_runs_and_evaluation_reports(
             EvaluateGeneratorConfig(
                 checkpoint=str(out),
                 dataset=DATASET,
-                horizons="1",
+                horizons=(1,),
                 stride=20,
                 gif_frames=2,
                 lpips_backbone=str(backbone),
@@ -530,3 +601,42 @@ def test_adversarial_training_runs_and_evaluation_reports(
     horizon_1 = with_lpips["horizon_1"]
     assert horizon_1["copy_prev_lpips"] == pytest.approx(horizon_1["copy_first_lpips"])
     assert len(with_lpips["episode_by_step"]["lpips"]) == 125
+
+
+def test_a_run_from_before_the_run_scaffold_loads_fine_tunes_and_resumes(
+    dataset, tmp_path, monkeypatch
+):
+    from safetensors.torch import load_file
+
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    legacy = tmp_path / "legacy"
+    shutil.copytree(LEGACY, legacy)
+    settings = dict(LEGACY_MODEL, image_size=16, batch_size=2, unroll=2, adversarial_weight=0.0)
+    settings |= dict(holdout_eval_episodes=1, checkpoint_every=1, sample_every=1)
+    # Its drop-in model loads as it was trained.
+    before = S2PGenerator.load(legacy)
+    assert (before.config.w_dim, before.config.image_size) == (8, 16)
+    assert run_checkpoint(legacy) == legacy
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(tiny(legacy, steps=3, **settings))
+    # A --init-from source as it is: the fine-tune starts from its weights and its step.
+    tuned = tmp_path / "tuned"
+    train(tiny(tuned, steps=1, lr=1e-12, init_from=str(legacy), **settings))
+    started = dict(S2PGenerator.load(tuned).named_parameters())
+    for name, value in before.named_parameters():
+        assert torch.allclose(started[name], value, atol=1e-6), name
+    assert run_start_step(tuned) == 2
+    # Resumed, it trains one more step with its optimiser's state and moves to checkpoints/.
+    summary = train(tiny(legacy, steps=3, resume=True, **settings))
+    assert summary["steps"] == 3 and trainer_meta(legacy)["step"] == 3
+    checkpoint = run_checkpoint(legacy)
+    assert checkpoint == legacy / "checkpoints" / "step_000000003"
+    adam_steps = load_file(str(checkpoint / "trainer.safetensors"))["g_opt.0.step"]
+    assert adam_steps.item() == 3  # two saved by the old code, one now
+    assert not (legacy / "trainer.json").exists()  # the superseded legacy checkpoint
+    assert len((legacy / "log.csv").read_text().splitlines()) == 1 + 3
+    after = S2PGenerator.load(legacy)
+    assert any(
+        not torch.equal(a, b) for a, b in zip(before.parameters(), after.parameters(), strict=True)
+    )

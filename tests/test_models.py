@@ -11,6 +11,7 @@ import torch
 
 from s2p_gym.models import (
     MAT,
+    GeneratorArchitecture,
     GeneratorConfig,
     MultiScaleDiscriminator,
     PerceptualLoss,
@@ -328,6 +329,30 @@ def test_checkpoints_from_before_the_new_options_load_as_trained():
     assert loaded.output_blend is False and loaded.mapping_input_norm is True
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
+    # Every other field is in every generator.json: its absence is no old file but a wrong one.
+    del config["w_dim"]
+    with pytest.raises(ValueError, match=r"missing keys \['w_dim'\]"):
+        GeneratorConfig.from_dict(config)
+    with pytest.raises(ValueError, match=r"unknown keys \['width'\]"):
+        GeneratorConfig.from_dict({**tiny_generator().config.to_dict(), "width": 3})
+
+
+def test_generator_config_is_its_architecture_on_the_data():
+    architecture = GeneratorArchitecture(w_dim=24, pe_frequencies=3, image_encoder=True)
+    config = GeneratorConfig.build(architecture, state_dim=6, image_size=32)
+    assert (config.state_dim, config.image_size) == (6, 32)
+    for name in ("w_dim", "pe_frequencies", "image_encoder", "base_channels", "modulation"):
+        assert getattr(config, name) == getattr(architecture, name), name
+    # Unset, the mapping's input norm follows the positional encoding (and stays unset in the
+    # architecture, so that a no-PE command line gets it off).
+    assert architecture.mapping_input_norm is None and config.mapping_input_norm is True
+    bare = GeneratorArchitecture(positional_encoding=False)
+    assert GeneratorConfig.build(bare, 6, 32).mapping_input_norm is False
+    # Keyword-only: GeneratorConfig(17, 64) would otherwise give w_dim=17 silently.
+    with pytest.raises(TypeError):
+        GeneratorConfig(6, 32)
+    with pytest.raises(ValueError, match="GeneratorArchitecture.max_channels"):
+        GeneratorArchitecture(base_channels=64, max_channels=32)
 
 
 def test_precision_helpers():

@@ -99,3 +99,11 @@ def test_steps_log_and_summary(tmp_path):
 def test_run_config_checks_inputs(bad):
     with pytest.raises(ValueError):
         RunConfig(**bad)
+
+
+def test_steps_without_total_count_the_step_broken_out_of(tmp_path):
+    run = Run(RunConfig(out=str(tmp_path), device="cpu"), "test", "state.json")
+    for step in run.steps(None, initial=3):
+        if step == 7:
+            break
+    assert run.finish({})["steps"] == 7

@@ -1,6 +1,11 @@
+import json
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
+import tyro
 
 from s2p_gym.checkpoint import load_tensors
 from s2p_gym.policies.sac import (
@@ -13,12 +18,18 @@ from s2p_gym.policies.sac import (
     snapshot_schedule,
     train,
 )
+from s2p_gym.training.run import RunConfig
+
+LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "sac"
+"""Runs in the layout before the shared run folder (single checkpoint in ``checkpoint/``):
+``interrupted`` stopped right after its step-150 checkpoint, ``resumed-by-old-code`` is that
+run resumed to step 300 by the code that wrote it (:func:`legacy_config`)."""
 
 
-def tiny_config(tmp_path, **overrides) -> SACConfig:
+def tiny_config(tmp_path, resume=False, **overrides) -> SACConfig:
     values = dict(
         task="cartpole-swingup",
-        out=str(tmp_path / "sac"),
+        run=RunConfig(out=str(tmp_path / "sac"), resume=resume, device="cpu", threads=1),
         total_steps=300,
         learning_starts=200,
         batch_size=32,
@@ -42,13 +53,15 @@ def test_train_writes_policies_and_resumes(tmp_path):
     with pytest.raises(FileExistsError, match="--resume"):
         train(tiny_config(tmp_path))
     resumed = train(tiny_config(tmp_path, total_steps=400, resume=True))
-    _, saved = load_tensors(out / "checkpoint", "learner")
+    assert [path.name for path in (out / "checkpoints").iterdir()] == ["step_000000400"]
+    _, saved = load_tensors(out / "checkpoints" / "step_000000400", "learner")
     assert saved["step"] == 400 and resumed["total_steps"] == 400
+    assert json.loads((out / "summary.json").read_text()) == resumed
+    assert resumed["steps"] == 400 and resumed["device"] == "cpu"
     # The card names exactly the snapshots on disk, old schedule and new.
     assert resumed["snapshot_steps"] == [200, 250, 300]
     for step in resumed["snapshot_steps"]:
         assert (out / "policy" / f"snapshot_{step:07d}.safetensors").is_file()
-    assert not (out / "checkpoint.tmp").exists() and not (out / "checkpoint.old").exists()
     rows = (out / "eval.csv").read_text().splitlines()
     assert [row.split(",")[0] for row in rows[1:]] == ["250", "300", "400"]
 
@@ -88,3 +101,73 @@ def test_replay_buffer_save_load(tmp_path):
 def test_snapshot_schedule_is_even():
     config = SACConfig(total_steps=10_000, learning_starts=1000, snapshots=3)
     assert snapshot_schedule(config) == [1000, 4000, 7000]
+
+
+def test_config_parses_with_the_flags_of_the_cli():
+    config = tyro.cli(
+        SACConfig,
+        args=["--task", "walker-walk", "--total-steps", "20000", "--out", "o", "--resume"],
+    )
+    assert (config.task, config.total_steps) == ("walker-walk", 20_000)
+    assert (config.run.out, config.run.resume, config.run.threads) == ("o", True, 1)
+    assert SACConfig().run.out == "runs/sac/reacher-easy"
+    for bad, message in [
+        ({"total_steps": 100, "learning_starts": 100}, "learning_starts"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"run": RunConfig(device="cuda")}, "--device cpu"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            SACConfig(**bad)
+
+
+def legacy_config(out: Path, resume: bool = True) -> SACConfig:
+    """The config of the runs in :data:`LEGACY`."""
+    return SACConfig(
+        task="cartpole-swingup",
+        total_steps=300,
+        learning_starts=50,
+        batch_size=32,
+        hidden_size=16,
+        snapshots=2,
+        checkpoint_every=150,
+        eval_every=150,
+        eval_episodes=1,
+        run=RunConfig(out=str(out), resume=resume, device="cpu", threads=1),
+    )
+
+
+def assert_same_tensors(got_folder: Path, want_folder: Path, name: str) -> dict:
+    got, got_meta = load_tensors(got_folder, name)
+    want, want_meta = load_tensors(want_folder, name)
+    assert got.keys() == want.keys()
+    for key in want:
+        torch.testing.assert_close(got[key], want[key], rtol=0, atol=0, msg=key)
+    return got_meta, want_meta
+
+
+def test_old_layout_run_resumes_exactly(tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(LEGACY / "interrupted", out)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(legacy_config(out, resume=False))
+    summary = train(legacy_config(out))
+    reference = LEGACY / "resumed-by-old-code"
+
+    checkpoint = out / "checkpoints" / "step_000000300"
+    got, want = assert_same_tensors(checkpoint, reference / "checkpoint", "learner")
+    for key in ("step", "episodes", "rng", "optimizers"):
+        assert got[key] == want[key], key
+    assert not (out / "checkpoint").exists(), "the legacy checkpoint is superseded"
+    with (
+        np.load(checkpoint / "replay.npz") as replay,
+        np.load(reference / "checkpoint" / "replay.npz") as expected,
+    ):
+        assert replay.files == expected.files
+        for name in expected.files:
+            np.testing.assert_array_equal(replay[name], expected[name])
+    for stem in ("snapshot_0000175", "expert"):
+        assert_same_tensors(out / "policy", reference / "policy", stem)
+    assert (out / "eval.csv").read_text() == (reference / "eval.csv").read_text()
+    card = json.loads((reference / "policy" / "card.json").read_text())
+    for key in ("snapshot_steps", "expert_return_mean", "expert_return_std", "total_steps"):
+        assert summary[key] == card[key], key

@@ -6,6 +6,7 @@ Any offline RL code that takes a dict of arrays per step can train on the mix:
 ...                        load_offline_data("s2p/reacher-easy-random-s2p"), real_fraction=0.5)
 >>> batch = sampler.sample(256, np.random.default_rng(0))   # numpy arrays
 >>> tensors = to_tensors(batch, "cuda")                     # or torch tensors
+>>> loader = DataLoader(MixedBatches(sampler, 256), batch_size=None, num_workers=2)
 
 The batch layout is :meth:`OfflineData.sample`'s plus ``synthetic`` ``(B,)`` bool.
 """
@@ -13,10 +14,11 @@ The batch layout is :meth:`OfflineData.sample`'s plus ``synthetic`` ``(B,)`` boo
 from __future__ import annotations
 
 import numpy as np
+from torch.utils.data import IterableDataset, get_worker_info
 
 from s2p_gym.data.loader import OfflineData
 
-__all__ = ["MixedSampler", "synthetic_indices", "to_tensors"]
+__all__ = ["MixedBatches", "MixedSampler", "draw_batch", "synthetic_indices", "to_tensors"]
 
 
 def synthetic_indices(data: OfflineData) -> np.ndarray:
@@ -91,3 +93,71 @@ def to_tensors(batch: dict[str, np.ndarray], device="cpu") -> dict:
             tensor = tensor.float()
         tensors[key] = tensor.to(device, non_blocking=True)
     return tensors
+
+
+def draw_batch(
+    source: OfflineData | MixedSampler,
+    batch_size: int,
+    rng: np.random.Generator,
+    frame_stack: int = 3,
+) -> dict[str, np.ndarray]:
+    """A batch of a :class:`MixedSampler` or a uniform one of an ``OfflineData``, both with
+    the ``synthetic`` flag (all False for a dataset that flags none)."""
+    if isinstance(source, MixedSampler):
+        return source.sample(batch_size, rng, frame_stack)
+    if not isinstance(source, OfflineData):
+        raise TypeError(
+            f"Expected an OfflineData or a MixedSampler, got {type(source).__name__}; load a "
+            "dataset with s2p_gym.data.loader.load_offline_data."
+        )
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}.")
+    index = rng.integers(0, len(source), batch_size)
+    batch = source.batch(index, frame_stack)
+    flags = source.synthetic
+    batch["synthetic"] = np.zeros(batch_size, bool) if flags is None else flags[index]
+    return batch
+
+
+class MixedBatches(IterableDataset):
+    """Batches of a :class:`MixedSampler` (or an ``OfflineData``) as torch tensors, for a
+    ``torch.utils.data.DataLoader(MixedBatches(...), batch_size=None, num_workers=n)``: the
+    batches are already whole, so the loader must not batch them again.
+
+    Args:
+        source: what :func:`draw_batch` draws from.
+        batch_size: transitions per batch.
+        frame_stack: frames per observation.
+        seed: worker ``w`` draws from ``np.random.default_rng([seed, w])`` (0 without
+            workers), so workers never repeat each other's batches.
+        batches: batches per pass over the dataset, split between the workers; None: endless.
+    """
+
+    def __init__(
+        self,
+        source: OfflineData | MixedSampler,
+        batch_size: int = 256,
+        frame_stack: int = 3,
+        seed: int = 0,
+        batches: int | None = None,
+    ) -> None:
+        if not isinstance(source, OfflineData | MixedSampler):
+            raise TypeError(f"Expected an OfflineData or a MixedSampler, got {type(source)}.")
+        if batch_size < 1 or frame_stack < 1:
+            raise ValueError(
+                f"batch_size and frame_stack must be >= 1, got {batch_size}, {frame_stack}."
+            )
+        if batches is not None and batches < 0:
+            raise ValueError(f"batches must be >= 0 or None (endless), got {batches}.")
+        self.source, self.batch_size, self.frame_stack = source, batch_size, frame_stack
+        self.seed, self.batches = seed, batches
+
+    def __iter__(self):
+        info = get_worker_info()
+        worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
+        rng = np.random.default_rng([self.seed, worker])
+        count = None if self.batches is None else len(range(worker, self.batches, workers))
+        produced = 0
+        while count is None or produced < count:
+            yield to_tensors(draw_batch(self.source, self.batch_size, rng, self.frame_stack))
+            produced += 1

@@ -15,11 +15,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector import VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from s2p_gym.envs.conversions import OBS_TYPES, observation_space_for, validate_action
 from s2p_gym.tasks import TaskSpec, get_task
+
+try:
+    from gymnasium.vector import AutoresetMode
+
+    _NEXT_STEP_AUTORESET = AutoresetMode.NEXT_STEP
+except ImportError:  # gymnasium 1.0 (which d3rlpy pins) knows next-step autoreset only
+    _NEXT_STEP_AUTORESET = "next_step"
 
 __all__ = ["Imagination", "SyntheticEnv", "SyntheticVectorEnv", "RewardFunction"]
 
@@ -347,7 +354,7 @@ class SyntheticVectorEnv(VectorEnv):
     masks); ``start_frame`` after resets.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": _NEXT_STEP_AUTORESET, "render_modes": []}
 
     def __init__(
         self,

@@ -22,7 +22,7 @@ import logging
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import torch
@@ -37,7 +37,7 @@ from s2p_gym.models.backbones import existing_file
 logger = logging.getLogger(__name__)
 
 FID_NOT_COMPUTED = (
-    "FID is not computed: it needs Inception weights that cannot be fetched here, and a few "
+    "FID is not computed: it needs Inception weights, which are never downloaded, and a few "
     "held-out episodes are too few frames for a stable estimate."
 )
 
@@ -46,68 +46,71 @@ BY_STEP_SMOOTHING = 11
 few episodes is too noisy to read; the JSON keeps the raw means)."""
 
 
+LpipsNet = Literal["alex", "vgg", "none"]
+"""An LPIPS backbone of :data:`~s2p_gym.evaluation.lpips.LPIPS_BACKBONES`, or ``none``."""
+LPIPS_NETS: tuple[str, ...] = get_args(LpipsNet)
+
+
 @dataclass
 class EvaluateGeneratorConfig:
     """Arguments of ``s2p-gym evaluate generator``."""
 
     checkpoint: str = "runs/generator/reacher-easy-random"
-    """Folder of a trained generator (``S2PGenerator.load``)."""
+    """Folder of a trained generator (``S2PGenerator.load``): a training run's folder."""
     dataset: str = "s2p/reacher-easy-random"
     """Dataset whose held-out episodes are generated."""
-    horizons: str = "1,5,25"
-    """Fixed horizons, comma-separated."""
+    horizons: tuple[int, ...] = (1, 5, 25)
+    """Fixed horizons (recurrent steps from a real frame), e.g. ``--horizons 1 5 25``."""
     stride: int = 10
     """Start a fixed-horizon rollout at every stride-th frame."""
     max_episodes: int = 10
     """Held-out episodes to use at most."""
     zero_image: bool = False
     """Feed a black previous image at every step (the paper's ablation)."""
-    json: str = ""
-    """Write the figures here (default: ``<checkpoint>/evaluation.json``)."""
-    gif: str = ""
-    """Write the real | generated | error GIF here (default: beside the JSON)."""
-    gif_frames: int = 0
-    """Frames of the first episode in the GIF (0: the whole episode); the strip spans them."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default. Batch-1 recurrent generation runs best on
-    one: with two threads on two busy cores it ran 100x slower here."""
-    lpips_net: str = "alex"
+    json: str | None = None
+    """Write the figures here (unset: ``<checkpoint>/evaluation.json``)."""
+    gif: str | None = None
+    """Write the real | generated | error GIF here (unset: beside the JSON)."""
+    gif_frames: int | None = None
+    """Frames of the first episode in the GIF (unset: the whole episode); the strip spans them."""
+    threads: int | None = None
+    """Torch CPU threads; unset leaves torch's default. Batch-1 recurrent generation is too
+    small a workload to split: on a busy machine one thread runs it fastest."""
+    lpips_net: LpipsNet = "alex"
     """LPIPS backbone: ``alex`` (LPIPS's default), ``vgg``, or ``none`` to skip LPIPS. It is
     computed only from local weights; without them the JSON says what was missing."""
-    lpips_backbone: str = ""
-    """The backbone's ImageNet weights as torchvision saves them (default: torchvision's cache
+    lpips_backbone: str | None = None
+    """The backbone's ImageNet weights as torchvision saves them (unset: torchvision's cache
     file, e.g. ``$TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth``)."""
-    lpips_lin: str = ""
-    """LPIPS v0.1 linear weights (default: ``weights/v0.1/<net>.pth`` of an installed
-    ``lpips`` package)."""
+    lpips_lin: str | None = None
+    """LPIPS v0.1 linear weights (unset: ``weights/v0.1/<net>.pth`` of an installed ``lpips``
+    package)."""
 
     def __post_init__(self) -> None:
-        if self.lpips_net != "none" and self.lpips_net not in LPIPS_BACKBONES:
+        if self.lpips_net not in LPIPS_NETS:
             raise ValueError(
                 f"lpips_net must be 'none' or one of {sorted(LPIPS_BACKBONES)}, got "
                 f"{self.lpips_net!r}."
             )
-        for name, minimum in (("stride", 1), ("max_episodes", 1), ("gif_frames", 0)):
+        for name, minimum in (("stride", 1), ("max_episodes", 1)):
             if getattr(self, name) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
-        self.horizon_list()  # fail here, before a checkpoint or dataset is loaded
-        if self.lpips_backbone:
-            existing_file(self.lpips_backbone, "LPIPS backbone weights")
-        if self.lpips_lin:
-            existing_file(self.lpips_lin, "LPIPS linear weights")
-
-    def horizon_list(self) -> list[int]:
-        """The parsed ``horizons``: positive ints, e.g. ``"1,5,25"`` -> ``[1, 5, 25]``."""
-        try:
-            horizons = [int(h) for h in self.horizons.split(",") if h.strip()]
-        except ValueError:
-            horizons = []
-        if not horizons or min(horizons) < 1:
+        if self.gif_frames is not None and self.gif_frames < 1:
+            raise ValueError(f"gif_frames must be >= 1 (or unset), got {self.gif_frames}.")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
+        # Fail here, before a checkpoint or dataset is loaded.
+        horizons = tuple(self.horizons)
+        ints = all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) for h in horizons)
+        if not (horizons and ints and min(horizons) >= 1):
             raise ValueError(
-                f"horizons must be comma-separated positive ints such as '1,5,25', got "
-                f"{self.horizons!r}."
+                f"horizons must be positive ints such as (1, 5, 25), got {self.horizons!r}."
             )
-        return horizons
+        self.horizons = tuple(int(h) for h in horizons)
+        if self.lpips_backbone is not None:
+            existing_file(self.lpips_backbone, "LPIPS backbone weights")
+        if self.lpips_lin is not None:
+            existing_file(self.lpips_lin, "LPIPS linear weights")
 
 
 class LocalLPIPS(NamedTuple):
@@ -126,7 +129,7 @@ def local_lpips(config: EvaluateGeneratorConfig, image_size: int) -> LocalLPIPS:
     """
     if config.lpips_net == "none":
         return LocalLPIPS(None, "LPIPS was skipped (lpips_net 'none').")
-    named = bool(config.lpips_backbone or config.lpips_lin)
+    named = config.lpips_backbone is not None or config.lpips_lin is not None
     minimum = LPIPS_BACKBONES[config.lpips_net].min_image_size
     try:
         if image_size < minimum:
@@ -134,9 +137,7 @@ def local_lpips(config: EvaluateGeneratorConfig, image_size: int) -> LocalLPIPS:
                 f"LPIPS with {config.lpips_net} needs frames of at least {minimum} px, these "
                 f"are {image_size} px (lpips_net 'vgg' takes 16 px and up)."
             )
-        model = LPIPS.from_local(
-            config.lpips_net, config.lpips_backbone or None, config.lpips_lin or None
-        )
+        model = LPIPS.from_local(config.lpips_net, config.lpips_backbone, config.lpips_lin)
     except (FileNotFoundError, ValueError) as error:
         if named:
             raise
@@ -233,11 +234,76 @@ def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int
     )
 
 
+class Scores:
+    """Per-frame scores of generated frames and of the baselines, by group (``episode``,
+    ``horizon_<h>``) and name (``psnr``, ``copy_prev_ssim``...), for their means."""
+
+    def __init__(self, lpips_model: LPIPS | None) -> None:
+        self.metrics = {"psnr": psnr, "ssim": ssim}
+        if lpips_model is not None:
+            self.metrics["lpips"] = lpips_model.distance
+        self.groups: dict[str, dict[str, list[np.ndarray]]] = {}
+
+    def record(self, group: str, prefix: str, predicted: np.ndarray, target: np.ndarray) -> None:
+        """Scores ``predicted`` against ``target`` frames by every metric, under ``prefix``
+        (``""``: the generator; ``copy_prev_``, ``copy_first_``: the baselines)."""
+        for metric, score in self.metrics.items():
+            scores = self.groups.setdefault(group, {}).setdefault(f"{prefix}{metric}", [])
+            scores.append(score(predicted, target))
+
+    def record_baselines(
+        self, group: str, generated, target, previous: np.ndarray, start: np.ndarray
+    ) -> None:
+        """The generator's frames and the two baselines (the real previous frame, the real
+        start frame) against the same ``target`` frames."""
+        self.record(group, "", generated, target)
+        self.record(group, "copy_prev_", previous, target)
+        self.record(group, "copy_first_", start, target)
+
+    def means(self) -> dict[str, dict]:
+        """Mean of every score over all the frames of its group, and the group's frame count."""
+        report = {}
+        for group, values in self.groups.items():
+            report[group] = {
+                name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
+            }
+            report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
+        return report
+
+    def episode_by_step(self) -> dict[str, list]:
+        """The whole-episode scores per step of the episode, averaged over the episodes that
+        long, and how many episodes each step averages (``episodes``)."""
+        by_step = {name: mean_by_step(parts) for name, parts in self.groups["episode"].items()}
+        report = {name: np.round(means, 3).tolist() for name, (means, _) in by_step.items()}
+        report["episodes"] = by_step["psnr"][1].tolist()
+        return report
+
+
+def score_episode(
+    generator, frames: np.ndarray, states: np.ndarray, config: EvaluateGeneratorConfig, scores
+) -> np.ndarray:
+    """Records the scores of one episode (whole-episode generation from the real I_0 and each
+    fixed horizon); returns its real | generated | error frames for the GIF."""
+    generated = generator.generate(states[1:], frames[0], zero_image=config.zero_image)
+    first = np.broadcast_to(frames[0], frames[1:].shape)
+    scores.record_baselines("episode", generated, frames[1:], frames[:-1], first)
+    for h in config.horizons:
+        t0, last = fixed_horizon_rollouts(
+            generator, frames, states, h, config.stride, zero_image=config.zero_image
+        )
+        if len(t0):
+            target = frames[t0 + h]
+            scores.record_baselines(f"horizon_{h}", last, target, frames[t0 + h - 1], frames[t0])
+    shown = slice(None, config.gif_frames)
+    error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16)).astype(np.uint8)
+    return np.concatenate([frames[1:][shown], generated[shown], error[shown]], axis=2)
+
+
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
     from s2p_gym.models.generator import S2PGenerator
 
-    if config.threads:
+    if config.threads is not None:
         torch.set_num_threads(config.threads)
     checkpoint = Path(config.checkpoint)
     generator = S2PGenerator.load(checkpoint)
@@ -246,7 +312,6 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
-    horizons = config.horizon_list()
     split = read_split(checkpoint) or {}
     trained_on = trained_on_builds(split) if split else None
     if split.get("dataset") == config.dataset:
@@ -257,42 +322,12 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             warnings.warn(warning, stacklevel=2)
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 
-    sums: dict[str, dict[str, list]] = {}
-
-    metrics = {"psnr": psnr, "ssim": ssim}
-    if lpips_model is not None:
-        metrics["lpips"] = lpips_model.distance
-
-    def record(group: str, name: str, predicted: np.ndarray, target: np.ndarray) -> None:
-        for metric, score in metrics.items():
-            values = score(predicted, target)
-            sums.setdefault(group, {}).setdefault(f"{name}{metric}", []).append(values)
-
-    gif_frames = None
+    scores, gif_frames = Scores(lpips_model), None
     for start in tqdm(starts, desc="evaluating", unit="episode"):
         length = int(np.sum(data.episode_start == start))
-        frames = data.frames[start : start + length]
-        states = data.states[start : start + length]
-        generated = generator.generate(states[1:], frames[0], zero_image=config.zero_image)
-        record("episode", "", generated, frames[1:])
-        record("episode", "copy_prev_", frames[:-1], frames[1:])
-        record("episode", "copy_first_", np.broadcast_to(frames[0], frames[1:].shape), frames[1:])
-        if gif_frames is None:
-            shown = slice(None, config.gif_frames or None)
-            error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16))
-            columns = [frames[1:][shown], generated[shown], error[shown].astype(np.uint8)]
-            gif_frames = np.concatenate(columns, axis=2)
-        for h in horizons:
-            t0, last = fixed_horizon_rollouts(
-                generator, frames, states, h, config.stride, zero_image=config.zero_image
-            )
-            if len(t0) == 0:
-                continue
-            target = frames[t0 + h]
-            key = f"horizon_{h}"
-            record(key, "", last, target)
-            record(key, "copy_prev_", frames[t0 + h - 1], target)
-            record(key, "copy_first_", frames[t0], target)
+        episode = slice(start, start + length)
+        strip = score_episode(generator, data.frames[episode], data.states[episode], config, scores)
+        gif_frames = strip if gif_frames is None else gif_frames
 
     report: dict = {
         "checkpoint": str(checkpoint),
@@ -314,28 +349,22 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "lpips": asdict(lpips_model.weights) if lpips_model else None,
         "fid": None,
         "not_computed": [reason for reason in (lpips_missing, FID_NOT_COMPUTED) if reason],
+        **scores.means(),
     }
-    for group, values in sums.items():
-        report[group] = {
-            name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
-        }
-        report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
-    if "episode" in sums:
-        by_step = {name: mean_by_step(parts) for name, parts in sums["episode"].items()}
-        report["episode_by_step"] = {
-            name: np.round(means, 3).tolist() for name, (means, _) in by_step.items()
-        }
-        report["episode_by_step"]["episodes"] = by_step["psnr"][1].tolist()
-    json_path = Path(config.json) if config.json else checkpoint / "evaluation.json"
+    if "episode" in scores.groups:
+        report["episode_by_step"] = scores.episode_by_step()
+    _write_outputs(config, checkpoint, report, gif_frames)
+    return report
+
+
+def _write_outputs(config, checkpoint: Path, report: dict, gif_frames) -> None:
+    """The JSON, the PSNR-by-step plot beside it, the GIF and its strip."""
+    json_path = Path(config.json) if config.json is not None else checkpoint / "evaluation.json"
     write_json(json_path, report)
-    if "episode" in sums:
-        plot_psnr_by_step(
-            json_path.with_name(f"{json_path.stem}_by_step.png"),
-            report["episode_by_step"],
-            len(starts),
-        )
-    gif_path = Path(config.gif) if config.gif else json_path.with_suffix(".gif")
+    if "episode_by_step" in report:
+        plot_path = json_path.with_name(f"{json_path.stem}_by_step.png")
+        plot_psnr_by_step(plot_path, report["episode_by_step"], report["episodes"])
+    gif_path = Path(config.gif) if config.gif is not None else json_path.with_suffix(".gif")
     if gif_frames is not None:
         save_gif(gif_path, gif_frames, fps=10, scale=2)
         save_strip(gif_path.with_suffix(".png"), gif_frames, max_frames=6)
-    return report

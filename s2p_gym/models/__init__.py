@@ -12,7 +12,12 @@ from __future__ import annotations
 from s2p_gym.models.blocks import ImageEncoder, MATResBlock
 from s2p_gym.models.discriminator import MultiScaleDiscriminator, PatchDiscriminator
 from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
-from s2p_gym.models.generator import GENERATOR_FORMAT, GeneratorConfig, S2PGenerator
+from s2p_gym.models.generator import (
+    GENERATOR_FORMAT,
+    GeneratorArchitecture,
+    GeneratorConfig,
+    S2PGenerator,
+)
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.losses import (
     PerceptualLoss,
@@ -28,6 +33,7 @@ from s2p_gym.models.norm import MAT
 __all__ = [
     "GENERATOR_FORMAT",
     "EqualizedLinear",
+    "GeneratorArchitecture",
     "GeneratorConfig",
     "ImageEncoder",
     "MAT",

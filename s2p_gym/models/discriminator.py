@@ -9,6 +9,7 @@ few channels that are expanded over space and concatenated with the image.
 from __future__ import annotations
 
 import math
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -18,13 +19,19 @@ from torch.nn.utils.parametrizations import spectral_norm
 
 from s2p_gym.models.encoding import StateNormalizer
 
-__all__ = ["DISCRIMINATOR_NORMS", "PatchDiscriminator", "MultiScaleDiscriminator"]
+__all__ = [
+    "DISCRIMINATOR_NORMS",
+    "DiscriminatorNorm",
+    "MultiScaleDiscriminator",
+    "PatchDiscriminator",
+]
 
 # Normalisation after the spectrally normalised inner convs (never the first conv, which sees
 # the image and state channels, nor the logit conv: pix2pixHD and SPADE leave both bare).
 # ``none``: spectral norm alone, which keeps the logits small; ``instance``: each feature map
 # standardised per sample, ``(x - mean_hw) / std_hw``, without affine parameters.
-DISCRIMINATOR_NORMS = ("none", "instance")
+DiscriminatorNorm = Literal["none", "instance"]
+DISCRIMINATOR_NORMS: tuple[str, ...] = get_args(DiscriminatorNorm)
 
 
 class PatchDiscriminator(nn.Module):
@@ -47,7 +54,7 @@ class PatchDiscriminator(nn.Module):
         base_channels: int = 64,
         num_layers: int = 3,
         state_channels: int = 8,
-        norm: str = "none",
+        norm: DiscriminatorNorm = "none",
     ) -> None:
         super().__init__()
         if state_dim < 1 or num_layers < 1 or base_channels < 1 or state_channels < 1:
@@ -113,7 +120,7 @@ class MultiScaleDiscriminator(nn.Module):
         num_scales: int = 2,
         base_channels: int = 64,
         num_layers: int = 3,
-        norm: str = "none",
+        norm: DiscriminatorNorm = "none",
     ) -> None:
         super().__init__()
         if num_scales < 1:

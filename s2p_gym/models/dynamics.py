@@ -29,12 +29,13 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from tyro.conf import Suppress
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
 from s2p_gym.models.encoding import constant_safe_std
@@ -63,22 +64,26 @@ def _mopo_weight_decay(layers: int) -> tuple[float, ...]:
 
 @dataclass
 class EnsembleConfig:
-    """Hyper-parameters of :class:`DynamicsEnsemble`; JSON-serialisable with :meth:`to_dict`."""
+    """Hyper-parameters of :class:`DynamicsEnsemble`; JSON-serialisable with :meth:`to_dict`.
 
-    state_dim: int
-    """Size ``ns`` of the flattened state."""
-    action_dim: int
-    """Size ``na`` of the action."""
+    The trainer sets ``state_dim`` and ``action_dim`` from its data; every other field is a
+    flag of ``s2p-gym train dynamics``.
+    """
+
+    state_dim: Suppress[int | None] = None
+    """Size ``ns`` of the flattened state (unset until the data is known)."""
+    action_dim: Suppress[int | None] = None
+    """Size ``na`` of the action (unset until the data is known)."""
     members: int = 7
     """Ensemble size ``N`` (paper: 7)."""
     hidden: int = 256
     """Width of each hidden layer (paper: 256)."""
     layers: int = 3
     """Number of hidden layers (paper: 3)."""
-    activation: str = "swish"
+    activation: Literal["swish", "relu"] = "swish"
     """``swish`` (SiLU, the authors' and MOPO's) or ``relu``."""
     weight_decay: tuple[float, ...] | None = None
-    """L2 coefficient per weight matrix (``layers + 1`` values, the output's last); None
+    """L2 coefficient per weight matrix (``layers + 1`` values, the output's last); unset
     gives MOPO's ``2.5e-5, 5e-5, 7.5e-5, ..., 1e-4``."""
     init_max_logstd: float = 1.0
     """Initial value of the learnable upper log-std bound."""
@@ -87,25 +92,35 @@ class EnsembleConfig:
 
     def __post_init__(self) -> None:
         for name in ("state_dim", "action_dim", "members", "hidden", "layers"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"EnsembleConfig.{name} must be >= 1, got {getattr(self, name)}.")
+            value = getattr(self, name)
+            if value is not None and int(value) < 1:
+                raise ValueError(f"EnsembleConfig.{name} must be >= 1, got {value}.")
         if self.activation not in _ACTIVATIONS:
             raise ValueError(
                 f"Unknown activation {self.activation!r}; expected one of {sorted(_ACTIVATIONS)}."
             )
-        if self.weight_decay is None:
-            self.weight_decay = _mopo_weight_decay(self.layers)
-        self.weight_decay = tuple(float(value) for value in self.weight_decay)
-        if len(self.weight_decay) != self.layers + 1:
-            raise ValueError(
-                f"Expected {self.layers + 1} weight-decay values (one per weight matrix), got "
-                f"{len(self.weight_decay)}."
-            )
+        if self.weight_decay is not None:
+            self.weight_decay = tuple(float(value) for value in self.weight_decay)
+            if len(self.weight_decay) != self.layers + 1:
+                raise ValueError(
+                    f"Expected {self.layers + 1} weight-decay values (one per weight matrix), "
+                    f"got {len(self.weight_decay)}."
+                )
         if not self.init_min_logstd < self.init_max_logstd:
             raise ValueError(
                 f"init_min_logstd ({self.init_min_logstd}) must be below init_max_logstd "
                 f"({self.init_max_logstd})."
             )
+
+    @property
+    def layer_decay(self) -> tuple[float, ...]:
+        """The L2 coefficient of each weight matrix: ``weight_decay`` or MOPO's for ``layers``.
+
+        Resolved here rather than in ``__post_init__`` so that a config built with another
+        ``layers`` (``--layers 4``) gets MOPO's values for that depth."""
+        if self.weight_decay is not None:
+            return self.weight_decay
+        return _mopo_weight_decay(self.layers)
 
     @property
     def input_dim(self) -> int:
@@ -120,7 +135,7 @@ class EnsembleConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (for JSON)."""
         data = dataclasses.asdict(self)
-        data["weight_decay"] = list(self.weight_decay)
+        data["weight_decay"] = list(self.layer_decay)  # a checkpoint names its exact decay
         return data
 
     @classmethod
@@ -195,6 +210,11 @@ class DynamicsEnsemble(nn.Module):
         super().__init__()
         if not isinstance(config, EnsembleConfig):
             raise ValueError(f"Expected an EnsembleConfig, got {type(config).__name__}.")
+        if config.state_dim is None or config.action_dim is None:
+            raise ValueError(
+                "EnsembleConfig.state_dim and action_dim must be set to build an ensemble, "
+                "e.g. dataclasses.replace(config, state_dim=ns, action_dim=na)."
+            )
         self.config = config
         self._activation = _ACTIVATIONS[config.activation]
         n, sizes = config.members, [config.input_dim] + [config.hidden] * config.layers
@@ -310,7 +330,7 @@ class DynamicsEnsemble(nn.Module):
             x = x.unsqueeze(0).expand(self.config.members, -1, -1)
         last = len(self.weights) - 1
         # Without autograd the activation may overwrite its input: one allocation less per
-        # layer, ~10 % of a batch-256 predict on a CPU.
+        # layer in the synthetic env's inner loop.
         inplace = not torch.is_grad_enabled()
         for index, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = torch.baddbmm(bias, x, weight)
@@ -337,7 +357,7 @@ class DynamicsEnsemble(nn.Module):
         """
         decay = sum(
             coefficient * 0.5 * weight.square().sum()
-            for coefficient, weight in zip(self.config.weight_decay, self.weights, strict=True)
+            for coefficient, weight in zip(self.config.layer_decay, self.weights, strict=True)
         )
         return decay, self.max_logstd.sum() - self.min_logstd.sum()
 

@@ -19,7 +19,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -34,120 +34,157 @@ from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.mapping import MappingNetwork
 from s2p_gym.models.norm import resize_image
 
-__all__ = ["GeneratorConfig", "S2PGenerator", "GENERATOR_FORMAT"]
+__all__ = [
+    "GENERATOR_FORMAT",
+    "MODULATIONS",
+    "GeneratorArchitecture",
+    "GeneratorConfig",
+    "Modulation",
+    "S2PGenerator",
+]
 
 GENERATOR_FORMAT = "s2p-generator-v1"
 _CHECKPOINT_NAME = "generator"
-_MODULATIONS = ("mat", "sat")
+Modulation = Literal["mat", "sat"]
+MODULATIONS: tuple[str, ...] = get_args(Modulation)
 # Initial logit of the output_blend mask: sigmoid(-2) ~ 0.12, so a fresh model mostly copies
 # I_{t-1} and learns where to paint instead of starting from a uniform grey image.
 _BLEND_MASK_BIAS = -2.0
+# The value of each field a generator.json written before the field existed lacks: what that
+# model computed (every other field is in every such file).
+_FORMAT_DEFAULTS = {
+    "mapping_lr_multiplier": 0.01,
+    "mapping_input_norm": True,
+    "image_encoder": False,
+    "output_blend": False,
+}
 
 
-@dataclass
-class GeneratorConfig:
-    """Hyper-parameters of :class:`S2PGenerator`; JSON-serialisable with :meth:`to_dict`."""
+@dataclass(kw_only=True)
+class GeneratorArchitecture:
+    """The generator's widths and options, whatever data it renders (paper section 3.1,
+    appendix A); :class:`GeneratorConfig` adds the data's state size and image side.
 
-    state_dim: int
-    """Size ``ns`` of the flattened state (cheetah 17, walker 24, ...)."""
-    image_size: int = 64
-    """Height = width of the generated images (the paper trains at 128)."""
-    w_dim: int = 256
-    """Size of the latent ``w`` the mapping network produces."""
+    The defaults are the paper's architecture made narrower for CPUs (1.7M parameters at 64 px,
+    see docs/design.md); each field names the paper-wide value.
+    """
+
+    w_dim: int = 128
+    """Width of the latent w of the mapping network (paper-wide, as StyleGAN: 512)."""
     mapping_layers: int = 8
-    """Number of layers of the mapping network (8 in the paper, as StyleGAN)."""
-    mapping_lr_multiplier: float = 0.01
-    """Learning-rate multiplier of the mapping's equalised layers (StyleGAN: 0.01). A fresh
-    network computes the same function whatever the multiplier, which sets how fast Adam moves
-    it (the stored weights mean something else under another one): at 0.01 and lr 2e-4 the
-    mapping's weights move ~2e-6 of their size per step, so a few thousand steps leave it at its
-    random initialisation. ``s2p-gym train generator`` uses 1.0; checkpoints saved before this
-    field existed load with 0.01, which is what they were trained with."""
+    """Layers of the mapping network (paper and StyleGAN: 8)."""
+    mapping_lr_multiplier: float = 1.0
+    """Learning-rate multiplier of the mapping's equalised layers (StyleGAN and the paper: 0.01).
+    A fresh network computes the same function whatever the multiplier, which sets how fast Adam
+    moves it: at 0.01 and lr 2e-4 the mapping's weights move ~2e-6 of their size per step, so a
+    CPU budget of a few thousand steps leaves the mapping at its random initialisation."""
     pe_frequencies: int = 10
-    """Number ``L`` of positional-encoding frequencies ``2^k pi``, ``k = 0..L-1``."""
+    """Frequencies 2^k pi, k = 0..L-1, of the positional encoding of the states (paper: 10)."""
     positional_encoding: bool = True
-    """``False`` is the "no PE" ablation: the normalised state goes straight to the mapping."""
+    """Positional encoding of the states (paper: on; off is its "no PE" ablation, the
+    normalised state going straight to the mapping)."""
     mapping_input_norm: bool | None = None
-    """StyleGAN's pixel norm on the mapping's input. ``None`` (the default) follows
-    ``positional_encoding``: on the encoding it keeps the state's magnitude (the sine blocks set
-    a fixed scale), on a bare state it would erase it, handicapping the no-PE ablation.
-    Checkpoints saved before this field load with ``True``, what they were trained with."""
-    modulation: str = "mat"
-    """``"mat"`` (state latent and previous image) or ``"sat"`` (state latent only, ablation)."""
-    base_channels: int = 32
-    """Channels of the last residual block; each earlier block has twice as many."""
-    max_channels: int = 256
-    """Cap on the channels of any feature map."""
-    mat_hidden: int = 64
-    """Width of each MAT's shared feature extractor."""
+    """StyleGAN's pixel norm on the mapping's input; unset follows ``positional_encoding``: on
+    the encoding it keeps the state's magnitude (the sine blocks set a fixed scale), on a bare
+    state it would erase it, handicapping the no-PE ablation."""
+    modulation: Modulation = "mat"
+    """``mat``: MAT, modulated by the state latent and the previous image (paper); ``sat``: by
+    the state latent only (the paper's SAT ablation)."""
+    base_channels: int = 16
+    """Channels of the last residual block, doubling towards the first (paper-wide: 32)."""
+    max_channels: int = 128
+    """Cap on the channels of any feature map (paper-wide: 256)."""
+    mat_hidden: int = 32
+    """Hidden channels of each MAT's shared feature extractor (paper-wide: 64; SPADE: 128)."""
     spectral_norm: bool = True
     """Spectral normalisation on every generator conv (paper appendix A)."""
     image_encoder: bool = False
-    """Add a conv encoding of ``I_{t-1}`` to the first feature map (:class:`ImageEncoder`):
+    """Also encode I_{t-1} by strided convs into the first feature map (:class:`ImageEncoder`):
     the paper's section 3.1 projects the previous image "at the first layer" as well as in
-    every MAT. Off by default and in checkpoints saved before the option. Measured on
-    cheetah-run-mixed (5500 steps): +0.4 dB whole-episode PSNR (23.73 against 23.36)."""
+    every MAT."""
     output_blend: bool = False
-    """Composite the output with the previous image through a learned per-pixel mask,
-    ``I_t = m * RGB + (1 - m) * I_{t-1}`` (``m = sigmoid`` of a second 3x3 conv head, started
-    near copying: bias -2, ``m ~ 0.12``), as video predictors do: what does not move is copied
-    exactly instead of being re-synthesised. Not in the paper; off by default and in
-    checkpoints saved before the option. Measured with ``image_encoder`` over 5500 steps: the
-    best one-step PSNR (cheetah 25.94 dB) but 1-2 dB lower over whole episodes (cheetah 22.61,
-    walker 15.54), since a wrongly drawn limb that the mask copies is never erased."""
+    """Composite the output with I_{t-1} through a learned per-pixel mask,
+    ``I_t = m * RGB + (1 - m) * I_{t-1}`` (``m`` the sigmoid of a second 3x3 conv head, started
+    near copying: ``m ~ 0.12``), as video predictors do: what does not move is copied exactly
+    instead of being re-synthesised, but a wrongly drawn limb that the mask copies is never
+    erased. Not in the paper."""
 
     def __post_init__(self) -> None:
-        ints = {
-            "state_dim": 1,
-            "image_size": 8,
+        for name, minimum in {
             "w_dim": 1,
             "mapping_layers": 1,
             "pe_frequencies": 0,
             "base_channels": 1,
             "max_channels": 1,
             "mat_hidden": 1,
-        }
-        for name, minimum in ints.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise ValueError(f"GeneratorConfig.{name} must be an int, got {value!r}.")
-            if value < minimum:
-                raise ValueError(f"GeneratorConfig.{name} must be >= {minimum}, got {value}.")
-            setattr(self, name, int(value))
-        if self.mapping_input_norm is None:
-            self.mapping_input_norm = self.positional_encoding
-        for name in (
-            "positional_encoding",
-            "mapping_input_norm",
-            "spectral_norm",
-            "image_encoder",
-            "output_blend",
-        ):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(
-                    f"GeneratorConfig.{name} must be a bool, got {getattr(self, name)!r}."
-                )
-            setattr(self, name, bool(getattr(self, name)))
+        }.items():
+            _check_int(self, name, minimum)
+        for name in ("positional_encoding", "spectral_norm", "image_encoder", "output_blend"):
+            _check_bool(self, name)
+        if self.mapping_input_norm is not None:
+            _check_bool(self, "mapping_input_norm")
         multiplier = self.mapping_lr_multiplier
         if isinstance(multiplier, bool) or not isinstance(multiplier, (int, float, np.floating)):
             raise ValueError(
-                f"GeneratorConfig.mapping_lr_multiplier must be a number, got {multiplier!r}."
+                f"{type(self).__name__}.mapping_lr_multiplier must be a number, got {multiplier!r}."
             )
         if not (math.isfinite(multiplier) and multiplier > 0):
             raise ValueError(
-                f"GeneratorConfig.mapping_lr_multiplier must be > 0, got {multiplier}."
+                f"{type(self).__name__}.mapping_lr_multiplier must be > 0, got {multiplier}."
             )
         self.mapping_lr_multiplier = float(multiplier)
-        if self.modulation not in _MODULATIONS:
+        if self.modulation not in MODULATIONS:
             raise ValueError(
-                f"GeneratorConfig.modulation must be one of {_MODULATIONS}, got "
+                f"{type(self).__name__}.modulation must be one of {MODULATIONS}, got "
                 f"{self.modulation!r}."
             )
         if self.max_channels < self.base_channels:
             raise ValueError(
-                f"GeneratorConfig.max_channels ({self.max_channels}) must be >= base_channels "
-                f"({self.base_channels})."
+                f"{type(self).__name__}.max_channels ({self.max_channels}) must be >= "
+                f"base_channels ({self.base_channels})."
             )
+
+
+def _check_int(config: Any, name: str, minimum: int) -> None:
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{type(config).__name__}.{name} must be an int, got {value!r}.")
+    if value < minimum:
+        raise ValueError(f"{type(config).__name__}.{name} must be >= {minimum}, got {value}.")
+    setattr(config, name, int(value))
+
+
+def _check_bool(config: Any, name: str) -> None:
+    value = getattr(config, name)
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{type(config).__name__}.{name} must be a bool, got {value!r}.")
+    setattr(config, name, bool(value))
+
+
+@dataclass(kw_only=True)
+class GeneratorConfig(GeneratorArchitecture):
+    """Everything that builds an :class:`S2PGenerator`: its architecture and the data's state
+    size and image side; JSON-serialisable (flat) with :meth:`to_dict`."""
+
+    state_dim: int
+    """Size ``ns`` of the flattened state (cheetah 17, walker 24, ...)."""
+    image_size: int = 64
+    """Height = width of the generated images (the paper trains at 128)."""
+
+    def __post_init__(self) -> None:
+        _check_int(self, "state_dim", 1)
+        _check_int(self, "image_size", 8)
+        super().__post_init__()
+        if self.mapping_input_norm is None:
+            self.mapping_input_norm = self.positional_encoding
+
+    @classmethod
+    def build(
+        cls, architecture: GeneratorArchitecture, state_dim: int, image_size: int
+    ) -> GeneratorConfig:
+        """The config of ``architecture`` for states of ``state_dim`` and ``image_size`` px."""
+        fields = {f.name: getattr(architecture, f.name) for f in dataclasses.fields(architecture)}
+        return cls(state_dim=state_dim, image_size=image_size, **fields)
 
     # -- derived layout -------------------------------------------------------------------------
     @property
@@ -178,13 +215,18 @@ class GeneratorConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error, not silently dropped."""
+        """Inverse of :meth:`to_dict`, for every ``generator.json`` ever written: a field the file
+        predates takes the value its model was trained with; unknown or missing keys are an
+        error, not silently dropped or defaulted."""
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"Unknown GeneratorConfig keys: {unknown}.")
-        # Every checkpoint older than the field pixel-normalised the mapping's input.
-        return cls(**{"mapping_input_norm": True, **data})
+        missing = sorted(known - set(data) - set(_FORMAT_DEFAULTS))
+        if unknown or missing:
+            raise ValueError(
+                f"Not a {GENERATOR_FORMAT} config: unknown keys {unknown}, missing keys "
+                f"{missing}. Pass the config a generator's save() wrote."
+            )
+        return cls(**{**_FORMAT_DEFAULTS, **data})
 
 
 class S2PGenerator(nn.Module):

@@ -2,21 +2,17 @@
 
 :meth:`S2PGenerator.generate` is the reference: float32, eager, one trajectory batch at a time.
 The synthetic env steps the generator once per imagined transition, so its cost is the
-synthetic env's cost. :class:`FrameRenderer` wraps a generator with the CPU speed-ups measured
-in ``benchmarks/generator_throughput.py`` (64 px, CPU-default model, one thread, batch 64):
+synthetic env's cost. :class:`FrameRenderer` wraps a generator with CPU speed-ups that change
+either nothing of the maths or only its rounding:
 
-==========================================  ========  =========================================
-mode                                        img/s     what changes
-==========================================  ========  =========================================
-float32, eager (``generate``)               30        reference
-float32, channels-last + ``torch.compile``  68        same maths (max 0.001 uint8 levels apart)
-bfloat16 autocast, channels-last            105       mean 0.26, max ~5 uint8 levels apart
-bfloat16 autocast + ``torch.compile``       193       same as the line above
-==========================================  ========  =========================================
+- channels-last memory layout and ``torch.compile``: the same float32 maths, fused;
+- bfloat16 autocast: convolutions in bfloat16 (8 significant bits), faster on CPUs with
+  AVX-512 BF16 / AMX (Intel Sapphire Rapids and later) and on GPUs; elsewhere it can be slower
+  than float32.
 
-bfloat16 pays off on CPUs with AVX-512 BF16 / AMX (Intel Sapphire Rapids and later) and on
-GPUs; elsewhere it can be slower than float32. ``torch.compile`` costs one to two minutes of
-compilation at the first call, worth it for augmentation runs, not for a ten-step rollout.
+``torch.compile`` costs one to two minutes of compilation at the first call, worth it for
+augmentation runs, not for a ten-step rollout. ``benchmarks/generator_throughput.py`` measures
+each mode (docs/results/throughput.md).
 """
 
 from __future__ import annotations

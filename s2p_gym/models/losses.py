@@ -3,7 +3,7 @@ perceptual loss.
 
 ``L_D = E[relu(1 - D(s, I))] + E[relu(1 + D(s, G(.)))]``, ``L_G = -E[D(s, G(.))]``; pix2pixHD's
 VGG loss ``sum_i w_i |phi_i(x) - phi_i(y)|_1`` over relu1_1..relu5_1 with
-``w = (1/32, 1/16, 1/8, 1/4, 1)``. ImageNet weights cannot be downloaded here, so the perceptual
+``w = (1/32, 1/16, 1/8, 1/4, 1)``. ImageNet weights are never downloaded, so the perceptual
 loss is built only from a local file; without one training falls back to discriminator feature
 matching, which needs no pretrained weights.
 """

@@ -4,12 +4,12 @@
 per-sample, per-channel statistics of ``x`` over space (instance norm, no learned affine), ``w`` is
 the state latent spatially expanded to ``x``'s size and ``I`` the previous image resized to it.
 
-Exact shortcut for the ``w`` half (REFERENCE.md section 3): the shared feature extractor is a 3x3
-conv over ``concat[expand(w), resize(I)]``. Split its kernel ``K = [K_w, K_I]``. The expanded ``w``
-is constant over space, and with *replicate* padding the padded map is still that constant, so at
-every pixel ``sum_{kh,kw} K_w[:, :, kh, kw] @ w = (sum_{kh,kw} K_w) @ w``: a linear map of ``w``
-broadcast over space. Hence ``conv([expand(w), I]) = conv(I; K_I) + (sum K_w) @ w + b`` exactly,
-and the ``(B, w_dim, H, W)`` expansion (256 channels at full resolution) is never built.
+Exact shortcut for the ``w`` half (docs/design.md, "CPU first"): the shared feature extractor
+is a 3x3 conv over ``concat[expand(w), resize(I)]``. Split its kernel ``K = [K_w, K_I]``. The
+expanded ``w`` is constant over space, and with *replicate* padding the padded map is still that
+constant, so at every pixel ``sum_{kh,kw} K_w[:, :, kh, kw] @ w = (sum_{kh,kw} K_w) @ w``: a
+linear map of ``w`` broadcast over space. Hence ``conv([expand(w), I]) = conv(I; K_I) +
+(sum K_w) @ w + b`` exactly, and the ``(B, w_dim, H, W)`` expansion is never built.
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ libraries.
 - :mod:`s2p_gym.offline.algorithms`: the learners (``update``/``act``/``save``);
 - :mod:`s2p_gym.offline.train`: :func:`train` on any batch source, resumable;
 - :mod:`s2p_gym.offline.experiment`: variants x seeds with a results table;
-- :mod:`s2p_gym.offline.evaluation`, :mod:`s2p_gym.offline.adapters` (``.npz`` and d3rlpy).
+- :mod:`s2p_gym.offline.evaluation`, :mod:`s2p_gym.offline.adapters` (``.npz``, D4RL-named
+  arrays, d3rlpy and torchrl).
 
 The names below load on first use, so ``.adapters`` imports without torch. (``train`` is
 not among them: it is also the submodule's name; use ``from s2p_gym.offline.train import
@@ -36,6 +37,8 @@ _EXPORTS = {
     "to_npz": "adapters",
     "load_npz": "adapters",
     "to_d3rlpy": "adapters",
+    "to_torchrl": "adapters",
+    "d4rl_arrays": "adapters",
 }
 
 __all__ = sorted(_EXPORTS)

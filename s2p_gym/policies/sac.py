@@ -9,24 +9,23 @@ policies it leaves are what the expert and mixed datasets are sampled from:
   buffer it filled (see :func:`snapshot_weights`), a faithful stand-in for sampling a stored
   replay buffer (paper, section 4.1).
 
-Resuming (``resume=True``) reloads networks, optimisers, the replay buffer and the counters of
-the last checkpoint and starts a fresh episode.
+The run folder is the shared one of :class:`~s2p_gym.training.run.Run`. A checkpoint holds
+``learner.safetensors``/``.json`` (networks, optimisers, counters, both RNGs) and
+``replay.npz``; resuming reloads all of it and starts a fresh episode. Run folders that kept
+their single checkpoint in ``<out>/checkpoint/`` resume the same way.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import shutil
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from tqdm import tqdm
 
 from s2p_gym.checkpoint import (
     load_tensors,
@@ -34,24 +33,26 @@ from s2p_gym.checkpoint import (
     module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
-    recover_interrupted_swap,
     save_tensors,
-    swap_directory,
 )
-from s2p_gym.io import append_csv_row
+from s2p_gym.config import Inline
+from s2p_gym.io import write_json
 from s2p_gym.tasks import get_task
+from s2p_gym.training.run import Run, RunConfig
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual SAC bounds on the policy's log-std
+CHECKPOINT_MARKER = "learner.json"
+"""The file every complete SAC checkpoint holds (with ``learner.safetensors``, ``replay.npz``)."""
+LEGACY_CHECKPOINT = "checkpoint"
+"""The single checkpoint folder of run folders without ``checkpoints/``; they resume from it."""
 
 
 @dataclass
 class SACConfig:
-    """Arguments of ``s2p-gym train sac``."""
+    """Train state-based SAC on a task of the table: the behaviour policies of its datasets."""
 
     task: str = "reacher-easy"
     """Task of the table to train on (state observations, the table's action repeat)."""
-    out: str = "runs/sac/reacher-easy"
-    """Training folder: checkpoints, replay buffer, logs and ``policy/``."""
     total_steps: int = 100_000
     """Environment (policy) steps; the paper's mixed recipe: 100k, 500k for cheetah/finger."""
     learning_starts: int = 5_000
@@ -78,10 +79,32 @@ class SACConfig:
     """Episodes per evaluation."""
     seed: int = 0
     """Seed of the env resets, the exploration and the network initialisation."""
-    threads: int = 1
-    """Torch CPU threads (one per training run leaves the other cores to other runs)."""
-    resume: bool = False
-    """Continue from the checkpoint in ``out`` instead of refusing to overwrite it."""
+    run: Inline[RunConfig] = field(
+        default_factory=lambda: RunConfig(out="runs/sac/reacher-easy", device="cpu", threads=1)
+    )
+    """Run folder (checkpoints, replay buffer, ``eval.csv``, ``policy/``), resume, device,
+    threads (one per run leaves the other cores to other runs)."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.learning_starts < self.total_steps:
+            raise ValueError(
+                f"Expected 0 <= learning_starts < total_steps, got learning_starts="
+                f"{self.learning_starts} and total_steps={self.total_steps}."
+            )
+        for name in ("batch_size", "hidden_size", "checkpoint_every", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
+        if self.eval_episodes < 1 or self.snapshots < 0:
+            raise ValueError(
+                f"Expected eval_episodes >= 1 and snapshots >= 0, got {self.eval_episodes} "
+                f"and {self.snapshots}."
+            )
+        if self.run.device != "cpu":
+            # Small networks and one update per environment step: a GPU only adds transfers.
+            raise ValueError(
+                f"SAC trains on the CPU; got device={self.run.device!r}. Pass --device cpu "
+                "(RunConfig(device='cpu'))."
+            )
 
 
 def mlp(in_size: int, out_size: int, hidden_size: int) -> nn.Sequential:
@@ -170,7 +193,8 @@ def load_actor(path_stem: str | Path) -> tuple[Actor, dict]:
 def export_policy(run_dir: str | Path, destination: str | Path, overwrite: bool = False) -> Path:
     """Copies a run's ``policy/`` (card, expert, snapshots) to ``destination`` in float16.
 
-    This is how the policies shipped in ``datasets/policies/<task>`` are made.
+    This is how the policies shipped in ``s2p_gym/policies/shipped/<task>`` are made
+    (``datasets/train_policies.sh``).
     """
     source, destination = Path(run_dir) / "policy", Path(destination)
     if not (source / "card.json").is_file():
@@ -222,11 +246,11 @@ class ReplayBuffer:
     def sample(self, batch_size: int, rng: np.random.Generator) -> list[torch.Tensor]:
         """A uniform batch, as tensors in :attr:`FIELDS` order."""
         index = rng.integers(0, self.size, batch_size)
-        return [torch.from_numpy(getattr(self, field)[index]) for field in self.FIELDS]
+        return [torch.from_numpy(getattr(self, name)[index]) for name in self.FIELDS]
 
     def save(self, path: Path) -> None:
         """Writes the filled part as an ``.npz`` (read back without pickle)."""
-        arrays = {field: getattr(self, field)[: self.size] for field in self.FIELDS}
+        arrays = {name: getattr(self, name)[: self.size] for name in self.FIELDS}
         with open(path, "wb") as handle:
             np.savez(handle, position=np.int64(self.position), **arrays)
 
@@ -235,8 +259,8 @@ class ReplayBuffer:
         with np.load(path, allow_pickle=False) as data:
             self.size = len(data["reward"])
             self.position = int(data["position"])
-            for field in self.FIELDS:
-                getattr(self, field)[: self.size] = data[field]
+            for name in self.FIELDS:
+                getattr(self, name)[: self.size] = data[name]
 
 
 def evaluate(actor: Actor, env_id: str, episodes: int, seed: int) -> list[float]:
@@ -338,51 +362,34 @@ def snapshot_schedule(config: SACConfig) -> list[int]:
 
 
 def train(config: SACConfig) -> dict:
-    """Trains SAC and writes checkpoints, ``eval.csv`` and ``policy/``; returns the summary."""
+    """Trains SAC in ``config.run.out`` (checkpoints, ``eval.csv``, ``policy/``,
+    ``summary.json``); returns the summary: the policy card plus the run's speed."""
     import gymnasium as gym
 
     import s2p_gym  # noqa: F401  (registers the ids)
 
-    if config.total_steps <= config.learning_starts:
-        raise ValueError(
-            f"total_steps ({config.total_steps}) must exceed learning_starts "
-            f"({config.learning_starts})."
-        )
-    torch.set_num_threads(config.threads)
     spec = get_task(config.task)
-    out = Path(config.out)
-    checkpoint_dir = out / "checkpoint"
-    if (checkpoint_dir / "learner.json").exists() and not config.resume:
-        raise FileExistsError(f"{out} holds a training run; pass --resume to continue it.")
-    (out / "policy").mkdir(parents=True, exist_ok=True)
-
+    run = Run(config.run, f"SAC {spec.name}", CHECKPOINT_MARKER, (LEGACY_CHECKPOINT,))
     env = gym.make(spec.env_id, obs_type="state")
     state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
     torch.manual_seed(config.seed)
     learner = _Learner(config, state_dim, action_dim)
     buffer = ReplayBuffer(config.total_steps, state_dim, action_dim)
     rng = np.random.default_rng(config.seed)
-    step, episodes = 0, 0
-    recover_interrupted_swap(checkpoint_dir)
-    if config.resume and (checkpoint_dir / "learner.json").exists():
-        tensors, saved = load_tensors(checkpoint_dir, "learner")
-        learner.load(tensors, saved["optimizers"])
-        buffer.load(checkpoint_dir / "replay.npz")
-        step, episodes = saved["step"], saved["episodes"]
-        rng.bit_generator.state = saved["rng"]
-        torch.set_rng_state(tensors["torch_rng"])
-
+    resumed_step, episodes = 0, 0
+    if run.checkpoint is not None:
+        resumed_step, episodes = _load_checkpoint(run.checkpoint, config, learner, buffer, rng)
+    policy = run.out / "policy"
+    policy.mkdir(exist_ok=True)
     schedule = snapshot_schedule(config)
-    eval_log = out / "eval.csv"
-    state, _ = env.reset(seed=config.seed + episodes)
-    episode_return, last_return = 0.0, float("nan")
-    losses: dict[str, float] = {}
-    start, start_step = time.perf_counter(), step
-    progress = tqdm(total=config.total_steps, initial=step, desc=f"SAC {spec.name}", unit="step")
-    while step < config.total_steps:
-        if step in schedule:
-            save_actor(learner.actor, out / "policy" / f"snapshot_{step:07d}", {"step": step})
-        if step < config.learning_starts:
+
+    state, _ = env.reset(seed=config.seed + episodes)  # a resumed run starts a fresh episode
+    episode_return, last_return, losses = 0.0, float("nan"), {}
+    for step in run.steps(config.total_steps, initial=resumed_step):
+        done = step - 1  # steps finished before this one
+        if done in schedule:
+            save_actor(learner.actor, policy / f"snapshot_{done:07d}", {"step": done})
+        if done < config.learning_starts:
             action = rng.uniform(-1, 1, action_dim).astype(np.float32)
         else:
             action = learner.actor.act(state)
@@ -391,60 +398,82 @@ def train(config: SACConfig) -> dict:
         buffer.add(state, action, reward, next_state, float(terminated))
         episode_return += reward
         state = next_state
-        step += 1
         if terminated or truncated:
             episodes += 1
             last_return, episode_return = episode_return, 0.0
             state, _ = env.reset(seed=config.seed + episodes)
         if step >= config.learning_starts:
             losses = learner.update(buffer.sample(config.batch_size, rng))
-        progress.update(1)
         if step % 1000 == 0:
-            rate = (step - start_step) / (time.perf_counter() - start)
-            progress.set_postfix(
-                ret=f"{last_return:.0f}",
-                sps=f"{rate:.0f}",
-                **{k: f"{v:.3g}" for k, v in losses.items()},
-            )
-        if step % config.eval_every == 0 or step == config.total_steps:
+            run.postfix(ret=last_return, **losses)
+
+        final = step == config.total_steps
+        if step % config.eval_every == 0 or final:
             returns = evaluate(learner.actor, spec.env_id, config.eval_episodes, 10_000 + step)
-            append_csv_row(
-                eval_log,
-                ["step", "return_mean", "return_std", "train_return"],
-                [step, np.mean(returns), np.std(returns), last_return],
-            )
-        if step % config.checkpoint_every == 0 or step == config.total_steps:
-            tensors, optimizers = learner.tensors()
-            tensors["torch_rng"] = torch.get_rng_state()
-            # Buffer, weights and counters go to a fresh folder that replaces the previous
-            # checkpoint in one rename, so they can never be out of step after a crash.
-            staging = checkpoint_dir.with_name("checkpoint.tmp")
-            shutil.rmtree(staging, ignore_errors=True)
-            staging.mkdir()
-            buffer.save(staging / "replay.npz")
-            save_tensors(
-                staging,
-                "learner",
-                tensors,
+            run.log(
+                "eval",
                 {
-                    "config": asdict(config),
                     "step": step,
-                    "episodes": episodes,
-                    "rng": rng.bit_generator.state,
-                    "optimizers": optimizers,
+                    "return_mean": float(np.mean(returns)),
+                    "return_std": float(np.std(returns)),
+                    "train_return": last_return,
                 },
             )
-            swap_directory(staging, checkpoint_dir)
-    progress.close()
+        if step % config.checkpoint_every == 0 or final:
+            counters = {"step": step, "episodes": episodes}
+            run.save_checkpoint(
+                step, partial(_write_checkpoint, config, learner, buffer, rng, counters)
+            )
     env.close()
+    return run.finish(_write_policy_card(config, learner, policy))
 
+
+def _write_checkpoint(
+    config: SACConfig,
+    learner: _Learner,
+    buffer: ReplayBuffer,
+    rng: np.random.Generator,
+    counters: dict,
+    folder: Path,
+) -> None:
+    tensors, optimizers = learner.tensors()
+    tensors["torch_rng"] = torch.get_rng_state()
+    buffer.save(folder / "replay.npz")
+    meta = {"config": asdict(config), **counters, "rng": rng.bit_generator.state}
+    save_tensors(folder, "learner", tensors, meta | {"optimizers": optimizers})
+
+
+def _load_checkpoint(
+    folder: Path,
+    config: SACConfig,
+    learner: _Learner,
+    buffer: ReplayBuffer,
+    rng: np.random.Generator,
+) -> tuple[int, int]:
+    """Restores what :func:`_write_checkpoint` wrote; returns ``(step, episodes)``."""
+    tensors, saved = load_tensors(folder, "learner")
+    if saved["step"] > config.total_steps:
+        raise ValueError(
+            f"{folder} is at step {saved['step']}; pass --total-steps {saved['step']} or more "
+            "to resume it."
+        )
+    learner.load(tensors, saved["optimizers"])
+    buffer.load(folder / "replay.npz")
+    rng.bit_generator.state = saved["rng"]
+    torch.set_rng_state(tensors["torch_rng"])
+    return saved["step"], saved["episodes"]
+
+
+def _write_policy_card(config: SACConfig, learner: _Learner, policy: Path) -> dict:
+    """Evaluates the final actor, writes it as ``expert`` and the card; returns the card."""
+    spec = get_task(config.task)
     final_returns = evaluate(learner.actor, spec.env_id, max(10, config.eval_episodes), 99_999)
     # The snapshots actually on disk: a run resumed with another total_steps took some at
     # points of its old schedule; the mixed datasets weight exactly these.
     saved_snapshots = sorted(
-        int(path.stem.split("_")[1]) for path in (out / "policy").glob("snapshot_*.safetensors")
+        int(path.stem.split("_")[1]) for path in policy.glob("snapshot_*.safetensors")
     )
-    summary = {
+    card = {
         "task": spec.name,
         "total_steps": config.total_steps,
         "learning_starts": config.learning_starts,
@@ -454,6 +483,6 @@ def train(config: SACConfig) -> dict:
         "paper_expert_score": spec.expert_score,
         "config": asdict(config),
     }
-    save_actor(learner.actor, out / "policy" / "expert", {"step": step})
-    (out / "policy" / "card.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    save_actor(learner.actor, policy / "expert", {"step": config.total_steps})
+    write_json(policy / "card.json", card)
+    return card

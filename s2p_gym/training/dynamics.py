@@ -1,7 +1,8 @@
 """``s2p-gym train dynamics``: fit the probabilistic dynamics ensemble on an offline dataset.
 
-Read top to bottom: the config, the split, the MOPO-style fit (:func:`train_on_data`), the
-rollout evaluation (:func:`evaluate`), then :func:`train` and :func:`evaluate_checkpoint`.
+Read top to bottom: the configs, the MOPO-style fit (:class:`_EnsembleFit`, the loop in
+:func:`_fit`), the rollout evaluation (:func:`evaluate`), then the commands :func:`train` and
+:func:`evaluate_checkpoint`. The ensemble and its uncertainty follow the paper's section 3.2.
 
 Two splits, for two purposes:
 
@@ -19,26 +20,38 @@ decay of :class:`~s2p_gym.models.dynamics.EnsembleConfig`. Each member sees the 
 in its own random order each epoch (independent shuffles, as MBPO's PyTorch port, rather than
 MOPO's bootstrap resampling, which would leave a third of the data unseen per member).
 
-The output folder holds ``dynamics.safetensors``/``.json`` (load with
-``DynamicsEnsemble.load(out)``), ``split.json``, ``log.csv`` (one row per epoch),
-``evaluation.json`` and ``train_summary.json``.
+The run folder (:class:`~s2p_gym.training.run.Run`) holds the trained ensemble,
+``dynamics.safetensors``/``.json`` (load with ``DynamicsEnsemble.load(out)``), ``split.json``,
+``log.csv`` (one row per epoch), ``evaluation.json``, ``summary.json`` and ``checkpoints/``
+(ensemble and training state at an epoch's end, to resume from).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
+from s2p_gym.checkpoint import (
+    load_tensors,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    save_tensors,
+)
+from s2p_gym.config import Inline
 from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.devices import resolve_device
-from s2p_gym.io import append_csv_row, write_json
+from s2p_gym.io import write_json
 from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig, gaussian_nll
+from s2p_gym.training.run import Run, RunConfig
 
 __all__ = [
     "DynamicsEvaluateConfig",
@@ -50,43 +63,30 @@ __all__ = [
     "train_on_data",
 ]
 
-_LOG_HEADER = [
-    "epoch",
-    "step",
-    "train_nll",
-    "train_loss",
-    "holdout_mse",
-    "holdout_mse_best",
-    "holdout_nll",
-    "epochs_since_improvement",
-    "seconds",
-]
+MODEL_FILE = "dynamics.json"
+"""The ensemble's file (with ``dynamics.safetensors``): in every checkpoint and, once
+trained, in the run folder itself, where run folders without ``checkpoints/`` kept it."""
+TRAINER = "trainer"
+"""``trainer.safetensors``/``.json``: the optimiser, each member's best and the counters."""
 _ROLLOUT_CHUNK = 4096  # start states rolled out at once: bounds the (N, B, hidden) activations
 
 
 @dataclass
 class DynamicsTrainConfig:
-    """Arguments of ``s2p-gym train dynamics``."""
+    """Fit the probabilistic dynamics ensemble on an offline dataset's states."""
 
     dataset: str = "s2p/reacher-easy-random"
     """Minari dataset id (pixels + state, or states only: only the states are used)."""
-    out: str = "runs/dynamics/reacher-easy-random"
-    """Output folder (checkpoint, split, log, evaluation)."""
-    members: int = 7
-    """Ensemble size (paper: 7)."""
-    hidden: int = 256
-    """Width of the hidden layers (paper: 256)."""
-    layers: int = 3
-    """Hidden layers per member (paper: 3)."""
+    model: Inline[EnsembleConfig] = field(default_factory=EnsembleConfig)
+    """The ensemble (paper: 7 members of 3 hidden layers of 256)."""
     batch_size: int = 256
     """Transitions per member per gradient step (MOPO: 256)."""
     lr: float = 1e-3
     """Adam learning rate (MOPO: 1e-3)."""
-    max_epochs: int = 0
-    """Epochs at most; 0: until early stopping or ``max_steps``."""
-    max_steps: int = 10_000
-    """Gradient steps at most, so that CPU runs stay short (about 30 ms a step at the paper's
-    size on one core); 0: no cap."""
+    max_epochs: int | None = None
+    """Epochs at most; unset: until early stopping or ``max_steps``."""
+    max_steps: int | None = 10_000
+    """Gradient steps at most, so that CPU runs stay short; unset: no cap."""
     holdout_fraction: float = 0.2
     """Share of the training transitions held out for early stopping (MOPO: 0.2)..."""
     max_holdout: int = 1000
@@ -97,46 +97,62 @@ class DynamicsTrainConfig:
     """Relative decrease of a member's holdout MSE that counts as improving (MOPO: 1 %)."""
     logstd_bound_weight: float = 0.01
     """Weight of ``sum max_logstd - sum min_logstd`` in the loss (MOPO/PETS: 0.01)."""
-    elites: int = 0
-    """Keep the best this-many members (by holdout MSE) for :meth:`predict` to draw from
-    (MOPO: 5 of 7); 0 keeps all (the paper draws among all 7)."""
+    elites: int | None = None
+    """Keep the best this-many members (by holdout MSE) for ``predict`` to draw from
+    (MOPO: 5 of 7); unset keeps all (the paper draws among all 7)."""
     evaluation_fraction: float = 0.1
     """Share of whole episodes held out from training for the rollout evaluation."""
-    horizons: str = "1,5"
-    """Rollout horizons of the evaluation, comma-separated (paper: 1, and 5 tested)."""
+    horizons: tuple[int, ...] = (1, 5)
+    """Rollout horizons of the evaluation (paper: 1, and 5 tested)."""
+    checkpoint_every: int = 1000
+    """Gradient steps between checkpoints (taken at the end of the epoch that crosses them)."""
     seed: int = 0
     """Seed of the splits, the initialisation, the shuffles and the evaluation's members."""
-    device: str = "auto"
-    """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default."""
-    progress: bool = True
-    """Show tqdm progress bars."""
-    force: bool = False
-    """Overwrite a dynamics checkpoint already in ``out``."""
+    run: Inline[RunConfig] = field(
+        default_factory=lambda: RunConfig(out="runs/dynamics/reacher-easy-random")
+    )
+    """Run folder (the ensemble, split, log, evaluation, checkpoints), resume, device, threads."""
+
+    def __post_init__(self) -> None:
+        members = self.model.members
+        if self.elites is not None and not 1 <= self.elites <= members:
+            raise ValueError(f"elites must lie in [1, {members}] (or unset), got {self.elites}.")
+        for name in ("batch_size", "max_holdout", "checkpoint_every", "max_epochs", "max_steps"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}.")
+        _check_horizons(self.horizons)
 
 
 @dataclass
 class DynamicsEvaluateConfig:
-    """Arguments of ``s2p-gym evaluate dynamics``."""
+    """Score a trained ensemble's open-loop rollouts against 'the state does not change'."""
 
     checkpoint: str = "runs/dynamics/reacher-easy-random"
     """Folder of a trained ensemble (``DynamicsEnsemble.load``)."""
     dataset: str = "s2p/reacher-easy-random"
     """Dataset to roll out on; its held-out episodes when the checkpoint's ``split.json``
     names it, otherwise every episode."""
-    horizons: str = "1,5"
-    """Rollout horizons, comma-separated."""
+    horizons: tuple[int, ...] = (1, 5)
+    """Rollout horizons."""
     max_episodes: int = 20
     """Episodes to use at most."""
     seed: int = 0
     """Seed of the members drawn along the rollouts."""
     device: str = "cpu"
     """Device to run the ensemble on."""
-    json: str = ""
-    """Write the figures here (default: ``<checkpoint>/evaluation.json``)."""
+    json: str | None = None
+    """Write the figures here; unset: ``<checkpoint>/evaluation.json``."""
     progress: bool = True
     """Show the dataset-loading progress bar."""
+
+    def __post_init__(self) -> None:
+        _check_horizons(self.horizons)
+
+
+def _check_horizons(horizons: tuple[int, ...]) -> None:
+    if not horizons or min(horizons) < 1:
+        raise ValueError(f"Expected one or more positive horizons, got {horizons}.")
 
 
 def episode_transitions(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
@@ -144,180 +160,233 @@ def episode_transitions(data: OfflineData, episode_starts: np.ndarray) -> np.nda
     return np.flatnonzero(np.isin(data.episode_start[data.obs_index], episode_starts))
 
 
-def _parse_horizons(text: str) -> tuple[int, ...]:
-    horizons = tuple(int(h) for h in text.split(",") if h.strip())
-    if not horizons or min(horizons) < 1:
-        raise ValueError(f"Expected positive comma-separated horizons, got {text!r}.")
-    return horizons
-
-
 # -- fit --------------------------------------------------------------------------------------
+class _EnsembleFit:
+    """The ensemble being fitted, its data as standardised tensors, and the training state
+    that a checkpoint holds (optimiser, each member's best snapshot, counters, RNG)."""
+
+    def __init__(
+        self, data: OfflineData, transitions: np.ndarray, config: DynamicsTrainConfig, device
+    ) -> None:
+        transitions = np.asarray(transitions, dtype=np.int64)
+        count = len(transitions)
+        holdout_size = min(int(config.holdout_fraction * count), config.max_holdout)
+        if holdout_size < 1 or holdout_size >= count:
+            raise ValueError(
+                f"{count} transitions with holdout_fraction={config.holdout_fraction} leave "
+                f"{holdout_size} for early stopping; expected at least one held out and one "
+                "to train on."
+            )
+        self.rng = np.random.default_rng([config.seed, 0xD1])
+        order = self.rng.permutation(count)
+        holdout, train_rows = transitions[order[:holdout_size]], transitions[order[holdout_size:]]
+        frames = data.obs_index
+        model_config = dataclasses.replace(
+            config.model, state_dim=data.states.shape[1], action_dim=data.actions.shape[1]
+        )
+        # Build under a forked RNG: a seeded initialisation without touching the caller's
+        # global torch seed (train_on_data runs inside other programs).
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.model = DynamicsEnsemble(model_config)
+        self.model.set_statistics(
+            data.states[frames[train_rows]],
+            data.actions[train_rows],
+            data.states[frames[train_rows] + 1],
+            data.rewards[train_rows],
+        )
+        self.model.to(device).train()
+        self.device = device
+        self.x_train, self.y_train = self._tensors(data, train_rows)
+        self.x_hold, self.y_hold = self._tensors(data, holdout)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        members = model_config.members
+        # The per-member tensors (weights, biases) are snapshotted row by row; the shared
+        # log-std bounds keep their final values, as in MOPO.
+        self.per_member = [
+            p for p in self.model.parameters() if p.ndim == 3 and p.shape[0] == members
+        ]
+        self.best_parameters = [p.detach().clone() for p in self.per_member]
+        self.best_mse = torch.full((members,), float("inf"), device=device)
+        self.epoch = self.step = self.epochs_since_improvement = 0
+
+    def _tensors(self, data: OfflineData, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        # Standardised once up front: a step is then two gathers and the network.
+        def as_tensor(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device)
+
+        state = as_tensor(data.states[data.obs_index[rows]])
+        next_state = as_tensor(data.states[data.obs_index[rows] + 1])
+        with torch.no_grad():
+            x = self.model.normalise_inputs(state, as_tensor(data.actions[rows]))
+            y = self.model.normalise_targets(state, next_state, as_tensor(data.rewards[rows]))
+        return x, y
+
+    @property
+    def train_count(self) -> int:
+        return len(self.x_train)
+
+    def shuffles(self) -> torch.Tensor:
+        """``(N, train_count)``: each member's own order of the training set for one epoch."""
+        base = np.tile(np.arange(self.train_count), (self.model.members, 1))
+        return torch.from_numpy(self.rng.permuted(base, axis=1)).to(self.device)
+
+    def gradient_step(self, rows: torch.Tensor, logstd_bound_weight: float) -> tuple[float, float]:
+        """One Adam step on the ``(N, B)`` training rows; returns ``(mean NLL, loss)``."""
+        mean, log_std = self.model.network(self.x_train[rows])
+        nll = gaussian_nll(mean, log_std, self.y_train[rows])
+        decay, bounds = self.model.regularisation()
+        loss = nll.sum() + logstd_bound_weight * bounds + decay
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.step += 1
+        return nll.detach().mean().item(), loss.item()
+
+    def holdout_scores(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(N,)`` holdout MSE and NLL of each member."""
+        with torch.no_grad():
+            mean, log_std = self.model.network(self.x_hold)
+            mse = (mean - self.y_hold).square().mean(dim=(1, 2))
+            return mse, gaussian_nll(mean, log_std, self.y_hold)
+
+    def end_epoch(self, improvement: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Snapshots the members whose holdout MSE improved; returns the holdout scores."""
+        self.epoch += 1
+        mse, nll = self.holdout_scores()
+        improved = mse < self.best_mse * (1 - improvement)
+        if improved.any():
+            self.best_mse = torch.where(improved, mse, self.best_mse)
+            for saved, parameter in zip(self.best_parameters, self.per_member, strict=True):
+                saved[improved] = parameter.detach()[improved]
+            self.epochs_since_improvement = 0
+        else:
+            self.epochs_since_improvement += 1
+        return mse, nll
+
+    def stop_reason(self, config: DynamicsTrainConfig) -> str | None:
+        """Why training is over at the end of this epoch (None: it goes on)."""
+        if self.epochs_since_improvement > config.patience:
+            return "early_stopping"
+        if config.max_steps is not None and self.step >= config.max_steps:
+            return "max_steps"
+        if config.max_epochs is not None and self.epoch >= config.max_epochs:
+            return "max_epochs"
+        return None
+
+    def save(self, folder: Path, dataset: str) -> None:
+        """Writes the ensemble (:data:`MODEL_FILE`) and the training state (:data:`TRAINER`)."""
+        self.model.save(folder)
+        tensors, optimizer = optimizer_to_tensors(self.optimizer, "optimizer")
+        for index, saved in enumerate(self.best_parameters):
+            tensors[f"best_parameters.{index}"] = saved
+        tensors["best_mse"] = self.best_mse
+        counters = {"epoch": self.epoch, "step": self.step}
+        meta = {
+            **counters,
+            "epochs_since_improvement": self.epochs_since_improvement,
+            "dataset": dataset,
+            "rng": self.rng.bit_generator.state,
+            "optimizer": optimizer,
+        }
+        save_tensors(folder, TRAINER, tensors, meta)
+
+    def load(self, folder: Path, dataset: str) -> None:
+        """Restores what :meth:`save` wrote, after checking it was fitted on the same data."""
+        tensors, meta = load_tensors(folder, TRAINER)
+        saved = DynamicsEnsemble.load(folder, device=self.device)
+        statistics = ("input_mean", "input_std", "target_mean", "target_std")
+        same_data = meta["dataset"] == dataset and all(
+            torch.equal(getattr(saved, name), getattr(self.model, name)) for name in statistics
+        )
+        if saved.config.to_dict() != self.model.config.to_dict() or not same_data:
+            raise ValueError(
+                f"{folder} was fitted with {saved.config} on {meta['dataset']}; resume it with "
+                "the same dataset and model flags, or train into another --out."
+            )
+        self.model.load_state_dict(saved.state_dict())
+        optimizer_from_tensors(self.optimizer, "optimizer", tensors, meta["optimizer"])
+        for index, saved_parameter in enumerate(self.best_parameters):
+            saved_parameter.copy_(tensors[f"best_parameters.{index}"])
+        self.best_mse = tensors["best_mse"].to(self.device)
+        self.epoch, self.step = meta["epoch"], meta["step"]
+        self.epochs_since_improvement = meta["epochs_since_improvement"]
+        self.rng.bit_generator.state = meta["rng"]
+
+    def finish(self, elites: int | None) -> dict:
+        """Puts each member's best snapshot in place, picks the elites; returns the figures."""
+        with torch.no_grad():
+            for saved, parameter in zip(self.best_parameters, self.per_member, strict=True):
+                parameter.copy_(saved)
+        mse, holdout_nll = self.holdout_scores()
+        if elites is not None:
+            self.model.set_elites(torch.argsort(mse)[:elites].cpu().numpy())
+        self.model.eval()
+        return {
+            "epochs": self.epoch,
+            "steps": self.step,
+            "train_transitions": self.train_count,
+            "holdout_transitions": len(self.x_hold),
+            "holdout_mse": mse.tolist(),
+            "holdout_mse_mean": mse.mean().item(),
+            "holdout_nll": holdout_nll.tolist(),
+            "elites": self.model.elites.tolist(),
+            "parameters": self.model.parameter_count(),
+        }
+
+
 def _fit(
     data: OfflineData,
     transitions: np.ndarray,
     config: DynamicsTrainConfig,
-    log_path: Path | None = None,
+    run: Run | None = None,
 ) -> tuple[DynamicsEnsemble, dict]:
-    """Trains an ensemble on ``transitions`` of ``data``; returns it and a summary."""
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    device = resolve_device(config.device)
-    if not 0 <= config.elites <= config.members:
-        raise ValueError(f"elites must lie in [0, {config.members}], got {config.elites}.")
-    transitions = np.asarray(transitions, dtype=np.int64)
-    count = len(transitions)
-    holdout_size = min(int(config.holdout_fraction * count), config.max_holdout)
-    if holdout_size < 1 or holdout_size >= count:
-        raise ValueError(
-            f"{count} transitions with holdout_fraction={config.holdout_fraction} leave "
-            f"{holdout_size} for early stopping; expected at least one held out and one to "
-            "train on."
-        )
-    rng = np.random.default_rng([config.seed, 0xD1])
-    order = rng.permutation(count)
-    holdout, train_rows = transitions[order[:holdout_size]], transitions[order[holdout_size:]]
+    """Trains an ensemble on ``transitions`` of ``data``; returns it and its figures. With a
+    ``run``: resumes from its checkpoint, checkpoints, logs and shows progress."""
+    device = run.device if run is not None else resolve_device(config.run.device)
+    fit = _EnsembleFit(data, transitions, config, device)
+    if run is not None and run.checkpoint is not None:
+        fit.load(run.checkpoint, config.dataset)
+    batches_per_epoch = math.ceil(fit.train_count / config.batch_size)
+    stop_reason = fit.stop_reason(config) if fit.epoch else None  # a finished run resumed
+    if run is not None:
+        steps = run.steps(config.max_steps, initial=fit.step)
+    else:
+        steps = itertools.count(fit.step + 1)
+    start, epoch_start = time.perf_counter(), fit.step  # steps done when the epoch began
+    for step in steps if stop_reason is None else ():
+        position = step - 1 - epoch_start  # batches of this epoch already done
+        if position == 0:
+            shuffles, nll_sum, loss_sum = fit.shuffles(), 0.0, 0.0
+        rows = shuffles[:, position * config.batch_size : (position + 1) * config.batch_size]
+        nll, loss = fit.gradient_step(rows, config.logstd_bound_weight)
+        nll_sum, loss_sum = nll_sum + nll, loss_sum + loss
+        if position + 1 < batches_per_epoch and step != config.max_steps:
+            continue
 
-    frames = data.obs_index
-    ns, na = data.states.shape[1], data.actions.shape[1]
-    # Build under a forked RNG: a seeded initialisation without touching the caller's global
-    # torch seed (train_on_data runs inside other programs).
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        model = DynamicsEnsemble(
-            EnsembleConfig(
-                state_dim=ns,
-                action_dim=na,
-                members=config.members,
-                hidden=config.hidden,
-                layers=config.layers,
-            )
-        )
-    model.set_statistics(
-        data.states[frames[train_rows]],
-        data.actions[train_rows],
-        data.states[frames[train_rows] + 1],
-        data.rewards[train_rows],
-    )
-    model.to(device).train()
-
-    def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        # Standardised once up front: a step is then two gathers and the network.
-        def as_tensor(x: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(device)
-
-        state = as_tensor(data.states[frames[rows]])
-        with torch.no_grad():
-            x = model.normalise_inputs(state, as_tensor(data.actions[rows]))
-            y = model.normalise_targets(
-                state, as_tensor(data.states[frames[rows] + 1]), as_tensor(data.rewards[rows])
-            )
-        return x, y
-
-    x_train, y_train = tensors(train_rows)
-    x_hold, y_hold = tensors(holdout)
-
-    def holdout_scores() -> tuple[torch.Tensor, torch.Tensor]:
-        with torch.no_grad():
-            mean, log_std = model.network(x_hold)
-            return (mean - y_hold).square().mean(dim=(1, 2)), gaussian_nll(mean, log_std, y_hold)
-
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    members = config.members
-    # The per-member tensors (weights, biases) are snapshotted row by row; the shared log-std
-    # bounds keep their final values, as in MOPO.
-    per_member = [p for p in model.parameters() if p.ndim == 3 and p.shape[0] == members]
-    snapshot = [p.detach().clone() for p in per_member]
-    best = torch.full((members,), float("inf"), device=device)
-    epochs_since, epoch, step = 0, 0, 0
-    stop_reason = ""
-    train_count = len(train_rows)
-    base_order = np.tile(np.arange(train_count), (members, 1))
-    start = time.perf_counter()
-    progress = tqdm(
-        total=config.max_steps or None, desc="dynamics", unit="step", disable=not config.progress
-    )
-    while True:
-        if config.max_epochs and epoch >= config.max_epochs:
-            stop_reason = "max_epochs"
+        mse, holdout_nll = fit.end_epoch(config.improvement)
+        stop_reason = fit.stop_reason(config)
+        if run is not None:
+            row = {
+                "epoch": fit.epoch,
+                "step": step,
+                "train_nll": nll_sum / (position + 1),
+                "train_loss": loss_sum / (position + 1),
+                "holdout_mse": mse.mean().item(),
+                "holdout_mse_best": fit.best_mse.mean().item(),
+                "holdout_nll": holdout_nll.mean().item(),
+                "epochs_since_improvement": fit.epochs_since_improvement,
+                "seconds": round(time.perf_counter() - start, 3),
+            }
+            run.log("log", row)
+            run.postfix(nll=nll_sum / (position + 1), hold_mse=row["holdout_mse"])
+            every = config.checkpoint_every
+            if stop_reason is not None or step // every > epoch_start // every:
+                run.save_checkpoint(step, partial(fit.save, dataset=config.dataset))
+        epoch_start = step
+        if stop_reason is not None:
             break
-        shuffles = torch.from_numpy(rng.permuted(base_order, axis=1)).to(device)
-        nll_total = loss_total = 0.0
-        batches = 0
-        for first in range(0, train_count, config.batch_size):
-            rows = shuffles[:, first : first + config.batch_size]
-            mean, log_std = model.network(x_train[rows])
-            nll = gaussian_nll(mean, log_std, y_train[rows])
-            decay, bounds = model.regularisation()
-            loss = nll.sum() + config.logstd_bound_weight * bounds + decay
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            step += 1
-            batches += 1
-            nll_total += nll.detach().mean().item()
-            loss_total += loss.item()
-            progress.update(1)
-            if config.max_steps and step >= config.max_steps:
-                break
-        epoch += 1
-        mse, holdout_nll = holdout_scores()
-        improved = mse < best * (1 - config.improvement)
-        if improved.any():
-            best = torch.where(improved, mse, best)
-            for saved, parameter in zip(snapshot, per_member, strict=True):
-                saved[improved] = parameter.detach()[improved]
-            epochs_since = 0
-        else:
-            epochs_since += 1
-        seconds = time.perf_counter() - start
-        row = {
-            "epoch": epoch,
-            "step": step,
-            "train_nll": nll_total / batches,
-            "train_loss": loss_total / batches,
-            "holdout_mse": mse.mean().item(),
-            "holdout_mse_best": best.mean().item(),
-            "holdout_nll": holdout_nll.mean().item(),
-            "epochs_since_improvement": epochs_since,
-            "seconds": round(seconds, 3),
-        }
-        if log_path is not None:
-            append_csv_row(log_path, _LOG_HEADER, [row[key] for key in _LOG_HEADER])
-        progress.set_postfix(
-            nll=f"{row['train_nll']:.3f}", hold_mse=f"{row['holdout_mse']:.4f}", wait=epochs_since
-        )
-        if epochs_since > config.patience:
-            stop_reason = "early_stopping"
-            break
-        if config.max_steps and step >= config.max_steps:
-            stop_reason = "max_steps"
-            break
-    progress.close()
-
-    with torch.no_grad():
-        for saved, parameter in zip(snapshot, per_member, strict=True):
-            parameter.copy_(saved)
-    mse, holdout_nll = holdout_scores()
-    if config.elites:
-        model.set_elites(torch.argsort(mse)[: config.elites].cpu().numpy())
-    model.eval()
-    elapsed = time.perf_counter() - start
-    info = {
-        "epochs": epoch,
-        "steps": step,
-        "stop_reason": stop_reason,
-        "train_transitions": int(train_count),
-        "holdout_transitions": int(holdout_size),
-        "holdout_mse": mse.tolist(),
-        "holdout_mse_mean": mse.mean().item(),
-        "holdout_nll": holdout_nll.tolist(),
-        "elites": model.elites.tolist(),
-        "train_seconds": elapsed,
-        "steps_per_s": step / max(elapsed, 1e-9),
-        "device": str(device),
-        "parameters": model.parameter_count(),
-    }
-    return model, info
+    return fit.model, {"stop_reason": stop_reason, **fit.finish(config.elites)}
 
 
 def train_on_data(
@@ -327,10 +396,13 @@ def train_on_data(
 ) -> DynamicsEnsemble:
     """Fits an ensemble in memory on ``transitions`` of ``data`` (default: all of them).
 
-    Uses every field of ``config`` but ``dataset``, ``out``, ``force``, ``horizons`` and
-    ``evaluation_fraction``; writes nothing. Returns the ensemble in eval mode.
+    Uses every field of ``config`` but ``dataset``, ``horizons``, ``evaluation_fraction`` and
+    ``checkpoint_every``, and of its ``run`` only the device and threads; writes nothing.
+    Returns the ensemble in eval mode.
     """
     config = config or DynamicsTrainConfig()
+    if config.run.threads is not None:
+        torch.set_num_threads(config.run.threads)
     if transitions is None:
         transitions = np.arange(len(data))
     return _fit(data, transitions, config)[0]
@@ -440,17 +512,24 @@ def evaluate(
 
 # -- commands ---------------------------------------------------------------------------------
 def train(config: DynamicsTrainConfig) -> dict:
-    """Trains the ensemble of ``config``, evaluates it on held-out episodes; returns the summary."""
-    out = Path(config.out)
-    if (out / "dynamics.json").exists() and not config.force:
-        raise FileExistsError(f"{out} holds a dynamics checkpoint; pass --force to overwrite it.")
-    horizons = _parse_horizons(config.horizons)
-    out.mkdir(parents=True, exist_ok=True)
-    data = load_offline_data(config.dataset, progress=config.progress)
+    """Fits the ensemble of ``config`` in its run folder and evaluates it on the held-out
+    episodes; returns the summary (also ``summary.json``)."""
+    # Run folders without checkpoints/ kept the trained ensemble in the folder itself.
+    run = Run(config.run, "dynamics", MODEL_FILE, legacy_checkpoints=(".",))
+    if run.checkpoint is not None and not (run.checkpoint / f"{TRAINER}.json").is_file():
+        raise FileExistsError(
+            f"{run.out} holds a trained ensemble but no training state to resume from. "
+            f"`s2p-gym evaluate dynamics --checkpoint {run.out}` evaluates it; train a new one "
+            "into another --out."
+        )
+    if run.checkpoint is None:
+        # A run that died before its first checkpoint left rows of the log this one restarts.
+        (run.out / "log.csv").unlink(missing_ok=True)
+    data = load_offline_data(config.dataset)
     train_starts, holdout_starts = split_episodes(data, config.evaluation_fraction, config.seed)
     transitions = episode_transitions(data, train_starts)
     write_json(
-        out / "split.json",
+        run.out / "split.json",
         {
             "dataset": config.dataset,
             "holdout_episode_starts": holdout_starts.tolist(),
@@ -458,20 +537,17 @@ def train(config: DynamicsTrainConfig) -> dict:
             "evaluation_transitions": int(len(episode_transitions(data, holdout_starts))),
         },
     )
-    log_path = out / "log.csv"
-    log_path.unlink(missing_ok=True)  # a forced rerun starts a fresh log, not a longer one
-    model, info = _fit(data, transitions, config, log_path)
-    model.save(out)
-    evaluation = evaluate(model, data, holdout_starts, horizons, config.seed)
-    evaluation |= {"dataset": config.dataset, "checkpoint": str(out), "held_out": True}
-    write_json(out / "evaluation.json", evaluation)
+    model, info = _fit(data, transitions, config, run)
+    model.save(run.out)
+    evaluation = evaluate(model, data, holdout_starts, config.horizons, config.seed)
+    evaluation |= {"dataset": config.dataset, "checkpoint": str(run.out), "held_out": True}
+    write_json(run.out / "evaluation.json", evaluation)
     summary = {"dataset": config.dataset, **info, "config": asdict(config)}
     summary["evaluation"] = {
         h: {name: entry[name]["state_rmse_standardised"] for name in entry if name != "starts"}
         for h, entry in evaluation["horizons"].items()
     }
-    write_json(out / "train_summary.json", summary)
-    return summary
+    return run.finish(summary)
 
 
 def evaluate_checkpoint(config: DynamicsEvaluateConfig) -> dict:
@@ -482,7 +558,8 @@ def evaluate_checkpoint(config: DynamicsEvaluateConfig) -> dict:
     model = DynamicsEnsemble.load(checkpoint, device=config.device)
     data = load_offline_data(config.dataset, progress=config.progress)
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
-    results = evaluate(model, data, starts, _parse_horizons(config.horizons), config.seed)
+    results = evaluate(model, data, starts, config.horizons, config.seed)
     results |= {"dataset": config.dataset, "checkpoint": str(checkpoint), "held_out": held_out}
-    write_json(Path(config.json) if config.json else checkpoint / "evaluation.json", results)
+    json_path = Path(config.json) if config.json is not None else checkpoint / "evaluation.json"
+    write_json(json_path, results)
     return results

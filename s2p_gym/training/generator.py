@@ -1,7 +1,8 @@
 """``s2p-gym train generator``: fit I_t = G(s_t, I_{t-1}) on an offline pixel dataset.
 
-Read top to bottom: the config, the data split (whole episodes held out), the unrolled chains,
-then :func:`train`.
+Read top to bottom: the config, the chains a step trains on, the held-out scores and sample
+grids, :class:`GeneratorTrainer` (the models, their optimisers and one update), the run folder's
+checkpoints and the checks before its weights are reused, then :func:`train`.
 
 Each step trains on ``batch_size`` chains of ``unroll`` recurrent steps: a chain starts from a
 real frame I_{t-K} and feeds each generated frame to the next step,
@@ -11,29 +12,32 @@ forcing never shows the model its own outputs, so at inference, where each outpu
 input, errors compound (ghost limbs, a smeared floor); unrolled chains train exactly the
 recurrence that ``generate`` and ``s2p-gym evaluate generator`` run.
 
-The default model is the paper's architecture made narrower for CPUs (w 128 wide, 16 to 128
-channels, MAT hidden 32: 1.7M parameters at 64 px); ``--w-dim 512 --base-channels 32
---max-channels 256 --mat-hidden 64`` gives the wider one for a GPU.
-
 Loss (paper, section 3.1): ``l1 * L1 + perceptual * L_VGG + adversarial * L_hinge``; without
 local VGG19 weights the perceptual term is replaced by pix2pixHD's discriminator feature
-matching (logged). ``l2 * MSE`` (ours, off by default) is the squared pixel error PSNR scores.
-Defaults differ from the paper's (Adam 2e-4, batch 16 teacher-forced pairs,
-mapping lr multiplier 0.01, 30 epochs, 128 px on a GPU) in length and size (a few thousand
-steps at the dataset's 64 px), in the 6-step chains (3 x 6 = 18 frames a step), in the mapping
-lr multiplier (1.0, see ``GeneratorConfig.mapping_lr_multiplier``) and in bfloat16 autocast
-where the hardware supports it (2x faster on an AMX CPU). The paper's recipe is
-``--unroll 1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``.
+matching (logged). ``l2 * MSE`` (not in the paper, off by default) is the squared pixel error
+that PSNR scores.
+
+The defaults are sized for a CPU: the narrower architecture of
+:class:`~s2p_gym.models.generator.GeneratorArchitecture`, a few thousand steps at the dataset's
+resolution, 3 chains of 6 steps (18 frames a step), the mapping network learning at the full
+rate and bfloat16 autocast where the hardware has it. The paper's recipe (Adam 2e-4, 16
+teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at 128 px) is ``--unroll 1
+--batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its width ``--w-dim 512
+--base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md says why the defaults
+differ).
 
 Every checkpoint also scores recurrent generation on a few held-out episodes (PSNR after
 ``holdout_eval_horizon`` steps from real frames, next to copying the previous real frame):
-``log.csv`` and ``curve.png`` show how it goes while the run trains.
+``log.csv`` and ``curve.png`` show how a run goes while it trains.
 
-The output folder holds ``generator.safetensors``/``.json`` (load with
-``S2PGenerator.load(out)``), ``trainer.*`` (discriminator, optimisers, step and a copy of the
-generator's weights: ``--resume``), ``split.json`` (the held-out episodes), ``log.csv``,
-``curve.png`` and ``samples/step_*.png``. ``--init-from RUN`` starts a new run from another
-run's weights with its own schedule (fine-tuning, e.g. longer chains at a lower lr).
+The run folder (``--out``, a :class:`~s2p_gym.training.run.Run`) holds
+``checkpoints/step_<N>/trainer.*`` (generator, discriminators, optimisers, step: ``--resume``),
+the drop-in model ``generator.safetensors``/``.json`` (``S2PGenerator.load(out)``),
+``split.json`` (the held-out episodes), ``log.csv``, ``curve.png``, ``samples/step_*.png`` and,
+once finished, ``summary.json``. Runs written before the run scaffold kept ``trainer.*`` at the
+top of the folder; they resume, and serve as ``--init-from`` sources, as they are.
+``--init-from RUN`` starts a new run from another run's weights with its own schedule
+(fine-tuning, e.g. longer chains at a lower lr).
 """
 
 from __future__ import annotations
@@ -42,14 +46,13 @@ import json
 import math
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, NamedTuple, get_args
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from s2p_gym.checkpoint import (
     load_tensors,
@@ -59,16 +62,28 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
+from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
-from s2p_gym.devices import autocast, resolve_device, resolve_precision
+from s2p_gym.devices import autocast, resolve_precision
 from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
-from s2p_gym.io import append_csv_row, write_json
+from s2p_gym.io import write_json
+from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
+from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig
+from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
     from s2p_gym.plot import Series
 
-_PRECISION_CHOICES = ("auto", "fp32", "bf16")
+Precision = Literal["auto", "fp32", "bf16"]
+PRECISION_CHOICES: tuple[str, ...] = get_args(Precision)
+TRAINER = "trainer"
+"""Name of a checkpoint's files, ``trainer.safetensors``/``.json``: models, optimisers, step."""
+CHECKPOINT_MARKER = f"{TRAINER}.json"
+LEGACY_CHECKPOINTS = (".",)
+"""Where runs written before the run scaffold kept their one checkpoint: the run folder."""
+DISCRIMINATOR_CHANNELS = 32
+"""Channels of the discriminators' first conv (pix2pixHD: 64), narrower for CPUs."""
 
 
 @dataclass
@@ -77,8 +92,6 @@ class GeneratorTrainConfig:
 
     dataset: str = "s2p/reacher-easy-random"
     """Minari dataset id (pixels + state observations)."""
-    out: str = "runs/generator/reacher-easy-random"
-    """Output folder (checkpoints, split, log, sample grids)."""
     steps: int = 4000
     """Gradient steps (the paper trains 30 epochs of 50k frames: ~94k steps of 16 frames)."""
     batch_size: int = 3
@@ -90,13 +103,11 @@ class GeneratorTrainConfig:
     lr_decay_steps: int = 0
     """Decay both learning rates linearly over the last N of ``steps`` (the last step runs at
     ``lr / N``); 0 keeps them constant."""
-    mapping_lr_multiplier: float = 1.0
-    """Learning-rate multiplier of the mapping network (StyleGAN and the paper: 0.01, which
-    leaves the mapping at its random initialisation over a CPU budget)."""
-    precision: str = "auto"
-    """``fp32``, ``bf16`` (autocast) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
-    image_size: int = 0
-    """Side of the generated frames; 0 uses the dataset's."""
+    precision: Precision = "auto"
+    """``fp32``, ``bf16`` (autocast; weights and losses stay float32) or ``auto``: bf16 where
+    the CPU/GPU has it in hardware (the paper: float32)."""
+    image_size: int | None = None
+    """Side of the generated frames; unset: the dataset's."""
     l1_weight: float = 10.0
     """Weight of the pixel L1 loss (images in ``[-1, 1]``)."""
     l2_weight: float = 0.0
@@ -111,36 +122,17 @@ class GeneratorTrainConfig:
     """Weight of the hinge adversarial loss; 0 trains without discriminators."""
     feature_matching_weight: float = 10.0
     """Weight of discriminator feature matching, the perceptual fallback without VGG."""
-    discriminator_norm: str = "none"
+    discriminator_norm: DiscriminatorNorm = "none"
     """Normalisation after the discriminators' inner convs: ``none`` (spectral norm alone) or
     ``instance`` (spectral norm then instance norm, SPADE's ``spectralinstance``)."""
-    vgg_weights: str = ""
-    """Path of VGG19 ImageNet weights (.safetensors or .pth); empty: torchvision's cache."""
+    vgg_weights: str | None = None
+    """Path of VGG19 ImageNet weights (.safetensors or .pth); unset: torchvision's cache."""
     self_conditioning: float = 0.0
     """With ``unroll`` 1: share of each batch conditioned on the generator's own (detached)
     output for I_{t-1} instead of the real frame (scheduled sampling). 0 is the paper's
     teacher forcing; unrolled chains supersede it."""
     holdout_fraction: float = 0.1
     """Share of whole episodes held out for evaluation (at least one)."""
-    w_dim: int = 128
-    """Width of the latent w of the mapping network (StyleGAN: 512)."""
-    base_channels: int = 16
-    """Channels of the last generator block (doubling towards the first)."""
-    max_channels: int = 128
-    """Cap on the channels of the first blocks."""
-    mat_hidden: int = 32
-    """Hidden channels of MAT's shared feature extractor (SPADE: 128)."""
-    modulation: str = "mat"
-    """``mat`` (state + previous image) or ``sat`` (state only, ablation)."""
-    positional_encoding: bool = True
-    """Positional encoding of the states (False: ablation)."""
-    pe_frequencies: int = 10
-    """Frequencies ``2^k pi``, ``k = 0..L-1``, of the positional encoding (paper: 10)."""
-    image_encoder: bool = False
-    """Also encode I_{t-1} into the first feature map (paper section 3.1)."""
-    output_blend: bool = False
-    """Composite the output with I_{t-1} through a learned mask (not in the paper; see
-    ``GeneratorConfig.output_blend``)."""
     checkpoint_every: int = 500
     """Steps between checkpoints (each also scores the held-out episodes)."""
     holdout_eval_episodes: int = 3
@@ -151,17 +143,17 @@ class GeneratorTrainConfig:
     """Steps between sample grids of held-out frames."""
     seed: int = 0
     """Seed of the split, the initialisation and the batches."""
-    device: str = "auto"
-    """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int = 0
-    """Torch CPU threads; 0 leaves torch's default."""
-    resume: bool = False
-    """Continue the run in ``out`` instead of refusing to overwrite it."""
-    init_from: str = ""
+    init_from: str | None = None
     """Start a new run from the weights of another run folder (generator and discriminators;
     optimisers, step and schedule start afresh): fine-tuning, e.g. with longer ``unroll``
     chains at a lower ``lr``. That run's architecture and held-out episodes must match these
     arguments. A resumed run ignores it (its own checkpoint already holds the weights)."""
+    model: Inline[GeneratorArchitecture] = field(default_factory=GeneratorArchitecture)
+    """The generator's architecture (its state size and image side come from the dataset)."""
+    run: Inline[RunConfig] = field(
+        default_factory=lambda: RunConfig(out="runs/generator/reacher-easy-random")
+    )
+    """The run folder, resume flag, device and threads."""
 
     def __post_init__(self) -> None:
         at_least = {
@@ -173,7 +165,6 @@ class GeneratorTrainConfig:
             "sample_every": 1,
             "holdout_eval_episodes": 0,
             "holdout_eval_horizon": 1,
-            "pe_frequencies": 0,
         }
         for name, minimum in at_least.items():
             if getattr(self, name) < minimum:
@@ -201,36 +192,19 @@ class GeneratorTrainConfig:
                 "self_conditioning works on teacher-forced pairs only: pass --unroll 1 with it "
                 "(unrolled chains already condition on the generator's own frames)."
             )
-        from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS
-
         if self.discriminator_norm not in DISCRIMINATOR_NORMS:
             raise ValueError(
                 f"discriminator_norm must be one of {DISCRIMINATOR_NORMS}, got "
                 f"{self.discriminator_norm!r}."
             )
-        if self.precision not in _PRECISION_CHOICES:
+        if self.precision not in PRECISION_CHOICES:
             raise ValueError(
-                f"precision must be one of {_PRECISION_CHOICES}, got {self.precision!r}."
+                f"precision must be one of {PRECISION_CHOICES}, got {self.precision!r}."
             )
 
-    def generator_config(self, state_dim: int, image_size: int):
-        """The :class:`GeneratorConfig` these arguments train."""
-        from s2p_gym.models.generator import GeneratorConfig
-
-        return GeneratorConfig(
-            state_dim=state_dim,
-            image_size=image_size,
-            w_dim=self.w_dim,
-            base_channels=self.base_channels,
-            max_channels=self.max_channels,
-            mat_hidden=self.mat_hidden,
-            modulation=self.modulation,
-            positional_encoding=self.positional_encoding,
-            pe_frequencies=self.pe_frequencies,
-            image_encoder=self.image_encoder,
-            output_blend=self.output_blend,
-            mapping_lr_multiplier=self.mapping_lr_multiplier,
-        )
+    def generator_config(self, state_dim: int, image_size: int) -> GeneratorConfig:
+        """The :class:`GeneratorConfig` these arguments train on the given data."""
+        return GeneratorConfig.build(self.model, state_dim, image_size)
 
     def learning_rate(self, step: int) -> float:
         """The learning rate of gradient step ``step`` (0-based), after the linear decay."""
@@ -370,20 +344,6 @@ def holdout_curve_series(
     )
 
 
-def run_start_step(run: Path) -> int:
-    """Where a run's own steps start in its lineage: 0 for a fresh run; for one begun with
-    ``--init-from``, the step its source run had reached (and so on up the chain), so the
-    curves of a run and of its fine-tunes join up on one step axis."""
-    run, seen, offset = Path(run), set(), 0
-    while True:
-        source = json.loads((run / "trainer.json").read_text())["config"].get("init_from")
-        if not source or run.resolve() in seen:
-            return offset
-        seen.add(run.resolve())
-        run = Path(source)
-        offset += json.loads((run / "trainer.json").read_text())["step"]
-
-
 def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
     from s2p_gym.plot import line_plot
@@ -400,38 +360,288 @@ def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     )
 
 
-def _check_compatible(
-    run: Path,
-    expected,
-    split: dict,
-    saved_split: dict,
-    action: str,
-    discriminator_norm: str | None = None,
-) -> None:
-    """Refuses to ``action`` (resume, start from) a run whose saved generator has another
-    architecture (loading its weights into another config would change the function silently,
-    or fail half-way), whose discriminators were normalised otherwise than ``discriminator_norm``
-    (None: the new run has no discriminators to load; the weights would load without error,
-    as instance norm has no parameters, into another function), or whose held-out episodes
-    would change (another dataset, seed or holdout fraction: the generator would then have
-    trained on episodes that evaluation reports as held out). ``saved_split`` is the run's
-    split.json (empty when it has none)."""
-    from s2p_gym.models.generator import GeneratorConfig
+class GeneratorTrainer:
+    """The models and optimisers of one run, and its update (SPADE's ``Pix2PixTrainer``).
 
-    if not (run / "trainer.json").is_file():
-        raise FileNotFoundError(
-            f"Cannot {action} {run}: it holds no generator run (no trainer.json). Pass the "
-            "folder a `s2p-gym train generator --out` wrote."
+    ``discriminator`` None trains without the adversarial and feature-matching terms,
+    ``perceptual`` None without the VGG term. Both optimisers are Adam at ``config.lr`` with
+    betas (0.5, 0.999) (pix2pixHD, SPADE).
+    """
+
+    def __init__(
+        self,
+        config: GeneratorTrainConfig,
+        generator: torch.nn.Module,
+        discriminator: torch.nn.Module | None,
+        perceptual: torch.nn.Module | None,
+        precision: str,
+    ) -> None:
+        self.config, self.precision = config, precision
+        self.generator, self.discriminator, self.perceptual = generator, discriminator, perceptual
+        self.generator_optimizer = torch.optim.Adam(
+            generator.parameters(), config.lr, betas=(0.5, 0.999)
         )
-    saved = GeneratorConfig.from_dict(json.loads((run / "generator.json").read_text())["config"])
+        self.discriminator_optimizer = (
+            None
+            if discriminator is None
+            else torch.optim.Adam(discriminator.parameters(), config.lr, betas=(0.5, 0.999))
+        )
+
+    @property
+    def optimizers(self) -> list[torch.optim.Optimizer]:
+        """The optimisers of the run (the discriminators' when there are any)."""
+        return [o for o in (self.generator_optimizer, self.discriminator_optimizer) if o]
+
+    @property
+    def perceptual_kind(self) -> str:
+        """``vgg19``, or ``feature_matching`` where no VGG19 weights were found."""
+        return "vgg19" if self.perceptual is not None else "feature_matching"
+
+    def set_learning_rate(self, lr: float) -> None:
+        """Sets the learning rate of every optimiser."""
+        for optimizer in self.optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+
+    def step(self, state: torch.Tensor, real: torch.Tensor, first: torch.Tensor) -> dict:
+        """One discriminator update (when there are discriminators), then one generator update,
+        on ``batch_size`` chains; returns the losses by name.
+
+        ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
+        ``first`` the ``batch_size`` real start frames (all on the models' device).
+        """
+        config = self.config
+        chain_states = state.view(config.batch_size, config.unroll, -1)
+        with autocast(first.device, self.precision):
+            fake = unrolled_frames(self.generator, chain_states, first).flatten(0, 1)
+        losses = {}
+        if self.discriminator is not None:
+            losses["d"] = self._discriminator_step(state, real, fake.detach())
+        g_loss, generator_losses = self._generator_loss(state, real, fake)
+        self.generator_optimizer.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self.generator_optimizer.step()
+        return losses | generator_losses
+
+    def _discriminator_step(self, state, real, fake) -> float:
+        """Hinge loss on real against (detached) generated frames, one Adam step."""
+        from s2p_gym.models.losses import hinge_d_loss
+
+        with autocast(real.device, self.precision):
+            real_scores = self.discriminator(state, real)
+            fake_scores = self.discriminator(state, fake)
+        d_loss = hinge_d_loss(real_scores, fake_scores)
+        self.discriminator_optimizer.zero_grad(set_to_none=True)
+        d_loss.backward()
+        self.discriminator_optimizer.step()
+        return d_loss.item()
+
+    def _generator_loss(self, state, real, fake) -> tuple[torch.Tensor, dict[str, float]]:
+        """The weighted generator loss of the module docstring, and its terms by name."""
+        from s2p_gym.models.losses import feature_matching_loss, hinge_g_loss
+
+        config, device, precision = self.config, real.device, self.precision
+        fake32 = fake.float()  # one float32 copy of the bf16 frames for both pixel losses
+        l1, squared_error = F.l1_loss(fake32, real), F.mse_loss(fake32, real)
+        g_loss = config.l1_weight * l1 + config.l2_weight * squared_error
+        losses = {"l1": l1.item(), "l2": squared_error.item()}
+        if self.discriminator is not None:
+            with autocast(device, precision):
+                fake_outputs = self.discriminator(state, fake)
+            adversarial = hinge_g_loss(fake_outputs)
+            g_loss = g_loss + config.adversarial_weight * adversarial
+            losses["adv"] = adversarial.item()
+            if self.perceptual is None:
+                with torch.no_grad(), autocast(device, precision):
+                    real_outputs = self.discriminator(state, real)
+                matching = feature_matching_loss(real_outputs, fake_outputs)
+                g_loss = g_loss + config.feature_matching_weight * matching
+                losses["fm"] = matching.item()
+        if self.perceptual is not None:
+            with autocast(device, precision):
+                perceptual = self.perceptual(fake, real)
+            g_loss = g_loss + config.perceptual_weight * perceptual
+            losses["vgg"] = perceptual.item()
+        return g_loss, losses
+
+    def write_checkpoint(self, folder: Path, step: int) -> None:
+        """Writes ``trainer.safetensors``/``.json`` into ``folder``: the generator (with its
+        config, so that the checkpoint alone says what it holds), the discriminators, both
+        optimisers and the step."""
+        tensors, g_meta = optimizer_to_tensors(self.generator_optimizer, "g_opt")
+        tensors |= module_to_tensors(self.generator, "generator")
+        meta = {
+            "step": step,
+            "config": asdict(self.config),
+            "generator": self.generator.config.to_dict(),
+            "g_opt": g_meta,
+            "precision": self.precision,
+            "perceptual": self.perceptual_kind,
+        }
+        if self.discriminator is not None:
+            tensors |= module_to_tensors(self.discriminator, "d")
+            d_tensors, meta["d_opt"] = optimizer_to_tensors(self.discriminator_optimizer, "d_opt")
+            tensors |= d_tensors
+        save_tensors(folder, TRAINER, tensors, meta)
+
+    def load_checkpoint(self, checkpoint: Path, optimizers: bool) -> int:
+        """Loads the weights of the checkpoint folder ``checkpoint`` (and, with ``optimizers``,
+        the optimisers' states); returns its step. A checkpoint without discriminators (an
+        L1-only run) leaves this trainer's fresh."""
+        tensors, saved = load_tensors(checkpoint, TRAINER)
+        # The trainer file carries its own copy of the generator's weights, so that a crash
+        # between the two files' writes never pairs weights with another step's optimiser
+        # moments; legacy checkpoints without that copy hold generator.* beside it.
+        own_copy = module_state_from_tensors(tensors, "generator")
+        self.generator.load_state_dict(own_copy or load_tensors(checkpoint, "generator")[0])
+        with_discriminators = self.discriminator is not None and "d_opt" in saved
+        if with_discriminators:
+            self.discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
+        if optimizers:
+            optimizer_from_tensors(self.generator_optimizer, "g_opt", tensors, saved["g_opt"])
+            if with_discriminators:
+                optimizer_from_tensors(
+                    self.discriminator_optimizer, "d_opt", tensors, saved["d_opt"]
+                )
+        return saved["step"]
+
+
+def build_trainer(
+    config: GeneratorTrainConfig,
+    model_config: GeneratorConfig,
+    train_states: np.ndarray,
+    device: torch.device,
+    precision: str,
+) -> GeneratorTrainer:
+    """The fresh generator of ``model_config``, the discriminators (when ``adversarial_weight``
+    is positive) and the VGG loss (when its weights are local) on ``device``, standardising
+    states by the statistics of ``train_states``."""
+    from s2p_gym.models.discriminator import MultiScaleDiscriminator
+    from s2p_gym.models.generator import S2PGenerator
+    from s2p_gym.models.losses import PerceptualLoss
+
+    mean, std = train_states.mean(axis=0), train_states.std(axis=0)
+    generator = S2PGenerator(model_config)
+    generator.set_state_statistics(mean, std)
+    discriminator = None
+    if config.adversarial_weight > 0:
+        discriminator = MultiScaleDiscriminator(
+            model_config.state_dim,
+            base_channels=DISCRIMINATOR_CHANNELS,
+            norm=config.discriminator_norm,
+        )
+        discriminator.set_state_statistics(mean, std)
+        discriminator.to(device)
+    perceptual = PerceptualLoss.from_local(config.vgg_weights)
+    if perceptual is not None:
+        perceptual = perceptual.to(device)
+    return GeneratorTrainer(config, generator.to(device), discriminator, perceptual, precision)
+
+
+def run_checkpoint(run: str | Path) -> Path:
+    """The newest checkpoint folder of the generator run folder ``run``: its
+    ``checkpoints/step_<N>`` or, for a run written before the run scaffold, the folder itself.
+
+    Raises:
+        FileNotFoundError: ``run`` holds no generator run.
+    """
+    checkpoint = latest_checkpoint(run, CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
+    if checkpoint is None:
+        raise FileNotFoundError(
+            f"{run} holds no generator run (no {CHECKPOINT_MARKER} in {Path(run) / 'checkpoints'}"
+            " or beside it). Pass the folder a `s2p-gym train generator --out` wrote."
+        )
+    return checkpoint
+
+
+def run_start_step(run: Path) -> int:
+    """Where a run's own steps start in its lineage: 0 for a fresh run; for one begun with
+    ``--init-from``, the step its source run had reached (and so on up the chain), so the
+    curves of a run and of its fine-tunes join up on one step axis."""
+    run, seen, offset = Path(run), set(), 0
+    while True:
+        saved = json.loads((run_checkpoint(run) / CHECKPOINT_MARKER).read_text())
+        source = saved["config"].get("init_from")
+        if not source or run.resolve() in seen:
+            return offset
+        seen.add(run.resolve())
+        run = Path(source)
+        offset += json.loads((run_checkpoint(run) / CHECKPOINT_MARKER).read_text())["step"]
+
+
+class Split(NamedTuple):
+    """The episodes a run trains on and holds out, as frame indices."""
+
+    train_pairs: np.ndarray
+    """Frames of the training episodes with a predecessor (the state statistics' frames)."""
+    train_ends: np.ndarray
+    """Frames of the training episodes with ``unroll`` predecessors: the chains' ends."""
+    holdout_starts: np.ndarray
+    """First frames of the held-out episodes."""
+    holdout_targets: np.ndarray
+    """Frames of the held-out episodes with a predecessor (the sample grids')."""
+    record: dict
+    """What ``split.json`` records of it."""
+
+
+def load_training_data(config: GeneratorTrainConfig) -> tuple[OfflineData, Split]:
+    """The dataset of ``config`` at the generator's image side, and its split into whole
+    training and held-out episodes."""
+    data = load_offline_data(config.dataset)
+    if data.frames is None:
+        raise ValueError(f"{config.dataset} stores states only; the generator needs pixels.")
+    data = data.resized(config.image_size or data.frames.shape[1])
+    train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
+    train_pairs = pair_targets(data, train_starts)
+    train_ends = pair_targets(data, train_starts, predecessors=config.unroll)
+    holdout_targets = pair_targets(data, holdout_starts)
+    if len(train_ends) == 0:
+        raise ValueError(
+            f"No training episode of {config.dataset} is longer than --unroll {config.unroll}."
+        )
+    record = {
+        "dataset": config.dataset,
+        "holdout_episode_starts": holdout_starts.tolist(),
+        "train_pairs": len(train_pairs),
+        "holdout_pairs": len(holdout_targets),
+    }
+    return data, Split(train_pairs, train_ends, holdout_starts, holdout_targets, record)
+
+
+def _saved_generator_config(checkpoint: Path) -> GeneratorConfig:
+    """The generator config of a checkpoint: in its trainer.json, or, for a checkpoint written
+    before the run scaffold, in the generator.json beside it."""
+    saved = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())
+    if "generator" not in saved:
+        saved = json.loads((checkpoint / "generator.json").read_text())["config"]
+        return GeneratorConfig.from_dict(saved)
+    return GeneratorConfig.from_dict(saved["generator"])
+
+
+def check_compatible(
+    run: Path,
+    checkpoint: Path,
+    expected: GeneratorConfig,
+    discriminator_norm: str | None,
+    split: dict,
+    action: str,
+) -> None:
+    """Refuses to ``action`` (resume, start from) the run folder ``run`` (its newest checkpoint
+    ``checkpoint``) when its generator has another architecture than ``expected`` (loading its
+    weights into another config would change the function silently, or fail half-way), when
+    its discriminators were normalised otherwise than ``discriminator_norm`` (None: the new run
+    has no discriminators to load; the weights would load without error, as instance norm has
+    no parameters, into another function), or when its held-out episodes differ from
+    ``split``'s (the generator would then have trained on episodes that evaluation reports as
+    held out)."""
+    saved = _saved_generator_config(checkpoint).to_dict()
     differ = {
         name: (value, getattr(expected, name))
-        for name, value in saved.to_dict().items()
+        for name, value in saved.items()
         if getattr(expected, name) != value
     }
-    saved_trainer = json.loads((run / "trainer.json").read_text())["config"]
-    # Runs saved before the option existed had spectral norm alone.
-    saved_norm = saved_trainer.get("discriminator_norm", "none")
+    trainer_config = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())["config"]
+    saved_norm = trainer_config.get("discriminator_norm", "none")  # older runs: spectral alone
     if discriminator_norm is not None and saved_norm != discriminator_norm:
         differ["discriminator_norm"] = (saved_norm, discriminator_norm)
     if differ:
@@ -440,6 +650,7 @@ def _check_compatible(
             f"Cannot {action} {run}: its generator differs from these arguments ({details}). "
             "Pass the run's own model arguments, or train into a new --out."
         )
+    saved_split = read_split(run) or {}
     keys = ("dataset", "holdout_episode_starts")
     if saved_split and any(saved_split.get(key) != split[key] for key in keys):
         raise ValueError(
@@ -449,261 +660,118 @@ def _check_compatible(
         )
 
 
-def _load_run_weights(
-    run: Path, generator: torch.nn.Module, discriminator: torch.nn.Module | None
-) -> tuple[dict[str, torch.Tensor], dict]:
-    """Loads the generator (and discriminators, when both sides have them) of the run folder
-    ``run``; returns its trainer tensors and metadata (optimisers, step)."""
-    tensors, saved = load_tensors(run, "trainer")
-    # The trainer file carries its own copy of the generator's weights: both files are written
-    # atomically but one after the other, and a crash between the two would pair a newer
-    # generator.safetensors with older optimiser moments and step. Runs saved before that copy
-    # existed load generator.safetensors.
-    own_copy = module_state_from_tensors(tensors, "generator")
-    generator.load_state_dict(own_copy or load_tensors(run, "generator")[0])
-    # A run may add the discriminators later (an L1-only start): they then start fresh.
-    if discriminator is not None and "d_opt" in saved:
-        discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
-    return tensors, saved
+def trained_on_lineage(source: Path | None, data: OfflineData, dataset: str) -> list:
+    """Every build of the dataset the weights train on (the run's only fingerprint of its data:
+    the simulator versions that made the episodes): the ``source`` run's, warned about when
+    they differ from this one's, and this one's."""
+    trained_on = []
+    if source is not None:
+        trained_on = trained_on_builds(read_split(source) or {})
+        warning = other_build_warning(str(source), dataset, trained_on, data.requirements)
+        if warning:
+            warnings.warn(warning, stacklevel=3)
+    if list(data.requirements) not in trained_on:
+        trained_on = [*trained_on, list(data.requirements)]
+    return trained_on
 
 
-def train_step(
-    config: GeneratorTrainConfig,
-    generator: torch.nn.Module,
-    generator_optimizer: torch.optim.Optimizer,
-    discriminator: torch.nn.Module | None,
-    discriminator_optimizer: torch.optim.Optimizer | None,
-    perceptual: torch.nn.Module | None,
-    state: torch.Tensor,
-    real: torch.Tensor,
-    first: torch.Tensor,
-    precision: str,
-) -> dict[str, float]:
-    """One generator update (after one discriminator update, when there are discriminators) on
-    ``batch_size`` chains; returns the losses.
+def _sample_chains(
+    config: GeneratorTrainConfig, trainer: GeneratorTrainer, data: OfflineData, ends, rng, device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The tensors of :func:`chain_batch` for ``batch_size`` random chains ending at ``ends``
+    (with ``self_conditioning``, some start frames generated instead of real)."""
+    chains = chain_indices(ends[rng.integers(0, len(ends), config.batch_size)], config.unroll)
+    state, real, first = chain_batch(data, chains, device)
+    if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
+        share = config.self_conditioning
+        first = _self_condition(trainer.generator, data, chains[:, 1], first, share, rng)
+    return state, real, first
 
-    ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
-    ``first`` the ``batch_size`` real start frames (all on the models' device).
-    """
-    from s2p_gym.models.losses import feature_matching_loss, hinge_d_loss, hinge_g_loss
 
-    device = first.device
-    losses: dict[str, float] = {}
-    chain_states = state.view(config.batch_size, config.unroll, -1)
-    with autocast(device, precision):
-        fake = unrolled_frames(generator, chain_states, first).flatten(0, 1)
+def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int) -> None:
+    """Publishes the checkpoint of ``step``, then the drop-in model at the top of the run."""
+    run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step))
+    for suffix in (".safetensors", ".json"):  # a legacy run's checkpoint, now superseded
+        (run.out / f"{TRAINER}{suffix}").unlink(missing_ok=True)
+    trainer.generator.save(run.out)
 
-    if discriminator is not None:
-        # Discriminator: hinge loss on real vs detached generated frames.
-        with autocast(device, precision):
-            real_scores = discriminator(state, real)
-            fake_scores = discriminator(state, fake.detach())
-        d_loss = hinge_d_loss(real_scores, fake_scores)
-        discriminator_optimizer.zero_grad(set_to_none=True)
-        d_loss.backward()
-        discriminator_optimizer.step()
-        losses["d"] = d_loss.item()
 
-    fake32 = fake.float()  # one float32 copy of the bf16 frames for both pixel losses
-    l1 = F.l1_loss(fake32, real)
-    squared_error = F.mse_loss(fake32, real)
-    g_loss = config.l1_weight * l1 + config.l2_weight * squared_error
-    losses["l1"] = l1.item()
-    losses["l2"] = squared_error.item()
-    if discriminator is not None:
-        with autocast(device, precision):
-            fake_outputs = discriminator(state, fake)
-        adversarial_loss = hinge_g_loss(fake_outputs)
-        g_loss = g_loss + config.adversarial_weight * adversarial_loss
-        losses["adv"] = adversarial_loss.item()
-        if perceptual is None:
-            with torch.no_grad(), autocast(device, precision):
-                real_outputs = discriminator(state, real)
-            matching = feature_matching_loss(real_outputs, fake_outputs)
-            g_loss = g_loss + config.feature_matching_weight * matching
-            losses["fm"] = matching.item()
-    if perceptual is not None:
-        with autocast(device, precision):
-            perceptual_loss = perceptual(fake, real)
-        g_loss = g_loss + config.perceptual_weight * perceptual_loss
-        losses["vgg"] = perceptual_loss.item()
-    generator_optimizer.zero_grad(set_to_none=True)
-    g_loss.backward()
-    generator_optimizer.step()
-    return losses
+def _log_checkpoint(
+    run: Run, config: GeneratorTrainConfig, trainer, data, eval_starts, step: int, row: dict
+) -> None:
+    """Scores the held-out episodes, appends ``row`` and the scores to ``log.csv`` and redraws
+    ``curve.png``."""
+    horizon = config.holdout_eval_horizon
+    scores = holdout_scores(trainer.generator, data, eval_starts, horizon)
+    if scores:
+        run.write(
+            f"step {step}: held-out PSNR after {horizon} recurrent steps "
+            f"{scores[f'holdout_psnr_h{horizon}']:.2f} dB (copy previous frame "
+            f"{scores[f'copy_prev_psnr_h{horizon}']:.2f})"
+        )
+    run.log("log", row | scores)
+    plot_holdout_curve(run.out / "log.csv", horizon, run.out / "curve.png")
+
+
+def _weights_source(run: Run, config: GeneratorTrainConfig) -> tuple[Path, Path, str] | None:
+    """The run folder and checkpoint the new weights start from, and what is done with them
+    (``resume``, ``start from``); None for a fresh start."""
+    if run.checkpoint is not None:
+        return run.out, run.checkpoint, "resume"
+    if config.init_from is not None:
+        return Path(config.init_from), run_checkpoint(config.init_from), "start from"
+    return None
 
 
 def train(config: GeneratorTrainConfig) -> dict:
-    """Trains the generator of ``config``; returns the final losses and throughput."""
-    from s2p_gym.models.discriminator import MultiScaleDiscriminator
-    from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.losses import PerceptualLoss
-
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    """Trains the generator of ``config`` in the run folder ``config.run.out`` (or resumes it);
+    returns the summary (also in ``summary.json``)."""
+    run = Run(config.run, "generator", CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
     torch.manual_seed(config.seed)
-    device = resolve_device(config.device)
-    precision = resolve_precision(config.precision, device)
-    out = Path(config.out)
-    resuming = (out / "trainer.json").exists()
-    if resuming and not config.resume:
-        raise FileExistsError(f"{out} holds a generator run; pass --resume to continue it.")
-    out.mkdir(parents=True, exist_ok=True)
-
-    data = load_offline_data(config.dataset)
-    if data.frames is None:
-        raise ValueError(f"{config.dataset} stores states only; the generator needs pixels.")
-    image_size = config.image_size or data.frames.shape[1]
-    data = data.resized(image_size)
-    train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
-    train_pairs = pair_targets(data, train_starts)
-    train_targets = pair_targets(data, train_starts, predecessors=config.unroll)
-    holdout_targets = pair_targets(data, holdout_starts)
-    if len(train_targets) == 0:
-        raise ValueError(
-            f"No training episode of {config.dataset} is longer than --unroll {config.unroll}."
-        )
-    split = {
-        "dataset": config.dataset,
-        "holdout_episode_starts": holdout_starts.tolist(),
-        "train_pairs": len(train_pairs),
-        "holdout_pairs": len(holdout_targets),
-    }
-    model_config = config.generator_config(data.states.shape[1], image_size)
-    discriminator_norm = config.discriminator_norm if config.adversarial_weight > 0 else None
-    source = out if resuming else Path(config.init_from) if config.init_from else None
-    trained_on: list[list[str] | None] = []
+    precision = resolve_precision(config.precision, run.device)
+    data, split = load_training_data(config)
+    model_config = config.generator_config(data.states.shape[1], data.frames.shape[1])
+    source = _weights_source(run, config)
     if source is not None:
-        action = "resume" if resuming else "start from"
-        saved_split = read_split(source) or {}
-        _check_compatible(source, model_config, split, saved_split, action, discriminator_norm)
-        trained_on = trained_on_builds(saved_split)
-        warning = other_build_warning(str(source), config.dataset, trained_on, data.requirements)
-        if warning:
-            warnings.warn(warning, stacklevel=2)
-    # Every build of the dataset these weights train on, the run's only fingerprint of its
-    # data: the simulator versions that made the episodes.
-    if list(data.requirements) not in trained_on:
-        trained_on = [*trained_on, list(data.requirements)]
-    split["trained_on_requirements"] = trained_on
-    write_json(out / "split.json", split)
-    generator = S2PGenerator(model_config)
-    train_states = data.states[train_pairs]
-    state_mean, state_std = train_states.mean(axis=0), train_states.std(axis=0)
-    generator.set_state_statistics(state_mean, state_std)
-    generator.to(device)
-    generator_optimizer = torch.optim.Adam(generator.parameters(), config.lr, betas=(0.5, 0.999))
+        norm = config.discriminator_norm if config.adversarial_weight > 0 else None
+        check_compatible(*source[:2], model_config, norm, split.record, action=source[2])
+    lineage = trained_on_lineage(source[0] if source else None, data, config.dataset)
+    write_json(run.out / "split.json", split.record | {"trained_on_requirements": lineage})
+    train_states = data.states[split.train_pairs]
+    trainer = build_trainer(config, model_config, train_states, run.device, precision)
+    initial = 0
+    if run.checkpoint is not None:
+        initial = trainer.load_checkpoint(run.checkpoint, optimizers=True)
+    elif source is not None:
+        trainer.load_checkpoint(source[1], optimizers=False)
 
-    adversarial = config.adversarial_weight > 0
-    perceptual = PerceptualLoss.from_local(config.vgg_weights or None)
-    if perceptual is not None:
-        perceptual = perceptual.to(device)
-    discriminator = discriminator_optimizer = None
-    if adversarial:
-        discriminator = MultiScaleDiscriminator(
-            data.states.shape[1], base_channels=32, norm=config.discriminator_norm
-        )
-        discriminator.set_state_statistics(state_mean, state_std)
-        discriminator.to(device)
-        discriminator_optimizer = torch.optim.Adam(
-            discriminator.parameters(), config.lr, betas=(0.5, 0.999)
-        )
-    optimizers = [o for o in (generator_optimizer, discriminator_optimizer) if o is not None]
-
-    step = 0
-    if resuming:
-        tensors, saved = _load_run_weights(out, generator, discriminator)
-        optimizer_from_tensors(generator_optimizer, "g_opt", tensors, saved["g_opt"])
-        if discriminator is not None and "d_opt" in saved:
-            optimizer_from_tensors(discriminator_optimizer, "d_opt", tensors, saved["d_opt"])
-        step = saved["step"]
-    elif config.init_from:
-        _load_run_weights(Path(config.init_from), generator, discriminator)
-
-    rng = np.random.default_rng([config.seed, step])
-    sample_targets = holdout_targets[np.linspace(0, len(holdout_targets) - 1, 4).astype(int)]
-    eval_starts = holdout_starts[: config.holdout_eval_episodes]
-    log_path = out / "log.csv"
-    losses: dict[str, float] = {}
+    rng = np.random.default_rng([config.seed, initial])
+    samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]
+    eval_starts = split.holdout_starts[: config.holdout_eval_episodes]
     frames_per_step = config.batch_size * config.unroll
-    start, start_step = time.perf_counter(), step
-    progress = tqdm(total=config.steps, initial=step, desc="generator", unit="step")
-    while step < config.steps:
-        for optimizer in optimizers:
-            for group in optimizer.param_groups:
-                group["lr"] = config.learning_rate(step)
-        chains = chain_indices(
-            train_targets[rng.integers(0, len(train_targets), config.batch_size)], config.unroll
-        )
-        state, real, first = chain_batch(data, chains, device)
-        if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
-            first = _self_condition(
-                generator, data, chains[:, 1], first, config.self_conditioning, rng
-            )
-        losses = train_step(
-            config,
-            generator,
-            generator_optimizer,
-            discriminator,
-            discriminator_optimizer,
-            perceptual,
-            state,
-            real,
-            first,
-            precision,
-        )
-        step += 1
-
-        progress.update(1)
-        images_per_s = (step - start_step) * frames_per_step / (time.perf_counter() - start)
+    started = time.perf_counter()
+    losses: dict[str, float] = {}
+    for step in run.steps(config.steps, initial=initial):
+        trainer.set_learning_rate(config.learning_rate(step - 1))
+        batch = _sample_chains(config, trainer, data, split.train_ends, rng, run.device)
+        losses = trainer.step(*batch)
+        images_per_s = (step - initial) * frames_per_step / (time.perf_counter() - started)
         if step % 10 == 0:
-            progress.set_postfix(
-                img_s=f"{images_per_s:.0f}", **{k: f"{v:.3f}" for k, v in losses.items()}
-            )
+            run.postfix(img_s=f"{images_per_s:.0f}", **losses)
         if step % config.sample_every == 0 or step == config.steps:
-            _sample_grid(
-                generator, data, sample_targets, out / "samples" / f"step_{step:07d}.png", device
-            )
+            path = run.out / "samples" / f"step_{step:07d}.png"
+            _sample_grid(trainer.generator, data, samples, path, run.device)
         if step % config.checkpoint_every == 0 or step == config.steps:
-            generator.save(out)
-            tensors, g_meta = optimizer_to_tensors(generator_optimizer, "g_opt")
-            tensors |= module_to_tensors(generator, "generator")
-            meta = {
-                "step": step,
-                "config": asdict(config),
-                "g_opt": g_meta,
-                "precision": precision,
-                "perceptual": "vgg19" if perceptual is not None else "feature_matching",
-            }
-            if discriminator is not None:
-                tensors |= module_to_tensors(discriminator, "d")
-                d_tensors, meta["d_opt"] = optimizer_to_tensors(discriminator_optimizer, "d_opt")
-                tensors |= d_tensors
-            save_tensors(out, "trainer", tensors, meta)
+            _checkpoint(run, trainer, step)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
-            scores = holdout_scores(generator, data, eval_starts, config.holdout_eval_horizon)
-            if scores:
-                row |= scores
-                progress.write(
-                    f"step {step}: held-out PSNR after {config.holdout_eval_horizon} recurrent "
-                    f"steps {scores[f'holdout_psnr_h{config.holdout_eval_horizon}']:.2f} dB "
-                    f"(copy previous frame "
-                    f"{scores[f'copy_prev_psnr_h{config.holdout_eval_horizon}']:.2f})"
-                )
-            append_csv_row(log_path, list(row), list(row.values()))
-            plot_holdout_curve(log_path, config.holdout_eval_horizon, out / "curve.png")
-    progress.close()
-    elapsed = time.perf_counter() - start
-    summary = {
-        "steps": step,
-        "losses": losses,
-        "images_per_s": (step - start_step) * frames_per_step / max(elapsed, 1e-9),
-        "train_seconds": elapsed,
-        "precision": precision,
-        "perceptual": "vgg19" if perceptual is not None else "feature_matching",
-        "device": str(device),
-        "parameters": sum(p.numel() for p in generator.parameters()),
-    }
-    write_json(out / "train_summary.json", summary)
-    return summary
+            _log_checkpoint(run, config, trainer, data, eval_starts, step, row)
+    return run.finish(
+        {
+            "losses": losses,
+            "images_per_s": run.steps_per_s * frames_per_step,
+            "precision": precision,
+            "perceptual": trainer.perceptual_kind,
+            "parameters": sum(p.numel() for p in trainer.generator.parameters()),
+        }
+    )
