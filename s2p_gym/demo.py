@@ -51,7 +51,7 @@ class DemoConfig:
     """Gradient steps of the generator (the README's generators train 1000s)."""
     generator_batch_size: int = 2
     """Chains per generator step (each of the trainer's default 6 recurrent frames)."""
-    generator: str = ""
+    generator: str | None = None
     """Folder of an already trained generator for this task and size: skips its training.
     The demo's episodes are those of the seed-0 dataset: with a generator trained on that
     dataset, pass ``--seed 1`` so that it is scored on episodes it has not seen."""
@@ -65,14 +65,14 @@ class DemoConfig:
     """Imagined envs stepped at once for the synthetic throughput."""
     throughput_steps: int = 100
     """Real env steps timed for the real throughput."""
-    threads: int = 1
-    """Torch CPU threads (0: torch's default, all cores). One is the safe default: with two
-    threads, batch-1 generator steps ran 100x slower (234 s instead of 2.3 s for 250 steps)
-    when other jobs shared the two cores, and gain little when they do not."""
+    threads: int | None = 1
+    """Torch CPU threads (unset: torch's default, all cores). One is the safe default: small
+    batches gain little from more threads, and lose much when other jobs share the cores."""
     seed: int = 0
     """Seed of every stage."""
     force: bool = False
-    """Run again into an ``out`` that holds a previous demo (its files are replaced)."""
+    """Run again into an ``out`` that holds a finished demo (its files are replaced); the
+    models of a demo that did not finish are replaced without asking."""
 
 
 @contextlib.contextmanager
@@ -156,23 +156,9 @@ def _held_out_episode(generator_dir: Path, data) -> int:
     return int(starts[-1])
 
 
-def run_demo(config: DemoConfig) -> dict:
-    """Runs the pipeline of the module docstring; returns the report (also in report.json)."""
-    import torch
-
-    import s2p_gym  # noqa: F401  (registers the ids)
-    from s2p_gym.augment import AugmentConfig, augment
-    from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
-    from s2p_gym.data.loader import load_offline_data
-    from s2p_gym.envs.synthetic_env import Imagination
-    from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
-    from s2p_gym.training.dynamics import DynamicsTrainConfig
-    from s2p_gym.training.dynamics import train as train_dynamics
-    from s2p_gym.training.generator import GeneratorTrainConfig
-    from s2p_gym.training.generator import train as train_generator
-    from s2p_gym.training.run import RunConfig
-
-    spec = get_task(config.task)
+def _prepare(config: DemoConfig) -> Path:
+    """Checks the config and readies ``out``: a finished demo is kept unless ``force``; the
+    models of an unfinished one are its own, half-trained, and are removed."""
     if config.episodes < 2:
         raise ValueError(f"episodes must be >= 2 (one is held out), got {config.episodes}.")
     for name in ("generator_steps", "dynamics_steps", "augment_transitions", "rollout_steps"):
@@ -181,15 +167,93 @@ def run_demo(config: DemoConfig) -> dict:
     out = Path(config.out)
     if (out / REPORT_FILE).exists() and not config.force:
         raise FileExistsError(f"{out} holds a previous demo; pass --force or another --out.")
+    own_models = [out / "dynamics"] + ([] if config.generator else [out / "generator"])
+    for folder in own_models:
+        shutil.rmtree(folder, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _train_models(config: DemoConfig, dataset_id: str, out: Path, stages: dict) -> tuple:
+    """The dynamics ensemble and (unless one is given) the generator; their summaries."""
+    from s2p_gym.training.dynamics import DynamicsTrainConfig
+    from s2p_gym.training.dynamics import train as train_dynamics
+    from s2p_gym.training.generator import GeneratorTrainConfig
+    from s2p_gym.training.generator import train as train_generator
+    from s2p_gym.training.run import RunConfig
+
+    with _timed(stages, "dynamics"):
+        dynamics = train_dynamics(
+            DynamicsTrainConfig(
+                dataset=dataset_id,
+                max_steps=config.dynamics_steps,
+                evaluation_fraction=1 / config.episodes,
+                seed=config.seed,
+                run=RunConfig(out=str(out / "dynamics"), threads=config.threads),
+            )
+        )
+    if config.generator:
+        return dynamics, None
+    with _timed(stages, "generator"):
+        generator = train_generator(
+            GeneratorTrainConfig(
+                dataset=dataset_id,
+                steps=config.generator_steps,
+                batch_size=config.generator_batch_size,
+                holdout_fraction=1 / config.episodes,
+                checkpoint_every=config.generator_steps,
+                sample_every=config.generator_steps,
+                seed=config.seed,
+                run=RunConfig(out=str(out / "generator"), threads=config.threads),
+            )
+        )
+    return dynamics, generator
+
+
+def _evaluate_and_augment(config, dataset_id: str, generator_dir: Path, out: Path, stages):
+    """Held-out generator quality and the augmented dataset's card."""
+    from s2p_gym.augment import AugmentConfig, augment
+    from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
+
+    with _timed(stages, "generator evaluation"):
+        quality = evaluate_generator(
+            EvaluateGeneratorConfig(
+                checkpoint=str(generator_dir),
+                dataset=dataset_id,
+                horizons=(1, 5),
+                max_episodes=2,
+                json=str(out / "generator_evaluation.json"),
+                gif=str(out / "generator_evaluation.gif"),
+            )
+        )
+    with _timed(stages, "augmentation"):
+        augmented = augment(
+            AugmentConfig(
+                dataset=dataset_id,
+                generator=str(generator_dir),
+                dynamics=str(out / "dynamics"),
+                transitions=config.augment_transitions,
+                seed=config.seed,
+                threads=config.threads,
+                force=True,
+            )
+        )
+    return quality, augmented
+
+
+def run_demo(config: DemoConfig) -> dict:
+    """Runs the pipeline of the module docstring; returns the report (also in report.json)."""
+    import torch
+
+    import s2p_gym  # noqa: F401  (registers the ids)
+    from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
+    from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.envs.synthetic_env import Imagination
+
+    spec = get_task(config.task)
+    out = _prepare(config)
     if config.threads:
         torch.set_num_threads(config.threads)
-        threads = config.threads
-    else:
-        threads = 0
-    if config.force:  # the demo's own models from a previous run
-        for folder in (out / "generator", out / "dynamics"):
-            shutil.rmtree(folder, ignore_errors=True)
     stages: dict[str, float] = {}
     total_start = time.perf_counter()
     dataset_id = f"s2p/{spec.name}-random"
@@ -205,53 +269,8 @@ def run_demo(config: DemoConfig) -> dict:
                     force=True,
                 )
             )
-        with _timed(stages, "dynamics"):
-            dynamics = train_dynamics(
-                DynamicsTrainConfig(
-                    dataset=dataset_id,
-                    max_steps=config.dynamics_steps,
-                    evaluation_fraction=1 / config.episodes,
-                    seed=config.seed,
-                    run=RunConfig(out=str(out / "dynamics"), threads=threads or None),
-                )
-            )
-        if not config.generator:
-            with _timed(stages, "generator"):
-                generator_summary = train_generator(
-                    GeneratorTrainConfig(
-                        dataset=dataset_id,
-                        steps=config.generator_steps,
-                        batch_size=config.generator_batch_size,
-                        holdout_fraction=1 / config.episodes,
-                        checkpoint_every=config.generator_steps,
-                        sample_every=config.generator_steps,
-                        seed=config.seed,
-                        run=RunConfig(out=str(generator_dir), threads=threads or None),
-                    )
-                )
-        with _timed(stages, "generator evaluation"):
-            quality = evaluate_generator(
-                EvaluateGeneratorConfig(
-                    checkpoint=str(generator_dir),
-                    dataset=dataset_id,
-                    horizons=(1, 5),
-                    max_episodes=2,
-                    json=str(out / "generator_evaluation.json"),
-                    gif=str(out / "generator_evaluation.gif"),
-                )
-            )
-        with _timed(stages, "augmentation"):
-            augmented = augment(
-                AugmentConfig(
-                    dataset=dataset_id,
-                    generator=str(generator_dir),
-                    dynamics=str(out / "dynamics"),
-                    transitions=config.augment_transitions,
-                    seed=config.seed,
-                    threads=threads,
-                    force=True,
-                )
-            )
+        dynamics, generator = _train_models(config, dataset_id, out, stages)
+        quality, augmented = _evaluate_and_augment(config, dataset_id, generator_dir, out, stages)
         data = load_offline_data(dataset_id, progress=False)
     imagination = Imagination(out / "dynamics", generator_dir, data, task=spec.name, device="cpu")
     with _timed(stages, "throughput"):
@@ -266,15 +285,32 @@ def run_demo(config: DemoConfig) -> dict:
         strip = _real_vs_imagined(imagination, data, held_out, config.rollout_steps, config.seed)
         save_gif(out / "real_vs_imagined.gif", strip, fps=fps, scale=2)
         save_strip(out / "real_vs_imagined.png", strip, max_frames=8)
+    report = _report(config, quality, dynamics, generator, augmented, real_rate, synthetic_rates)
+    report["stage_seconds"] = stages
+    report["total_seconds"] = round(time.perf_counter() - total_start, 2)
+    write_json(out / REPORT_FILE, report)
+    tqdm.write(
+        f"[demo] PSNR {report['psnr']:.2f} (copy previous frame {report['copy_prev_psnr']:.2f}),"
+        f" SSIM {report['ssim']:.3f}; synthetic {report['synthetic_steps_per_s']:.0f} vs real "
+        f"{real_rate:.0f} steps/s; {report['total_seconds'] / 60:.1f} min"
+    )
+    return report
+
+
+def _report(config, quality, dynamics, generator, augmented, real_rate, synthetic_rates) -> dict:
+    import torch
+
+    spec = get_task(config.task)
     synthetic_rate = max(synthetic_rates.values())
-    report = {
+    episode = quality["episode"]
+    return {
         "task": spec.name,
         "env_id": spec.env_id,
-        "psnr": quality["episode"]["psnr"],
-        "ssim": quality["episode"]["ssim"],
-        "copy_prev_psnr": quality["episode"]["copy_prev_psnr"],
-        "copy_prev_ssim": quality["episode"]["copy_prev_ssim"],
-        "copy_first_psnr": quality["episode"]["copy_first_psnr"],
+        "psnr": episode["psnr"],
+        "ssim": episode["ssim"],
+        "copy_prev_psnr": episode["copy_prev_psnr"],
+        "copy_prev_ssim": episode["copy_prev_ssim"],
+        "copy_first_psnr": episode["copy_first_psnr"],
         "horizon_1_psnr": quality.get("horizon_1", {}).get("psnr"),
         "synthetic_steps_per_s": synthetic_rate,
         "synthetic_steps_per_s_by_mode": synthetic_rates,
@@ -284,12 +320,8 @@ def run_demo(config: DemoConfig) -> dict:
         "augmented_dataset": augmented["dataset_id"],
         "augmented_transitions": augmented["synthetic_transitions"],
         "augmented_uncertainty_mean": augmented["uncertainty_mean"],
-        "generator_trained_here": not config.generator,
-        "generator_images_per_s": (
-            generator_summary["images_per_s"] if not config.generator else None
-        ),
-        "stage_seconds": stages,
-        "total_seconds": round(time.perf_counter() - total_start, 2),
+        "generator_trained_here": generator is not None,
+        "generator_images_per_s": generator["images_per_s"] if generator else None,
         "torch_threads": torch.get_num_threads(),
         "files": [
             REPORT_FILE,
@@ -303,10 +335,3 @@ def run_demo(config: DemoConfig) -> dict:
         ],
         "config": asdict(config),
     }
-    write_json(out / REPORT_FILE, report)
-    tqdm.write(
-        f"[demo] PSNR {report['psnr']:.2f} (copy previous frame {report['copy_prev_psnr']:.2f}),"
-        f" SSIM {report['ssim']:.3f}; synthetic {synthetic_rate:.0f} vs real {real_rate:.0f} "
-        f"steps/s; {report['total_seconds'] / 60:.1f} min"
-    )
-    return report

@@ -31,8 +31,7 @@ _DEBIAN_PACKAGES = "libegl1 libgl1-mesa-dri (for EGL) or libosmesa6 (for OSMesa)
 
 # "fast" turns off the two passes that dominate software rendering: the shadow map (the suite
 # asks for a 2048x2048 one) and the planar floor reflection. The checkerboard floor, the skybox
-# and the bodies are drawn as before. Measured on cheetah at 64 px with Mesa's software EGL:
-# 50 frames/s with the suite's settings, 181 frames/s fast (benchmarks/env_throughput.py).
+# and the bodies are drawn as before (speeds: docs/results/throughput.md).
 RENDER_QUALITIES = ("fast", "suite")
 
 
@@ -94,8 +93,8 @@ def ensure_gl_backend(environ: MutableMapping[str, str] = os.environ) -> str | N
     if environ.get("MUJOCO_GL") in _BACKEND_LIBRARIES:
         # Mesa's llvmpipe renders on worker threads that a fork() does not copy, so a
         # process forked after its first frame (AsyncVectorEnv's default) would hang at its
-        # first render. Rendering on the calling thread costs nothing measurable at 64-128 px
-        # (cheetah 64 px: 145 vs 144 frames/s) and makes forking safe. No effect on GPU drivers.
+        # first render. Rendering on the calling thread makes forking safe and costs nothing
+        # measurable at these frame sizes. No effect on GPU drivers.
         environ.setdefault(_LLVMPIPE_THREADS, "0")
     return backend
 

@@ -159,3 +159,19 @@ def test_typed_flags_optional_choice_and_list() -> None:
     config = tyro.cli(BuildConfig, args=["walker-walk-mixed", "--policies", "p"])
     assert (config.name, config.policies) == ("walker-walk-mixed", "p")
     assert tyro.cli(BuildConfig, args=[]).policies is None
+
+
+def test_demo_reruns_over_an_unfinished_demo_but_not_a_finished_one(tmp_path):
+    from s2p_gym.demo import REPORT_FILE, DemoConfig, _prepare
+
+    out = tmp_path / "demo"
+    for model in ("dynamics", "generator"):
+        (out / model / "checkpoints" / "step_000000001").mkdir(parents=True)
+    _prepare(DemoConfig(out=str(out)))  # a crashed demo: its half-trained models go
+    assert not (out / "dynamics").exists() and not (out / "generator").exists()
+    (out / "generator").mkdir()
+    _prepare(DemoConfig(out=str(out), generator=str(out / "generator")))  # a given one stays
+    assert (out / "generator").exists()
+    (out / REPORT_FILE).write_text("{}")
+    with pytest.raises(FileExistsError, match="--force"):
+        _prepare(DemoConfig(out=str(out)))

@@ -7,8 +7,8 @@ time, clamped at the episode's first frame, so memory stays at the raw pixel byt
 T+1/T for the final observations) instead of ``frame_stack`` times them.
 
 Frames are held channel-first, ``(F, 3, H, W)``: a stack is then one fancy-index gather that
-reshapes to ``(B, 3k, H, W)`` for free. Gathering ``(F, H, W, 3)`` frames and transposing
-them was 10x slower (20 vs 175 batches/s of 256 at 64 px), the transpose being the cost.
+reshapes to ``(B, 3k, H, W)`` for free, where gathering ``(F, H, W, 3)`` frames would need a
+transpose of every batch, which costs more than the gather.
 """
 
 from __future__ import annotations

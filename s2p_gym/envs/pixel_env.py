@@ -93,8 +93,8 @@ class S2PPixelEnv(gym.Env):
     - ``image_size``: side of the square frames (64 default; 84 and 128 as in V-D4RL/the paper).
     - ``obs_type``: ``"pixels_state"``, ``"pixels"`` or ``"state"``.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (``render()`` returns the current frame).
-    - ``render_quality``: ``"fast"`` (default: no shadow map, no floor reflection, 3.6x faster
-      with software rendering) or ``"suite"`` (the control suite's look).
+    - ``render_quality``: ``"fast"`` (default: no shadow map and no floor reflection, the two
+      passes that dominate software rendering) or ``"suite"`` (the control suite's look).
     - ``action_repeat``, ``camera_id``: override the table (for experiments only; datasets
       record the values they were built with).
 

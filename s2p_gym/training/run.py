@@ -259,4 +259,3 @@ def latest_checkpoint(
         if (folder / marker).is_file():
             return folder
     return None
-
