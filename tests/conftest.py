@@ -8,6 +8,18 @@ import s2p_gym  # noqa: F401  (registers the ids)
 from s2p_gym.tasks import TASKS
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread per test: the suite's tensors are tiny, and other jobs may share the
+    cores (where more threads make small ops much slower)."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture(params=sorted(TASKS), ids=sorted(TASKS))
 def task_name(request) -> str:
     """Each task of the table in turn."""

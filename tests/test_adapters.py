@@ -31,14 +31,6 @@ from s2p_gym.offline.adapters import (
 SIZE, STATE_DIM, ACTION_DIM = 16, 6, 2
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def flagged_data(episodes: int = 4, steps: int = 8, context: int = 3, seed: int = 0):
     """Episodes shaped like an S2P-augmented dataset's: ``context`` real transitions, then
     imagined ones (flag True); every action is unique, so a row identifies its transition."""
@@ -144,25 +136,11 @@ def test_stacked_real_env_passes_check_env_and_recreates_from_its_spec():
 def tiny_imagination():
     # imported here: the synthetic env needs gymnasium >= 1.1 (AutoresetMode), and d3rlpy's
     # gymnasium 1.0.0 must still collect this file
-    from s2p_gym.envs.synthetic_env import Imagination
-    from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig
-    from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
+    from tiny_models import tiny_dynamics, tiny_generator
 
-    torch.manual_seed(0)
-    generator = S2PGenerator(
-        GeneratorConfig(
-            state_dim=STATE_DIM,
-            image_size=SIZE,
-            w_dim=16,
-            mapping_layers=2,
-            base_channels=4,
-            max_channels=16,
-            mat_hidden=4,
-        )
-    ).eval()
-    dynamics = DynamicsEnsemble(
-        EnsembleConfig(state_dim=STATE_DIM, action_dim=ACTION_DIM, members=2, hidden=16)
-    ).eval()
+    from s2p_gym.envs.synthetic_env import Imagination
+
+    generator, dynamics = tiny_generator(STATE_DIM, SIZE), tiny_dynamics(STATE_DIM, ACTION_DIM)
     return Imagination(dynamics, generator, real_data(), task="reacher-easy", device="cpu")
 
 

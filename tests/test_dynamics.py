@@ -40,15 +40,6 @@ LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "dynamics" / "linear"
 ``train_summary.json`` in the folder itself (:func:`legacy_config` on ``linear_data(6, 30)``)."""
 
 
-@pytest.fixture(scope="module", autouse=True)
-def few_threads():
-    """Two CPU-bound jobs may share the machine: one thread keeps these tests predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def linear_data(episodes: int = 12, steps: int = 100, seed: int = 0) -> OfflineData:
     """States-only OfflineData of a stable linear system driven by uniform random actions."""
     rng = np.random.default_rng(seed)

@@ -50,14 +50,6 @@ def random_inputs(batch: int, size: int, seed: int = 0) -> tuple[np.ndarray, np.
     return states, images
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def test_image_conversions_round_trip():
     _, images = random_inputs(2, 6)
     tensor = to_model_images(images)

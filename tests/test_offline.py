@@ -44,15 +44,6 @@ LEGACY_IQL |= {"expectile": 0.8, "temperature": 2.0, "max_weight": 50.0, "gamma"
 """The settings of the legacy IQL runs."""
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Two CPU-heavy jobs may share this machine: one torch thread per test."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def tiny_data(
     episodes: int = 2, steps: int = 12, seed: int = 0, terminal_last: bool = False
 ) -> OfflineData:

@@ -6,44 +6,27 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from tiny_models import tiny_dynamics, tiny_generator
 
 from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.data.mixing import MixedSampler, to_tensors
 from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
-from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig
-from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
+from s2p_gym.models.dynamics import DynamicsEnsemble
+from s2p_gym.models.generator import S2PGenerator
 
 TASK, STATE_DIM, ACTION_DIM, SIZE = "reacher-easy", 6, 2, 16
 
 
 @pytest.fixture(autouse=True)
-def _one_thread(tmp_path, monkeypatch):
+def _own_minari_root(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 def tiny_models(seed: int = 0) -> tuple[DynamicsEnsemble, S2PGenerator]:
-    torch.manual_seed(seed)
-    generator = S2PGenerator(
-        GeneratorConfig(
-            state_dim=STATE_DIM,
-            image_size=SIZE,
-            w_dim=16,
-            mapping_layers=2,
-            base_channels=4,
-            max_channels=16,
-            mat_hidden=4,
-        )
-    )
-    dynamics = DynamicsEnsemble(
-        EnsembleConfig(state_dim=STATE_DIM, action_dim=ACTION_DIM, members=3, hidden=16)
-    )
-    return dynamics.eval(), generator.eval()
+    generator = tiny_generator(STATE_DIM, SIZE, seed)
+    return tiny_dynamics(STATE_DIM, ACTION_DIM, members=3), generator
 
 
 def tiny_data(episodes: int = 3, steps: int = 10, seed: int = 0) -> OfflineData:

@@ -3,13 +3,11 @@
 import minari
 import numpy as np
 import pytest
-import torch
+from tiny_models import tiny_dynamics, tiny_generator
 
 from s2p_gym.augment import AugmentConfig
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig
-from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
 from s2p_gym.zero_shot import (
     CheetahJumpConfig,
     WalkerRunConfig,
@@ -24,29 +22,11 @@ SIZE = 16
 @pytest.fixture(autouse=True)
 def _isolated(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 def save_tiny_models(folder, state_dim: int, action_dim: int) -> tuple[str, str]:
-    torch.manual_seed(0)
-    generator = S2PGenerator(
-        GeneratorConfig(
-            state_dim=state_dim,
-            image_size=SIZE,
-            w_dim=16,
-            mapping_layers=2,
-            base_channels=4,
-            max_channels=16,
-            mat_hidden=4,
-        )
-    )
-    generator.save(folder / "generator")
-    DynamicsEnsemble(EnsembleConfig(state_dim, action_dim, members=2, hidden=8)).save(
-        folder / "dynamics"
-    )
+    tiny_generator(state_dim, SIZE).save(folder / "generator")
+    tiny_dynamics(state_dim, action_dim).save(folder / "dynamics")
     return str(folder / "generator"), str(folder / "dynamics")
 
 
