@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +20,6 @@ __all__ = [
     "module_state_from_tensors",
     "optimizer_to_tensors",
     "optimizer_from_tensors",
-    "swap_directory",
     "recover_interrupted_swap",
 ]
 
@@ -89,18 +87,10 @@ def optimizer_from_tensors(optimizer, prefix: str, tensors: dict, meta: dict) ->
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
-def swap_directory(staging: Path, target: Path) -> None:
-    """Replaces ``target`` by the finished ``staging`` folder: two renames, then the old copy
-    (``<target>.old``) is removed, so a crash leaves a complete checkpoint somewhere."""
-    previous = target.with_name(target.name + ".old")
-    if target.exists():
-        target.rename(previous)
-    staging.rename(target)
-    shutil.rmtree(previous, ignore_errors=True)
-
-
 def recover_interrupted_swap(target: Path) -> None:
-    """After a crash between the two renames of :func:`swap_directory`, keep the old one."""
+    """Runs written before the run scaffold (:mod:`s2p_gym.training.run`) replaced their single
+    checkpoint folder by two renames, ``target`` to ``<target>.old`` then the new copy to
+    ``target``; after a crash between the two, the old copy is the checkpoint."""
     previous = target.with_name(target.name + ".old")
     if not target.exists() and previous.exists():
         previous.rename(target)

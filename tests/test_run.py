@@ -107,3 +107,18 @@ def test_steps_without_total_count_the_step_broken_out_of(tmp_path):
         if step == 7:
             break
     assert run.finish({})["steps"] == 7
+
+
+def test_legacy_checkpoint_caught_between_its_two_renames_is_recovered(tmp_path):
+    """Old runs swapped checkpoint/ by renaming it to checkpoint.old first: a crash there
+    left only checkpoint.old, which is the checkpoint."""
+    old = tmp_path / "checkpoint.old"
+    old.mkdir()
+    (old / "state.json").write_text('{"step": 4}')
+    run = Run(
+        RunConfig(out=str(tmp_path), resume=True),
+        "test",
+        "state.json",
+        legacy_checkpoints=["checkpoint"],
+    )
+    assert run.checkpoint == tmp_path / "checkpoint" and not old.exists()

@@ -255,7 +255,8 @@ def latest_checkpoint(
 
     for folder in legacy_checkpoints:
         folder = out / folder
-        recover_interrupted_swap(folder)
+        if folder != out:  # the run folder itself was never swapped
+            recover_interrupted_swap(folder)
         if (folder / marker).is_file():
             return folder
     return None
