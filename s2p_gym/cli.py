@@ -74,6 +74,31 @@ class ExportPolicyConfig:
     """Replace an existing destination folder."""
 
 
+@dataclass
+class ZooListConfig:
+    """List the pretrained models shipped with the package (and those of S2P_GYM_ZOO_PATH)."""
+
+
+@dataclass
+class ZooExportConfig:
+    """Make a zoo entry of a task from a trained generator and dynamics ensemble."""
+
+    task: Annotated[Positional[str], shown_as("TASK")]
+    """The task of the table the models were trained for."""
+    generator: str
+    """The generator's run folder (``s2p-gym train generator --out``)."""
+    dynamics: str
+    """The dynamics ensemble's run folder (``s2p-gym train dynamics --out``)."""
+    evaluation: str
+    """The JSON of ``s2p-gym evaluate generator`` on that generator (its held-out scores)."""
+    strip: str | None = None
+    """The real | generated | error picture of the entry in ``docs/``, recorded on its card."""
+    destination: str | None = None
+    """Zoo folder to write into; unset: the package's own zoo (a source checkout's)."""
+    force: bool = False
+    """Replace an existing entry of the task."""
+
+
 def print_tasks(_: TasksConfig) -> None:
     """The task table, one line per task."""
     from s2p_gym.tasks import TASKS
@@ -103,6 +128,41 @@ def list_datasets(config: ListDatasetsConfig) -> None:
                 f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes"
                 f"  return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"
             )
+
+
+def list_zoo(_: ZooListConfig) -> None:
+    """One line per zoo entry: recipe size and held-out PSNR / SSIM beside copying the
+    previous real frame, over whole episodes."""
+    from s2p_gym import zoo
+
+    entries = zoo.entries()
+    if not entries:
+        print(f"The zoo is empty (see {zoo.ZOO_PATH_VARIABLE} to add one's own).")
+    print(f"{'task':<20}{'dataset':<28}{'steps':>7}{'MB':>6}  whole episodes: PSNR / SSIM")
+    for task, entry in entries.items():
+        card = entry.card
+        episode = card["generator"]["held_out"]["episode"]
+        print(
+            f"{task:<20}{card['dataset']:<28}{card['generator']['steps']:>7}"
+            f"{entry.size_bytes / 1e6:>6.1f}  {episode['psnr']:.2f} / {episode['ssim']:.3f} "
+            f"(copy previous frame {episode['copy_prev_psnr']:.2f} / "
+            f"{episode['copy_prev_ssim']:.3f})"
+        )
+
+
+def export_zoo_entry(config: ZooExportConfig) -> None:
+    """Runs :func:`s2p_gym.zoo.export_entry` with the card read from the runs."""
+    import shlex
+
+    from s2p_gym import zoo
+
+    card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation)
+    card["strip"] = config.strip
+    card["exported_with"] = shlex.join([PROG, "zoo", "export", *sys.argv[3:]])
+    entry = zoo.export_entry(
+        config.task, config.generator, config.dynamics, card, config.destination, config.force
+    )
+    print(f"wrote {entry.folder} ({entry.size_bytes / 1e6:.1f} MB)")
 
 
 def export_policy(config: ExportPolicyConfig) -> None:
@@ -217,6 +277,15 @@ COMMANDS: tuple[Command, ...] = (
         ListDatasetsConfig.__doc__,
         "s2p_gym.cli:ListDatasetsConfig",
         "s2p_gym.cli:list_datasets",
+    ),
+    Command(
+        ("zoo", "list"), ZooListConfig.__doc__, "s2p_gym.cli:ZooListConfig", "s2p_gym.cli:list_zoo"
+    ),
+    Command(
+        ("zoo", "export"),
+        ZooExportConfig.__doc__,
+        "s2p_gym.cli:ZooExportConfig",
+        "s2p_gym.cli:export_zoo_entry",
     ),
     Command(
         ("train", "sac"),

@@ -61,6 +61,13 @@ class TaskSpec:
         return sum(size for _, size in self.state_layout)
 
     @property
+    def synthetic_env_id(self) -> str:
+        """The Gymnasium id of the task's synthetic env (registered when the zoo has models
+        for the task): ``S2P/CheetahRun-v0`` -> ``S2P/CheetahRun-Synthetic-v0``."""
+        name, _, version = self.env_id.rpartition("-")
+        return f"{name}-Synthetic-{version}"
+
+    @property
     def has_reference_scores(self) -> bool:
         """Whether the paper gives expert and random scores for normalisation."""
         return self.expert_score is not None and self.random_score is not None

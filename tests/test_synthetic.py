@@ -103,7 +103,7 @@ def test_synthetic_env_starts_from_dataset_frames_and_rejects_bad_actions(imagin
     assert threshold.step(np.zeros(ACTION_DIM))[3]  # any uncertainty passes 0
     with pytest.raises(RuntimeError, match="reset"):
         threshold.step(np.zeros(ACTION_DIM))
-    with pytest.raises(ValueError, match="needs dynamics"):
+    with pytest.raises(ValueError, match="task="):  # no models, no data: which task's zoo?
         SyntheticEnv()
 
 

@@ -22,10 +22,14 @@ SYNTHETIC_VECTOR_ENTRY_POINT = "s2p_gym.envs.synthetic_env:SyntheticVectorEnv"
 
 
 def register_envs() -> None:
-    """Registers every task of :data:`s2p_gym.tasks.TASKS` and the synthetic env (idempotent).
+    """Registers every task of :data:`s2p_gym.tasks.TASKS`, the synthetic env, and the
+    synthetic env of each task the zoo has models for (idempotent: a call after adding to
+    ``S2P_GYM_ZOO_PATH`` registers the new ones).
 
     The synthetic env truncates its own episodes (``horizon``), so it has no TimeLimit.
     """
+    from s2p_gym.zoo import has_entry
+
     if SYNTHETIC_ENV_ID not in registry:
         register(
             id=SYNTHETIC_ENV_ID,
@@ -34,11 +38,18 @@ def register_envs() -> None:
             disable_env_checker=False,
         )
     for spec in TASKS.values():
-        if spec.env_id in registry:
-            continue
-        register(
-            id=spec.env_id,
-            entry_point=PIXEL_ENV_ENTRY_POINT,
-            kwargs={"task": spec.name},
-            max_episode_steps=spec.episode_steps,
-        )
+        if spec.env_id not in registry:
+            register(
+                id=spec.env_id,
+                entry_point=PIXEL_ENV_ENTRY_POINT,
+                kwargs={"task": spec.name},
+                max_episode_steps=spec.episode_steps,
+            )
+        if spec.synthetic_env_id not in registry and has_entry(spec.name):
+            register(
+                id=spec.synthetic_env_id,
+                entry_point=SYNTHETIC_ENTRY_POINT,
+                vector_entry_point=SYNTHETIC_VECTOR_ENTRY_POINT,
+                kwargs={"task": spec.name},
+                disable_env_checker=False,
+            )

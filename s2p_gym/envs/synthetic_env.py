@@ -39,11 +39,14 @@ class Imagination:
     """Steps imagined transitions: ``s' ~ ensemble(s, a)``, ``I' = G(s', I)``.
 
     Args:
-        dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder.
-        generator: an :class:`~s2p_gym.models.generator.S2PGenerator` or its checkpoint folder.
+        dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder;
+            None: the zoo's ensemble of ``task`` (:mod:`s2p_gym.zoo`).
+        generator: an :class:`~s2p_gym.models.generator.S2PGenerator` or its checkpoint folder;
+            None: the zoo's generator of ``task``.
         dataset: the start distribution: an s2p Minari dataset id or an
-            :class:`~s2p_gym.data.loader.OfflineData` with frames.
-        task: task name; read from the dataset id when omitted.
+            :class:`~s2p_gym.data.loader.OfflineData` with frames; None: ``reset_starts``
+            resets of the real env (:mod:`s2p_gym.envs.reset_starts`).
+        task: task name; read from the dataset id when omitted (needed without a dataset id).
         penalty: lambda of ``r - lambda * u``; None takes the task's (paper: 2, finger-spin 1).
         uncertainty: ``max_var``, ``ens_var`` or ``average``.
         start_frames: indices of the dataset frames episodes may start from (default: all).
@@ -51,13 +54,14 @@ class Imagination:
             reward head; the penalty still applies.
         precision, compile: generator speed-ups, see :mod:`s2p_gym.models.inference`.
         device: torch device of both models (``"auto"``: CUDA when present).
+        reset_starts: real resets rendered as the start distribution when ``dataset`` is None.
     """
 
     def __init__(
         self,
-        dynamics,
-        generator,
-        dataset,
+        dynamics=None,
+        generator=None,
+        dataset=None,
         task: str | None = None,
         penalty: float | None = None,
         uncertainty: str = "max_var",
@@ -66,13 +70,10 @@ class Imagination:
         precision: str = "fp32",
         compile: bool = False,
         device: str = "auto",
+        reset_starts: int = 256,
     ) -> None:
-
-        from s2p_gym.data.build import task_of_dataset
-        from s2p_gym.data.loader import OfflineData, load_offline_data
         from s2p_gym.devices import resolve_device
-        from s2p_gym.models.dynamics import UNCERTAINTY_TYPES, DynamicsEnsemble
-        from s2p_gym.models.generator import S2PGenerator
+        from s2p_gym.models.dynamics import UNCERTAINTY_TYPES
         from s2p_gym.models.inference import FrameRenderer
 
         if uncertainty not in UNCERTAINTY_TYPES:
@@ -80,25 +81,9 @@ class Imagination:
                 f"uncertainty must be one of {UNCERTAINTY_TYPES}, got {uncertainty!r}."
             )
         self.device = resolve_device(device)
-        if isinstance(dataset, str):
-            self.task = get_task(task) if task else task_of_dataset(dataset)
-            dataset = load_offline_data(dataset)
-        elif isinstance(dataset, OfflineData):
-            if task is None:
-                raise ValueError("Pass task=... with an in-memory OfflineData start dataset.")
-            self.task = get_task(task)
-        else:
-            raise ValueError(
-                f"dataset must be a Minari dataset id or an OfflineData, got {type(dataset)}."
-            )
-        if dataset.frames_chw is None:
-            raise ValueError(
-                "The start dataset stores states only; the synthetic env needs frames."
-            )
-        if isinstance(dynamics, str | os.PathLike):
-            dynamics = DynamicsEnsemble.load(dynamics, device=self.device)
-        if isinstance(generator, str | os.PathLike):
-            generator = S2PGenerator.load(generator, device=self.device)
+        self.task = _task_of(dataset, task)
+        dynamics, generator = self._models(dynamics, generator)
+        dataset = self._start_data(dataset, generator.config.image_size, reset_starts)
         self._check_sizes(dynamics, generator, dataset, self.task)
         self.dynamics = dynamics.to(self.device).eval()
         self.renderer = FrameRenderer(generator.to(self.device), precision, compile)
@@ -116,6 +101,42 @@ class Imagination:
         if start_frames.min() < 0 or start_frames.max() >= len(dataset.states):
             raise ValueError(f"start_frames must lie in [0, {len(dataset.states)}).")
         self.start_frames = start_frames
+
+    def _models(self, dynamics, generator):
+        """The two models, loaded from their folders or, where None, from the zoo."""
+        from s2p_gym.models.dynamics import DynamicsEnsemble
+        from s2p_gym.models.generator import S2PGenerator
+
+        if dynamics is None or generator is None:
+            from s2p_gym import zoo
+
+            entry = zoo.entry(self.task.name)
+            dynamics = entry.load_dynamics(self.device) if dynamics is None else dynamics
+            generator = entry.load_generator(self.device) if generator is None else generator
+        if isinstance(dynamics, str | os.PathLike):
+            dynamics = DynamicsEnsemble.load(dynamics, device=self.device)
+        if isinstance(generator, str | os.PathLike):
+            generator = S2PGenerator.load(generator, device=self.device)
+        return dynamics, generator
+
+    def _start_data(self, dataset, image_size: int, reset_count: int):
+        from s2p_gym.data.loader import OfflineData, load_offline_data
+        from s2p_gym.envs.reset_starts import reset_starts
+
+        if dataset is None:
+            dataset = reset_starts(self.task.name, image_size, reset_count)
+        elif isinstance(dataset, str):
+            dataset = load_offline_data(dataset)
+        elif not isinstance(dataset, OfflineData):
+            raise ValueError(
+                f"dataset must be a Minari dataset id, an OfflineData or None (the real env's "
+                f"resets), got {type(dataset)}."
+            )
+        if dataset.frames_chw is None:
+            raise ValueError(
+                "The start dataset stores states only; the synthetic env needs frames."
+            )
+        return dataset
 
     @staticmethod
     def _check_sizes(dynamics, generator, data, task: TaskSpec) -> None:
@@ -231,11 +252,23 @@ def _check_limits(horizon: int | None, threshold: float | None, task: TaskSpec) 
     return int(horizon)
 
 
+def _task_of(dataset, task: str | None) -> TaskSpec:
+    from s2p_gym.data.build import task_of_dataset
+
+    if task is not None:
+        return get_task(task)
+    if isinstance(dataset, str):
+        return task_of_dataset(dataset)
+    raise ValueError("Pass task=... when the start data is not a dataset id.")
+
+
 class SyntheticEnv(gym.Env):
     """An imagined S2P environment: the real env's spaces, with learned dynamics and pixels.
 
-    ``gym.make("S2P/Synthetic-v0", dynamics="runs/dynamics/x", generator="runs/generator/x",
-    dataset="s2p/reacher-easy-random")``.
+    ``gym.make("S2P/ReacherEasy-Synthetic-v0")``: the zoo's models of the task, started from
+    the real env's resets (one id per task of the zoo, :mod:`s2p_gym.zoo`). Every part can be
+    overridden: ``gym.make("S2P/Synthetic-v0", dynamics="runs/dynamics/x",
+    generator="runs/generator/x", dataset="s2p/reacher-easy-random")``.
 
     ## Observation and action spaces
 
@@ -246,9 +279,10 @@ class SyntheticEnv(gym.Env):
 
     ## Dynamics
 
-    ``reset`` draws a start frame ``(I_0, s_0)`` of the dataset. ``step(a)`` picks one ensemble
-    member at random, takes its mean next state and reward ``r``, computes the uncertainty ``u``
-    of the whole ensemble and renders ``I' = G(s', I)`` from the previous (unrounded) frame.
+    ``reset`` draws a start frame ``(I_0, s_0)`` of the dataset (or of the real resets).
+    ``step(a)`` picks one ensemble member at random, takes its mean next state and reward
+    ``r``, computes the uncertainty ``u`` of the whole ensemble and renders ``I' = G(s', I)``
+    from the previous (unrounded) frame.
 
     ## Rewards
 
@@ -264,7 +298,7 @@ class SyntheticEnv(gym.Env):
     ## Arguments
 
     ``dynamics``, ``generator``, ``dataset``, ``task``, ``penalty``, ``uncertainty``,
-    ``start_frames``, ``reward_fn``, ``precision``, ``compile``, ``device``: see
+    ``start_frames``, ``reward_fn``, ``precision``, ``compile``, ``device``, ``reset_starts``: see
     :class:`Imagination` (or pass ``imagination=`` to share loaded models between envs);
     ``obs_type`` (``pixels_state``, ``pixels``, ``state``), ``horizon``,
     ``uncertainty_threshold``.
@@ -289,11 +323,6 @@ class SyntheticEnv(gym.Env):
         **imagination_kwargs: Any,
     ) -> None:
         if imagination is None:
-            if dynamics is None or generator is None or dataset is None:
-                raise ValueError(
-                    "SyntheticEnv needs dynamics=, generator= and dataset= (checkpoint folders "
-                    "and a dataset id), or imagination=."
-                )
             imagination = Imagination(dynamics, generator, dataset, **imagination_kwargs)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}.")
@@ -373,10 +402,6 @@ class SyntheticVectorEnv(VectorEnv):
         if num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}.")
         if imagination is None:
-            if dynamics is None or generator is None or dataset is None:
-                raise ValueError(
-                    "SyntheticVectorEnv needs dynamics=, generator= and dataset=, or imagination=."
-                )
             imagination = Imagination(dynamics, generator, dataset, **imagination_kwargs)
         self.imagination = imagination
         self.num_envs = int(num_envs)

@@ -1,0 +1,207 @@
+"""The pretrained zoo: trained generators and dynamics ensembles that ship with the package.
+
+Each entry is a folder ``<task>/`` beside this module (a wheel carries them as package data)
+holding ``generator.safetensors``/``.json``, ``dynamics.safetensors``/``.json`` (weights in
+float16, statistics in float32; both load with the models' own ``load``) and ``card.json``:
+the dataset and its simulator versions, the configs the models were trained with, their
+held-out scores beside the copy-the-previous-frame baseline, and the command that exported
+them. ``S2P_GYM_ZOO_PATH`` (folders separated by ``os.pathsep``) adds zoos of one's own, whose
+entries take precedence.
+
+    >>> from s2p_gym import zoo
+    >>> zoo.entries()                        # {task: ZooEntry}
+    >>> generator = zoo.entry("reacher-easy").load_generator()
+
+``gym.make("S2P/ReacherEasy-Synthetic-v0")`` makes the synthetic env of an entry; ``s2p-gym zoo
+list`` prints them, ``s2p-gym zoo export`` makes one from a generator and a dynamics run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ZOO_PATH_VARIABLE", "ZooEntry", "entries", "entry", "export_entry", "has_entry"]
+
+SHIPPED = Path(__file__).resolve().parent
+ZOO_PATH_VARIABLE = "S2P_GYM_ZOO_PATH"
+CARD = "card.json"
+_FILES = ("generator.safetensors", "generator.json", "dynamics.safetensors", "dynamics.json", CARD)
+
+
+def _roots() -> list[Path]:
+    """Where entries are looked for, in order of precedence."""
+    extra = os.environ.get(ZOO_PATH_VARIABLE, "")
+    return [Path(folder) for folder in extra.split(os.pathsep) if folder] + [SHIPPED]
+
+
+@dataclass(frozen=True)
+class ZooEntry:
+    """One pretrained task: its folder and card."""
+
+    task: str
+    folder: Path
+
+    @property
+    def card(self) -> dict[str, Any]:
+        return json.loads((self.folder / CARD).read_text())
+
+    def load_generator(self, device: str = "cpu"):
+        """The :class:`~s2p_gym.models.generator.S2PGenerator`, float32, in eval mode."""
+        from s2p_gym.models.generator import S2PGenerator
+
+        return S2PGenerator.load(self.folder, device=device)
+
+    def load_dynamics(self, device: str = "cpu"):
+        """The :class:`~s2p_gym.models.dynamics.DynamicsEnsemble`, float32, in eval mode."""
+        from s2p_gym.models.dynamics import DynamicsEnsemble
+
+        return DynamicsEnsemble.load(self.folder, device=device)
+
+    @property
+    def size_bytes(self) -> int:
+        return sum((self.folder / name).stat().st_size for name in _FILES)
+
+
+def _is_entry(folder: Path) -> bool:
+    return all((folder / name).is_file() for name in _FILES)
+
+
+def entries() -> dict[str, ZooEntry]:
+    """Every entry found, by task (an entry of ``S2P_GYM_ZOO_PATH`` hides a shipped one)."""
+    from s2p_gym.tasks import TASKS
+
+    found: dict[str, ZooEntry] = {}
+    for root in _roots():
+        for task in TASKS:
+            if task not in found and _is_entry(root / task):
+                found[task] = ZooEntry(task, root / task)
+    return found
+
+
+def has_entry(task: str) -> bool:
+    """Whether the zoo has ``task`` (a few file checks: the env registration asks at import)."""
+    return any(_is_entry(root / task) for root in _roots())
+
+
+def entry(task: str) -> ZooEntry:
+    """The entry of ``task``.
+
+    Raises:
+        KeyError: naming the tasks the zoo has and how to use models of one's own.
+    """
+    found = entries()
+    if task not in found:
+        have = ", ".join(found) or "none"
+        raise KeyError(
+            f"The zoo has no models for {task!r} (it has: {have}). Train them "
+            "(`s2p-gym train generator`, `s2p-gym train dynamics`) and pass their run folders "
+            "as generator= and dynamics=, or export them with `s2p-gym zoo export` into a "
+            f"folder listed in {ZOO_PATH_VARIABLE}."
+        )
+    return found[task]
+
+
+def _half_precision(module) -> dict:
+    """The module's state dict with its parameters in float16 (buffers, such as the state
+    statistics and spectral-norm vectors, stay float32: they are small and scale inputs)."""
+    import torch
+
+    parameters = {name for name, _ in module.named_parameters()}
+    return {
+        name: value.half() if name in parameters and value.is_floating_point() else value
+        for name, value in module.state_dict().items()
+        if isinstance(value, torch.Tensor)
+    }
+
+
+def export_entry(
+    task: str,
+    generator_run: str | os.PathLike,
+    dynamics_run: str | os.PathLike,
+    card: dict[str, Any],
+    destination: str | os.PathLike | None = None,
+    force: bool = False,
+) -> ZooEntry:
+    """Writes the zoo entry of ``task`` from a generator and a dynamics run folder, with
+    ``card`` (scores, commands) as its card; atomically (a staging folder renamed into place).
+
+    ``destination`` is the zoo root (default: the shipped zoo of this checkout).
+    """
+    from s2p_gym.checkpoint import save_tensors
+    from s2p_gym.models.dynamics import DynamicsEnsemble
+    from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
+    from s2p_gym.tasks import get_task
+
+    spec = get_task(task)
+    generator = S2PGenerator.load(generator_run)
+    dynamics = DynamicsEnsemble.load(dynamics_run)
+    if generator.config.state_dim != spec.state_dim or dynamics.config.state_dim != spec.state_dim:
+        raise ValueError(f"The models' state sizes do not match {task}'s ({spec.state_dim}).")
+    root = Path(destination) if destination is not None else SHIPPED
+    final = root / task
+    if final.exists() and not force:
+        raise FileExistsError(f"{final} exists; pass force=True (--force) to replace it.")
+    root.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{task}.staging-", dir=root))
+    try:
+        generator_meta = json.loads((Path(generator_run) / "generator.json").read_text())
+        generator_meta["config"] = GeneratorConfig.from_dict(generator_meta["config"]).to_dict()
+        save_tensors(staging, "generator", _half_precision(generator), generator_meta)
+        dynamics_meta = json.loads((Path(dynamics_run) / "dynamics.json").read_text())
+        save_tensors(staging, "dynamics", _half_precision(dynamics), dynamics_meta)
+        (staging / CARD).write_text(json.dumps({"task": task, **card}, indent=2) + "\n")
+        if final.exists():
+            shutil.rmtree(final)
+        staging.rename(final)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return ZooEntry(task, final)
+
+
+def card_from_runs(
+    generator_run: str | os.PathLike,
+    dynamics_run: str | os.PathLike,
+    generator_evaluation: str | os.PathLike,
+) -> dict[str, Any]:
+    """What an entry's card records, read from the runs: the dataset and its simulator
+    versions, both models' training configs and held-out scores (the generator's from the
+    JSON of ``s2p-gym evaluate generator``, beside copying the previous real frame)."""
+    from s2p_gym.training.generator import CHECKPOINT_MARKER, run_checkpoint
+
+    generator_run, dynamics_run = Path(generator_run), Path(dynamics_run)
+    trainer = json.loads((run_checkpoint(generator_run) / CHECKPOINT_MARKER).read_text())
+    split = json.loads((generator_run / "split.json").read_text())
+    evaluation = json.loads(Path(generator_evaluation).read_text())
+    dynamics_evaluation = json.loads((dynamics_run / "evaluation.json").read_text())
+    scores = {
+        group: {key: figures[key] for key in ("psnr", "ssim", "copy_prev_psnr", "copy_prev_ssim")}
+        for group, figures in evaluation.items()
+        if group == "episode" or group.startswith("horizon_")
+    }
+    return {
+        "dataset": split["dataset"],
+        "simulator_versions": split.get("trained_on_requirements", []),
+        "generator": {
+            "training_config": trainer["config"],
+            "steps": trainer["step"],
+            "held_out": scores,
+            "held_out_episodes": evaluation.get("episodes"),
+        },
+        "dynamics": {
+            "training_config": _dynamics_config(dynamics_run),
+            "held_out": dynamics_evaluation,
+        },
+    }
+
+
+def _dynamics_config(run: Path) -> dict[str, Any]:
+    for name in ("summary.json", "train_summary.json"):  # the latter: runs of older versions
+        if (run / name).is_file():
+            return json.loads((run / name).read_text()).get("config", {})
+    return {}

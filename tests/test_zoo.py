@@ -1,0 +1,114 @@
+"""The pretrained zoo and the synthetic envs by id, on tiny untrained models."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from safetensors import safe_open
+from tiny_models import tiny_dynamics, tiny_generator
+
+from s2p_gym import zoo
+from s2p_gym.cli import main
+from s2p_gym.envs import register_envs
+from s2p_gym.envs.reset_starts import reset_starts
+from s2p_gym.tasks import get_task
+
+TASK, SIZE = "reacher-easy", 16
+SPEC = get_task(TASK)
+CARD = {
+    "dataset": "s2p/reacher-easy-random",
+    "generator": {
+        "steps": 3,
+        "held_out": {
+            "episode": {"psnr": 20.0, "ssim": 0.5, "copy_prev_psnr": 25.0, "copy_prev_ssim": 0.9}
+        },
+    },  # fmt: skip
+}
+
+
+@pytest.fixture
+def own_zoo(tmp_path, monkeypatch):
+    """A zoo folder of this test's own, holding a reacher-easy entry of tiny models."""
+    generator, dynamics = tiny_generator(SPEC.state_dim, SIZE), tiny_dynamics(SPEC.state_dim, 2)
+    generator.save(tmp_path / "generator")
+    dynamics.save(tmp_path / "dynamics")
+    root = tmp_path / "zoo"
+    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    register_envs()
+    return entry, generator, dynamics
+
+
+def test_an_entry_stores_float16_weights_that_load_as_the_models(own_zoo, tmp_path):
+    entry, generator, dynamics = own_zoo
+    assert zoo.entries()[TASK] == entry and zoo.has_entry(TASK)
+    with safe_open(str(entry.folder / "generator.safetensors"), "pt") as weights:
+        dtypes = {weights.get_tensor(name).dtype for name in weights.keys()}  # noqa: SIM118
+    assert torch.float16 in dtypes
+    loaded = entry.load_generator()
+    states = torch.randn(2, SPEC.state_dim)
+    previous = torch.rand(2, 3, SIZE, SIZE) * 2 - 1
+    with torch.no_grad():
+        np.testing.assert_allclose(loaded(states, previous), generator(states, previous), atol=2e-2)
+    saved = entry.load_dynamics().state_dict()
+    for name, value in dynamics.state_dict().items():
+        np.testing.assert_allclose(saved[name], value, rtol=1e-3, atol=1e-3, err_msg=name)
+    assert entry.card["dataset"] == CARD["dataset"] and entry.card["task"] == TASK
+    with pytest.raises(FileExistsError, match="force"):
+        zoo.export_entry(
+            TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, entry.folder.parent
+        )
+
+
+def test_missing_entry_names_what_to_do(own_zoo):
+    with pytest.raises(KeyError, match="s2p-gym zoo export"):
+        zoo.entry("walker-walk")
+
+
+def test_reset_starts_are_the_real_envs_resets():
+    starts = reset_starts(TASK, SIZE, count=3, seed=7)
+    env = gym.make(SPEC.env_id, image_size=SIZE)
+    obs, _ = env.reset(seed=8)
+    np.testing.assert_array_equal(starts.frames[1], obs["pixels"])
+    np.testing.assert_array_equal(starts.states[1], obs["state"])
+    assert starts.actions.shape == (0, 2) and list(starts.episode_start) == [0, 1, 2]
+
+
+def test_synthetic_env_by_id_needs_no_arguments_and_batches(own_zoo):
+    env = gym.make(SPEC.synthetic_env_id, reset_starts=4)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    starts = reset_starts(TASK, SIZE, count=4)
+    np.testing.assert_array_equal(obs["pixels"], starts.frames[info["start_frame"]])
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert obs["pixels"].shape == (SIZE, SIZE, 3) and np.isfinite(reward)
+    assert env.unwrapped.imagination.penalty == SPEC.uncertainty_penalty
+    vector = gym.make_vec(SPEC.synthetic_env_id, num_envs=8, reset_starts=4)
+    batch, _ = vector.reset(seed=0)
+    assert batch["pixels"].shape == (8, SIZE, SIZE, 3)
+    assert vector.step(vector.action_space.sample())[0]["state"].shape == (8, SPEC.state_dim)
+
+
+def test_zoo_list_prints_each_entry(own_zoo, capsys):
+    assert main(["zoo", "list"]) == 0
+    line = [row for row in capsys.readouterr().out.splitlines() if row.startswith(TASK)][0]
+    assert "20.00 / 0.500" in line and "25.00 / 0.900" in line
+
+
+def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
+    """The fixtures are run folders written before the run scaffold."""
+    from pathlib import Path
+
+    legacy = Path(__file__).parent / "fixtures" / "legacy"
+    evaluation = tmp_path / "evaluation.json"
+    figures = {"psnr": 21.0, "ssim": 0.8, "copy_prev_psnr": 22.0, "copy_prev_ssim": 0.85}
+    evaluation.write_text(json.dumps({"episode": figures, "horizon_1": figures, "episodes": 2}))
+    card = zoo.card_from_runs(
+        legacy / "generator" / "run", legacy / "dynamics" / "linear", evaluation
+    )
+    assert card["generator"]["held_out"]["horizon_1"] == figures
+    assert card["generator"]["steps"] >= 1 and card["dataset"].startswith("s2p/")
+    assert "horizons" in card["dynamics"]["held_out"] and card["simulator_versions"]
