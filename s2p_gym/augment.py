@@ -41,9 +41,11 @@ class AugmentConfig:
     dataset: str = "s2p/reacher-easy-random"
     """Real dataset D: start frames and the env spec of the output."""
     generator: str | None = None
-    """Folder of the trained generator (``s2p-gym train generator --out``); required."""
+    """Folder of the trained generator (``s2p-gym train generator --out``); unset: the zoo's
+    generator of the dataset's task (``s2p-gym zoo list``)."""
     dynamics: str | None = None
-    """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``); required."""
+    """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``); unset: the
+    zoo's ensemble of the dataset's task."""
     policy: str = "random"
     """Rollout policy eta: ``random`` (uniform; the paper's choice for mixed/expert data) or
     the path stem of a SAC policy, e.g. ``<policies>/reacher-easy/expert`` (stochastic)."""
@@ -179,14 +181,19 @@ def _rollouts(imagination, data, config: AugmentConfig, policy, count: int, rng,
 
 
 def _check(config: AugmentConfig) -> None:
-    for field in ("generator", "dynamics"):
-        if not getattr(config, field):
-            raise ValueError(f"--{field} is required: the folder of a trained {field}.")
     for field in ("horizon", "context_frames", "batch_size"):
         if getattr(config, field) < 1:
             raise ValueError(f"{field} must be >= 1, got {getattr(config, field)}.")
     if config.transitions is not None and config.transitions < 1:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
+
+
+def resolve_models(config: AugmentConfig, task: str) -> tuple[str, str]:
+    """The generator and dynamics folders: the config's, or the zoo's entry of ``task``."""
+    from s2p_gym.zoo import folder_or_entry
+
+    generator = folder_or_entry(config.generator, task, "--generator")
+    return generator, folder_or_entry(config.dynamics, task, "--dynamics")
 
 
 class _RolloutStats:
@@ -265,16 +272,17 @@ def augment(
     from s2p_gym.tasks import get_task
 
     _check(config)
+    spec = get_task(task) if task else task_of_dataset(config.dataset)
+    generator, dynamics = resolve_models(config, spec.name)
     if config.threads:
         torch.set_num_threads(config.threads)
     source = minari.load_dataset(config.dataset)
-    spec = get_task(task) if task else task_of_dataset(config.dataset)
     output = (config.name or augmented_dataset_name(config.dataset)) + f"-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)  # before minutes of generation, not after
     data = load_offline_data(source) if data is None else data
     imagination = Imagination(
-        config.dynamics,
-        config.generator,
+        dynamics,
+        generator,
         data,
         task=spec.name,
         penalty=config.penalty,
@@ -315,7 +323,7 @@ def augment(
         ref_max_score=spec.expert_score,
         description=(
             f"S2P-synthetic transitions imagined from {config.dataset}: a dynamics ensemble "
-            f"({config.dynamics}) and the S2P generator ({config.generator}). Each episode "
+            f"({dynamics}) and the S2P generator ({generator}). Each episode "
             "is one rollout after up to "
             f"{config.context_frames - 1} real context transitions; infos['synthetic'] marks "
             "the imagined observations, infos['raw_reward'] the unpenalised rewards."

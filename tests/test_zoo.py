@@ -112,3 +112,22 @@ def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
     assert card["generator"]["held_out"]["horizon_1"] == figures
     assert card["generator"]["steps"] >= 1 and card["dataset"].startswith("s2p/")
     assert "horizons" in card["dynamics"]["held_out"] and card["simulator_versions"]
+
+
+def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_path, monkeypatch):
+    import functools
+
+    import minari
+
+    from s2p_gym.data import build as build_module
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    tiny = functools.partial(build_module.BuildConfig, steps=250, image_size=SIZE)
+    monkeypatch.setattr(build_module, "BuildConfig", tiny)
+    augmented = minari.load_dataset("s2p/reacher-easy-random-s2p", download=True)
+    assert augmented.spec.dataset_id == "s2p/reacher-easy-random-s2p-v0"
+    assert minari.load_dataset("s2p/reacher-easy-random").total_steps == 250  # its source
+    episode = next(augmented.iterate_episodes())
+    assert episode.infos["synthetic"][-1] and episode.observations["pixels"].shape[1] == SIZE
+    with pytest.raises(FileNotFoundError, match="s2p-gym augment"):
+        minari.load_dataset("s2p/walker-walk-random-s2p", download=True)  # not in the zoo

@@ -70,32 +70,52 @@ def command_that_makes(dataset_id: str) -> str:
 
 
 def build_on_first_load(dataset_id: str) -> str:
-    """Builds the real dataset ``dataset_id`` names (at its default size, one worker per core)
-    and returns its versioned id.
+    """Makes the dataset ``dataset_id`` names and returns its versioned id: a real one is built
+    at its default size, one worker per core; an augmented one (``-s2p``) is augmented from
+    its real dataset (built first if need be) with the zoo's models of its task.
 
     Raises:
-        FileNotFoundError: for an id that only trained models can make (``-s2p``, zero-shot),
-            naming the command that does.
+        FileNotFoundError: for an id this cannot make (zero-shot ids, an augmented id whose
+            task the zoo lacks), naming the command that does.
     """
-    import os
-
-    from s2p_gym.data.build import DATASET_VERSION, BuildConfig, build_dataset
+    from s2p_gym import zoo
+    from s2p_gym.data.build import DATASET_VERSION
 
     target = DatasetId.parse(dataset_id)
-    buildable = not target.augmented and target.task != "cheetah-jump"
-    if not buildable or target.version not in (None, DATASET_VERSION):
+    zero_shot = target.task == "cheetah-jump" or (target.task == "walker-run" and target.augmented)
+    augmentable = not target.states_only and zoo.has_entry(target.task)
+    if (
+        zero_shot
+        or target.version not in (None, DATASET_VERSION)
+        or (target.augmented and not augmentable)
+    ):
         raise FileNotFoundError(
-            f"Dataset {dataset_id} cannot be built on first load: make it with "
+            f"Dataset {dataset_id} cannot be made on first load: make it with "
             f"`{command_that_makes(dataset_id)}`."
         )
+    return _augment_with_zoo(target) if target.augmented else _build(target)
+
+
+def _build(target: DatasetId) -> str:
+    import os
+
+    from s2p_gym.data.build import BuildConfig, build_dataset
+
+    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     config = BuildConfig(
-        name=f"{target.task}-{target.kind}",
-        states_only=target.states_only,
-        workers=len(os.sched_getaffinity(0))
-        if hasattr(os, "sched_getaffinity")
-        else os.cpu_count() or 1,
+        name=f"{target.task}-{target.kind}", states_only=target.states_only, workers=workers or 1
     )
     return build_dataset(config)["dataset_id"]
+
+
+def _augment_with_zoo(target: DatasetId) -> str:
+    import minari
+
+    from s2p_gym.augment import AugmentConfig, augment
+
+    source = dataclasses.replace(target, augmented=False, version=None)
+    minari.load_dataset(str(source), download=True)  # built first when missing
+    return augment(AugmentConfig(dataset=str(source)))["dataset_id"]
 
 
 def install_versionless_ids() -> None:

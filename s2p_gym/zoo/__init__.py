@@ -26,7 +26,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ZOO_PATH_VARIABLE", "ZooEntry", "entries", "entry", "export_entry", "has_entry"]
+__all__ = [
+    "ZOO_PATH_VARIABLE",
+    "ZooEntry",
+    "card_from_runs",
+    "entries",
+    "entry",
+    "export_entry",
+    "folder_or_entry",
+    "has_entry",
+]
 
 SHIPPED = Path(__file__).resolve().parent
 ZOO_PATH_VARIABLE = "S2P_GYM_ZOO_PATH"
@@ -105,6 +114,20 @@ def entry(task: str) -> ZooEntry:
             f"folder listed in {ZOO_PATH_VARIABLE}."
         )
     return found[task]
+
+
+def folder_or_entry(folder: str | None, task: str, flag: str) -> str:
+    """``folder`` if given, else the zoo entry's folder of ``task`` (it holds both models).
+
+    Raises:
+        ValueError: the zoo has no such entry; the message names ``flag`` to pass instead.
+    """
+    if folder:
+        return folder
+    try:
+        return str(entry(task).folder)
+    except KeyError as error:
+        raise ValueError(f"Pass {flag}: {error.args[0]}") from None
 
 
 def _half_precision(module) -> dict:
