@@ -640,3 +640,12 @@ def test_a_run_from_before_the_run_scaffold_loads_fine_tunes_and_resumes(
     assert any(
         not torch.equal(a, b) for a, b in zip(before.parameters(), after.parameters(), strict=True)
     )
+
+
+def test_a_time_budget_stops_training_with_a_checkpoint(dataset, tmp_path, monkeypatch):
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    out = tmp_path / "generator"
+    summary = train(tiny(out, steps=1000, adversarial_weight=0.0, max_minutes=1e-6))
+    assert summary["steps"] == 1 and trainer_meta(out)["step"] == 1
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["step_000000001"]

@@ -122,3 +122,16 @@ def test_legacy_checkpoint_caught_between_its_two_renames_is_recovered(tmp_path)
         legacy_checkpoints=["checkpoint"],
     )
     assert run.checkpoint == tmp_path / "checkpoint" and not old.exists()
+
+
+def test_max_minutes_stops_after_the_first_step_past_the_deadline(tmp_path, monkeypatch):
+    import s2p_gym.training.run as run_module
+
+    clock = iter(range(0, 10_000, 30))  # every call half a minute later
+    monkeypatch.setattr(run_module.time, "perf_counter", lambda: float(next(clock)))
+    run = Run(RunConfig(out=str(tmp_path), max_minutes=1.0), "test", "state.json")
+    finals = [(step, run.final_step) for step in run.steps(100)]
+    assert finals[-1][1] and not any(final for _, final in finals[:-1])
+    assert finals[-1][0] < 100  # stopped early, on a step the trainer checkpoints
+    with pytest.raises(ValueError, match="max_minutes"):
+        RunConfig(max_minutes=0)

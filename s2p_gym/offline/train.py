@@ -344,9 +344,9 @@ def train(
             rate = step / max(update_seconds, 1e-9)
             run.postfix(sps=rate, **losses)
             run.log("train", {"step": step, "updates_per_s": rate, **losses})
-        if step % config.eval_every == 0 or step == config.steps:
+        if step % config.eval_every == 0 or run.final_step:
             _log_evaluation(run, evaluate, algorithm, step)
-        if step % checkpoint_every == 0 or step == config.steps:
+        if step % checkpoint_every == 0 or run.final_step:
             run.save_checkpoint(step, _checkpoint_writer(algorithm, rng, step, update_seconds))
 
     rows = read_eval_log(run.out / "eval.csv")

@@ -407,7 +407,7 @@ def train(config: SACConfig) -> dict:
         if step % 1000 == 0:
             run.postfix(ret=last_return, **losses)
 
-        final = step == config.total_steps
+        final = run.final_step
         if step % config.eval_every == 0 or final:
             returns = evaluate(learner.actor, spec.env_id, config.eval_episodes, 10_000 + step)
             run.log(

@@ -361,7 +361,8 @@ def _fit(
         rows = shuffles[:, position * config.batch_size : (position + 1) * config.batch_size]
         nll, loss = fit.gradient_step(rows, config.logstd_bound_weight)
         nll_sum, loss_sum = nll_sum + nll, loss_sum + loss
-        if position + 1 < batches_per_epoch and step != config.max_steps:
+        final = run.final_step if run is not None else step == config.max_steps
+        if position + 1 < batches_per_epoch and not final:
             continue
 
         mse, holdout_nll = fit.end_epoch(config.improvement)
@@ -381,7 +382,7 @@ def _fit(
             run.log("log", row)
             run.postfix(nll=nll_sum / (position + 1), hold_mse=row["holdout_mse"])
             every = config.checkpoint_every
-            if stop_reason is not None or step // every > epoch_start // every:
+            if stop_reason is not None or final or step // every > epoch_start // every:
                 run.save_checkpoint(step, partial(fit.save, dataset=config.dataset))
         epoch_start = step
         if stop_reason is not None:

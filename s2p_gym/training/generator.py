@@ -758,10 +758,10 @@ def train(config: GeneratorTrainConfig) -> dict:
         images_per_s = (step - initial) * frames_per_step / (time.perf_counter() - started)
         if step % 10 == 0:
             run.postfix(img_s=f"{images_per_s:.0f}", **losses)
-        if step % config.sample_every == 0 or step == config.steps:
+        if step % config.sample_every == 0 or run.final_step:
             path = run.out / "samples" / f"step_{step:07d}.png"
             _sample_grid(trainer.generator, data, samples, path, run.device)
-        if step % config.checkpoint_every == 0 or step == config.steps:
+        if step % config.checkpoint_every == 0 or run.final_step:
             _checkpoint(run, trainer, step)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))

@@ -55,12 +55,17 @@ class RunConfig:
     """``auto`` (CUDA when present), ``cpu`` or ``cuda[:N]``."""
     threads: int | None = None
     """Torch CPU threads; unset leaves torch's default (one per core)."""
+    max_minutes: float | None = None
+    """Stop after this many minutes of training, with a checkpoint at the last step (a run on a
+    lent machine, a CI smoke test); ``--resume`` continues it. Unset: until the last step."""
 
     def __post_init__(self) -> None:
         if not self.out:
             raise ValueError("out must name a folder, e.g. runs/generator/cheetah-run.")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ValueError(f"max_minutes must be > 0 (or unset), got {self.max_minutes}.")
 
 
 def _step_folder(step: int) -> str:
@@ -120,6 +125,8 @@ class Run:
         self._started = time.perf_counter()
         self._first_step: int | None = None
         self._last_step = 0
+        self.final_step = False
+        """Whether the step :meth:`steps` just yielded is the run's last: checkpoint it."""
 
     # Checkpoints -------------------------------------------------------------------------
 
@@ -179,17 +186,23 @@ class Run:
         :meth:`postfix` and :meth:`write` to show figures beside it.
 
         ``total`` None yields steps until the caller breaks (a trainer that stops early).
-        A step the caller breaks out of counts as done (in :meth:`finish`)."""
+        A step the caller breaks out of counts as done (in :meth:`finish`). With
+        ``max_minutes``, the first step begun after the time is up is the last one:
+        :attr:`final_step` tells the trainer to checkpoint it."""
         import itertools
 
         from tqdm import tqdm
 
         self._first_step, self._last_step = initial, initial
         self._started = time.perf_counter()
+        minutes = self.config.max_minutes
+        deadline = None if minutes is None else self._started + 60 * minutes
         self._bar = tqdm(total=total, initial=initial, desc=self.name, unit=unit)
         steps = itertools.count(initial + 1) if total is None else range(initial + 1, total + 1)
         try:
             for step in steps:
+                out_of_time = deadline is not None and time.perf_counter() >= deadline
+                self.final_step = step == total or out_of_time
                 try:
                     yield step
                 except GeneratorExit:  # the caller broke out of its loop after this step
@@ -198,6 +211,9 @@ class Run:
                     raise
                 self._last_step = step
                 self._bar.update(1)
+                if out_of_time:
+                    self.write(f"{self.name}: stopped at step {step}, after {minutes:g} min.")
+                    break
         finally:
             self._bar.close()
 
