@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# A zoo candidate on a GPU machine: install, build one dataset with one worker per core, train
+# the paper-width generator (paper, appendix: w 512, 32 to 256 channels, MAT hidden 64) at
+# 128 px for a given number of minutes, train its dynamics ensemble, evaluate the generator on
+# held-out episodes, and leave everything in one folder ready for `s2p-gym zoo export`.
+#
+#   bash benchmarks/gpu_zoo_run.sh OUT [TASK-KIND] [MINUTES]        # e.g. runs/gpu cheetah-run-mixed 8
+#   TINY=1 bash benchmarks/gpu_zoo_run.sh /tmp/dry reacher-easy-random 0.2   # CPU dry run
+#
+# Environment: WHEELS=DIR installs from a folder of wheels without an index (a machine that
+# reaches no registry); IMAGE_SIZE (128), STEPS (dataset steps, 50000), WORKERS (one per core),
+# BATCH (chains per step, 16), DEVICE (auto). Run again, the same command continues the
+# generator for another MINUTES (and finishes whatever was cut short).
+set -euo pipefail
+out="${1:?usage: gpu_zoo_run.sh OUT [TASK-KIND] [MINUTES]}"
+name="${2:-cheetah-run-mixed}"
+minutes="${3:-8}"
+cd "$(dirname "$0")/.."
+size="${IMAGE_SIZE:-128}" steps="${STEPS:-50000}" batch="${BATCH:-16}" device="${DEVICE:-auto}"
+workers="${WORKERS:-$(nproc)}"
+width=(--w-dim 512 --base-channels 32 --max-channels 256 --mat-hidden 64)
+dynamics_steps=()
+if [[ "${TINY:-0}" == 1 ]]; then  # seconds on a CPU: the same steps, at toy sizes
+  size=32 steps=500 batch=2 workers=2 dynamics_steps=(--max-steps 200)
+  width=(--w-dim 16 --base-channels 4 --max-channels 16 --mat-hidden 4)
+fi
+export MINARI_DATASETS_PATH="$out/datasets" MUJOCO_GL="${MUJOCO_GL:-egl}" PYTHONUNBUFFERED=1
+mkdir -p "$out"
+log="$out/gpu_zoo_run.log"
+exec > >(tee -a "$log") 2>&1
+echo "== $(date -u +%FT%TZ) $name, ${minutes} min, ${size} px, device $device"
+
+if ! python -c "import s2p_gym" 2>/dev/null; then
+  if [[ -n "${WHEELS:-}" ]]; then
+    python -m pip install --no-index --find-links "$WHEELS" -e .
+  elif python -c "import torch" 2>/dev/null; then
+    python -m pip install -e .  # the machine's own torch (a CUDA build) stays
+  else
+    python -m pip install torch==2.13.0 -e .
+  fi
+fi
+python -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())"
+
+resume_if() { [[ -e "$1" ]] && echo --resume || true; }
+s2p="python -m s2p_gym"
+dataset="s2p/$name"
+[[ -d "$MINARI_DATASETS_PATH/$dataset-v0" ]] ||
+  $s2p datasets build "$name" --image-size "$size" --steps "$steps" --workers "$workers"
+start=$(date +%s)
+$s2p train generator --dataset "$dataset" --out "$out/generator" "${width[@]}" \
+  --batch-size "$batch" --steps 100000000 --max-minutes "$minutes" --checkpoint-every 1000 \
+  --sample-every 1000 --device "$device" $(resume_if "$out/generator/checkpoints")
+echo "generator: $(( $(date +%s) - start )) s"
+[[ -f "$out/dynamics/summary.json" ]] ||
+  $s2p train dynamics --dataset "$dataset" --out "$out/dynamics" --device "$device" \
+    "${dynamics_steps[@]}" $(resume_if "$out/dynamics/checkpoints")
+$s2p evaluate generator --checkpoint "$out/generator" --dataset "$dataset" --max-episodes 5 \
+  --json "$out/generator_evaluation.json" --gif "$out/generator_evaluation.gif" --gif-frames 100
+task="${name%-*}"
+echo "== done; to add it to the zoo:"
+echo "s2p-gym zoo export $task --generator $out/generator --dynamics $out/dynamics" \
+  "--evaluation $out/generator_evaluation.json"
