@@ -159,7 +159,8 @@ def export_zoo_entry(config: ZooExportConfig) -> None:
     card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation)
     card["strip"] = config.strip
     flags = [config.task, "--generator", config.generator, "--dynamics", config.dynamics]
-    flags += ["--evaluation", config.evaluation] + (["--strip", config.strip] if config.strip else [])
+    flags += ["--evaluation", config.evaluation]
+    flags += ["--strip", config.strip] if config.strip else []
     card["exported_with"] = shlex.join([PROG, "zoo", "export", *flags])
     entry = zoo.export_entry(
         config.task, config.generator, config.dynamics, card, config.destination, config.force
