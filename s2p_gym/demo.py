@@ -1,17 +1,17 @@
 """The main job, ``s2p-gym demo``: the whole S2P pipeline, small enough for two CPU cores.
 
 1. build a small random-policy pixel dataset of a real S2P env (default: reacher-easy);
-2. train the dynamics ensemble and the S2P generator on it, briefly;
+2. take the task's pretrained generator and dynamics ensemble from the zoo (or, with
+   ``--models train`` or a task the zoo lacks, train both on the dataset, briefly);
 3. score the generator on held-out episodes next to the "copy the previous frame" baseline;
 4. augment the dataset with imagined transitions (Algorithm 1);
 5. roll the synthetic env next to the real one from the same start with the same actions,
-   and time both.
+   and time both, in each arithmetic the hardware runs fast; the fastest is reported.
 
 Everything lands in ``--out DIR``: ``report.json`` (``psnr``, ``ssim``, ``copy_prev_psnr``,
-``synthetic_steps_per_s``, ``real_steps_per_s``, the dynamics error, the run time of each
-stage), ``real_vs_imagined.gif``/``.png`` (real | imagined | abs error), the models, and the
-datasets (a Minari root, ``DIR/datasets``). The defaults take a few minutes on 2 CPU cores;
-the short training is what limits the figures, see the README for longer runs.
+``synthetic_steps_per_s``, ``real_steps_per_s``, the dynamics error, where the models came
+from, the run time of each stage), ``real_vs_imagined.gif``/``.png`` (real | imagined | abs
+error), the models it trained, and the datasets (a Minari root, ``DIR/datasets``).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -33,6 +34,9 @@ from s2p_gym.tasks import get_task
 __all__ = ["DemoConfig", "run_demo"]
 
 REPORT_FILE = "report.json"
+HELD_OUT_SEED_OFFSET = 1_000
+"""The zoo's models trained on the seed-0 build of their dataset; with them, the demo draws its
+episodes from seed ``seed + HELD_OUT_SEED_OFFSET``, which those models never saw."""
 
 
 @dataclass
@@ -51,6 +55,9 @@ class DemoConfig:
     """Gradient steps of the generator (the README's generators train 1000s)."""
     generator_batch_size: int = 2
     """Chains per generator step (each of the trainer's default 6 recurrent frames)."""
+    models: Literal["zoo", "train"] = "zoo"
+    """``zoo``: the task's pretrained generator and dynamics ensemble (``s2p-gym zoo list``);
+    ``train``: train both here, briefly. A task the zoo lacks is trained."""
     generator: str | None = None
     """Folder of an already trained generator for this task and size: skips its training.
     The demo's episodes are those of the seed-0 dataset: with a generator trained on that
@@ -174,43 +181,97 @@ def _prepare(config: DemoConfig) -> Path:
     return out
 
 
-def _train_models(config: DemoConfig, dataset_id: str, out: Path, stages: dict) -> tuple:
-    """The dynamics ensemble and (unless one is given) the generator; their summaries."""
+@dataclass
+class _Models:
+    """Where the demo's two models come from, and what is known of them."""
+
+    generator: Path
+    dynamics: Path
+    sources: dict[str, str]
+    dynamics_error: dict
+    generator_images_per_s: float | None = None
+
+
+def _zoo_entry(config: DemoConfig):
+    """The zoo's entry of the task when the demo should and can use it, else None."""
+    from s2p_gym import zoo
+
+    entry = zoo.entries().get(config.task) if config.models == "zoo" else None
+    return entry if entry is not None and entry.image_size == config.image_size else None
+
+
+def _models(config: DemoConfig, dataset_id: str, out: Path, stages: dict) -> _Models:
+    """The zoo's models of the task, a given generator, or models trained here."""
+    entry = _zoo_entry(config)
+    if entry is not None:
+        with _timed(stages, "dynamics evaluation"):
+            error = _dynamics_error(entry.folder, dataset_id, out)
+        dynamics, sources = entry.folder, {"dynamics": "zoo"}
+    else:
+        with _timed(stages, "dynamics"):
+            error = _train_dynamics(config, dataset_id, out)["evaluation"]
+        dynamics, sources = out / "dynamics", {"dynamics": "trained here"}
+    if config.generator:
+        return _Models(Path(config.generator), dynamics, sources | {"generator": "given"}, error)
+    if entry is not None:
+        return _Models(entry.folder, dynamics, sources | {"generator": "zoo"}, error)
+    with _timed(stages, "generator"):
+        summary = _train_generator(config, dataset_id, out)
+    sources["generator"] = "trained here"
+    return _Models(out / "generator", dynamics, sources, error, summary["images_per_s"])
+
+
+def _dynamics_error(folder: Path, dataset_id: str, out: Path) -> dict:
+    """Held-out state error per horizon of a trained ensemble on the demo's episodes."""
+    from s2p_gym.training.dynamics import DynamicsEvaluateConfig, evaluate_checkpoint
+
+    report = evaluate_checkpoint(
+        DynamicsEvaluateConfig(
+            checkpoint=str(folder), dataset=dataset_id, json=str(out / "dynamics_evaluation.json")
+        )
+    )
+    return {
+        horizon: {k: v["state_rmse_standardised"] for k, v in entry.items() if k != "starts"}
+        for horizon, entry in report["horizons"].items()
+    }
+
+
+def _train_dynamics(config: DemoConfig, dataset_id: str, out: Path) -> dict:
     from s2p_gym.training.dynamics import DynamicsTrainConfig
     from s2p_gym.training.dynamics import train as train_dynamics
+    from s2p_gym.training.run import RunConfig
+
+    return train_dynamics(
+        DynamicsTrainConfig(
+            dataset=dataset_id,
+            max_steps=config.dynamics_steps,
+            evaluation_fraction=1 / config.episodes,
+            seed=config.seed,
+            run=RunConfig(out=str(out / "dynamics"), threads=config.threads),
+        )
+    )
+
+
+def _train_generator(config: DemoConfig, dataset_id: str, out: Path) -> dict:
     from s2p_gym.training.generator import GeneratorTrainConfig
     from s2p_gym.training.generator import train as train_generator
     from s2p_gym.training.run import RunConfig
 
-    with _timed(stages, "dynamics"):
-        dynamics = train_dynamics(
-            DynamicsTrainConfig(
-                dataset=dataset_id,
-                max_steps=config.dynamics_steps,
-                evaluation_fraction=1 / config.episodes,
-                seed=config.seed,
-                run=RunConfig(out=str(out / "dynamics"), threads=config.threads),
-            )
+    return train_generator(
+        GeneratorTrainConfig(
+            dataset=dataset_id,
+            steps=config.generator_steps,
+            batch_size=config.generator_batch_size,
+            holdout_fraction=1 / config.episodes,
+            checkpoint_every=config.generator_steps,
+            sample_every=config.generator_steps,
+            seed=config.seed,
+            run=RunConfig(out=str(out / "generator"), threads=config.threads),
         )
-    if config.generator:
-        return dynamics, None
-    with _timed(stages, "generator"):
-        generator = train_generator(
-            GeneratorTrainConfig(
-                dataset=dataset_id,
-                steps=config.generator_steps,
-                batch_size=config.generator_batch_size,
-                holdout_fraction=1 / config.episodes,
-                checkpoint_every=config.generator_steps,
-                sample_every=config.generator_steps,
-                seed=config.seed,
-                run=RunConfig(out=str(out / "generator"), threads=config.threads),
-            )
-        )
-    return dynamics, generator
+    )
 
 
-def _evaluate_and_augment(config, dataset_id: str, generator_dir: Path, out: Path, stages):
+def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, stages):
     """Held-out generator quality and the augmented dataset's card."""
     from s2p_gym.augment import AugmentConfig, augment
     from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
@@ -218,7 +279,7 @@ def _evaluate_and_augment(config, dataset_id: str, generator_dir: Path, out: Pat
     with _timed(stages, "generator evaluation"):
         quality = evaluate_generator(
             EvaluateGeneratorConfig(
-                checkpoint=str(generator_dir),
+                checkpoint=str(models.generator),
                 dataset=dataset_id,
                 horizons=(1, 5),
                 max_episodes=2,
@@ -230,8 +291,8 @@ def _evaluate_and_augment(config, dataset_id: str, generator_dir: Path, out: Pat
         augmented = augment(
             AugmentConfig(
                 dataset=dataset_id,
-                generator=str(generator_dir),
-                dynamics=str(out / "dynamics"),
+                generator=str(models.generator),
+                dynamics=str(models.dynamics),
                 transitions=config.augment_transitions,
                 seed=config.seed,
                 threads=config.threads,
@@ -257,7 +318,8 @@ def run_demo(config: DemoConfig) -> dict:
     stages: dict[str, float] = {}
     total_start = time.perf_counter()
     dataset_id = f"s2p/{spec.name}-random"
-    generator_dir = Path(config.generator) if config.generator else out / "generator"
+    # Episodes the zoo's models never saw; trained here, the held-out split does the same.
+    seed = config.seed + (HELD_OUT_SEED_OFFSET if _zoo_entry(config) is not None else 0)
     with minari_root(out / "datasets"):
         with _timed(stages, "dataset"):
             build_dataset(
@@ -265,63 +327,82 @@ def run_demo(config: DemoConfig) -> dict:
                     name=f"{spec.name}-random",
                     steps=config.episodes * spec.episode_steps,
                     image_size=config.image_size,
-                    seed=config.seed,
+                    seed=seed,
                     force=True,
                 )
             )
-        dynamics, generator = _train_models(config, dataset_id, out, stages)
-        quality, augmented = _evaluate_and_augment(config, dataset_id, generator_dir, out, stages)
+        models = _models(config, dataset_id, out, stages)
+        quality, augmented = _evaluate_and_augment(config, dataset_id, models, out, stages)
         data = load_offline_data(dataset_id, progress=False)
-    imagination = Imagination(out / "dynamics", generator_dir, data, task=spec.name, device="cpu")
     with _timed(stages, "throughput"):
         real_rate, fps = _real_throughput(
             spec.env_id, config.image_size, config.throughput_steps, config.seed
         )
-        synthetic_rates = _synthetic_throughput(
-            imagination, config.vector_envs, config.throughput_steps, config.seed
-        )
+        synthetic_rates = {}
+        for precision in _fast_precisions():
+            imagination = Imagination(
+                models.dynamics, models.generator, data, task=spec.name, precision=precision
+            )
+            rates = _synthetic_throughput(
+                imagination, config.vector_envs, config.throughput_steps, config.seed
+            )
+            synthetic_rates |= {f"{precision}_{mode}": rate for mode, rate in rates.items()}
     with _timed(stages, "real vs imagined rollout"):
-        held_out = _held_out_episode(generator_dir, data)
+        imagination = Imagination(models.dynamics, models.generator, data, task=spec.name)
+        held_out = _held_out_episode(models.generator, data)
         strip = _real_vs_imagined(imagination, data, held_out, config.rollout_steps, config.seed)
         save_gif(out / "real_vs_imagined.gif", strip, fps=fps, scale=2)
         save_strip(out / "real_vs_imagined.png", strip, max_frames=8)
-    report = _report(config, quality, dynamics, generator, augmented, real_rate, synthetic_rates)
+    report = _report(config, quality, models, augmented, real_rate, synthetic_rates)
     report["stage_seconds"] = stages
     report["total_seconds"] = round(time.perf_counter() - total_start, 2)
     write_json(out / REPORT_FILE, report)
     tqdm.write(
         f"[demo] PSNR {report['psnr']:.2f} (copy previous frame {report['copy_prev_psnr']:.2f}),"
-        f" SSIM {report['ssim']:.3f}; synthetic {report['synthetic_steps_per_s']:.0f} vs real "
-        f"{real_rate:.0f} steps/s; {report['total_seconds'] / 60:.1f} min"
+        f" SSIM {report['ssim']:.3f}; synthetic {report['synthetic_steps_per_s']:.0f} "
+        f"({report['synthetic_fastest_mode']}) vs real {real_rate:.0f} steps/s; models "
+        f"{report['models']}; {report['total_seconds'] / 60:.1f} min"
     )
     return report
 
 
-def _report(config, quality, dynamics, generator, augmented, real_rate, synthetic_rates) -> dict:
+def _fast_precisions() -> list[str]:
+    """fp32, and bf16 where the hardware has it (emulated bf16 is slower than fp32). Compiling
+    the generator would cost more minutes than the demo's short rollouts win back."""
+    import torch
+
+    from s2p_gym.devices import bf16_is_fast
+
+    return ["fp32", "bf16"] if bf16_is_fast(torch.device("cpu")) else ["fp32"]
+
+
+def _report(config, quality, models: _Models, augmented, real_rate, synthetic_rates) -> dict:
     import torch
 
     spec = get_task(config.task)
-    synthetic_rate = max(synthetic_rates.values())
+    fastest = max(synthetic_rates, key=synthetic_rates.get)
     episode = quality["episode"]
     return {
         "task": spec.name,
         "env_id": spec.env_id,
+        "models": models.sources,
         "psnr": episode["psnr"],
         "ssim": episode["ssim"],
         "copy_prev_psnr": episode["copy_prev_psnr"],
         "copy_prev_ssim": episode["copy_prev_ssim"],
         "copy_first_psnr": episode["copy_first_psnr"],
         "horizon_1_psnr": quality.get("horizon_1", {}).get("psnr"),
-        "synthetic_steps_per_s": synthetic_rate,
+        "synthetic_steps_per_s": synthetic_rates[fastest],
+        "synthetic_fastest_mode": fastest,
         "synthetic_steps_per_s_by_mode": synthetic_rates,
         "real_steps_per_s": real_rate,
-        "synthetic_to_real_ratio": synthetic_rate / real_rate,
-        "dynamics_state_rmse": dynamics["evaluation"],
+        "synthetic_to_real_ratio": synthetic_rates[fastest] / real_rate,
+        "dynamics_state_rmse": models.dynamics_error,
         "augmented_dataset": augmented["dataset_id"],
         "augmented_transitions": augmented["synthetic_transitions"],
         "augmented_uncertainty_mean": augmented["uncertainty_mean"],
-        "generator_trained_here": generator is not None,
-        "generator_images_per_s": generator["images_per_s"] if generator else None,
+        "generator_trained_here": models.sources["generator"] == "trained here",
+        "generator_images_per_s": models.generator_images_per_s,
         "torch_threads": torch.get_num_threads(),
         "files": [
             REPORT_FILE,
@@ -330,8 +411,6 @@ def _report(config, quality, dynamics, generator, augmented, real_rate, syntheti
             "generator_evaluation.json",
             "generator_evaluation.gif",
             "datasets/",
-            "dynamics/",
-            "generator/",
         ],
         "config": asdict(config),
     }

@@ -131,3 +131,19 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_
     assert episode.infos["synthetic"][-1] and episode.observations["pixels"].shape[1] == SIZE
     with pytest.raises(FileNotFoundError, match="s2p-gym augment"):
         minari.load_dataset("s2p/walker-walk-random-s2p", download=True)  # not in the zoo
+
+
+def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
+    tiny_demo = ["--episodes", "2", "--image-size", str(SIZE), "--augment-transitions", "8"]
+    tiny_demo += ["--rollout-steps", "3", "--vector-envs", "4", "--throughput-steps", "4"]
+    assert main(["demo", "--out", str(tmp_path / "demo"), *tiny_demo]) == 0
+    report = json.loads((tmp_path / "demo" / "report.json").read_text())
+    assert report["models"] == {"dynamics": "zoo", "generator": "zoo"}
+    assert (
+        "generator" not in report["stage_seconds"]
+        and not (tmp_path / "demo" / "generator").exists()
+    )
+    assert report["synthetic_fastest_mode"] in report["synthetic_steps_per_s_by_mode"]
+    assert set(report["dynamics_state_rmse"]) == {"1", "5"} or set(
+        report["dynamics_state_rmse"]
+    ) == {1, 5}

@@ -73,6 +73,11 @@ class ZooEntry:
         return DynamicsEnsemble.load(self.folder, device=device)
 
     @property
+    def image_size(self) -> int:
+        """Side of the frames the entry's generator draws."""
+        return json.loads((self.folder / "generator.json").read_text())["config"]["image_size"]
+
+    @property
     def size_bytes(self) -> int:
         return sum((self.folder / name).stat().st_size for name in _FILES)
 
