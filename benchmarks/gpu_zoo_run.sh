@@ -54,7 +54,7 @@ echo "generator: $(( $(date +%s) - start )) s"
 [[ -f "$out/dynamics/summary.json" ]] ||
   $s2p train dynamics --dataset "$dataset" --out "$out/dynamics" --device "$device" \
     "${dynamics_steps[@]}" $(resume_if "$out/dynamics/checkpoints")
-$s2p evaluate generator --checkpoint "$out/generator" --dataset "$dataset" --max-episodes 5 \
+$s2p evaluate generator --checkpoint "$out/generator" --dataset "$dataset" --max-episodes 5 --device "$device" \
   --json "$out/generator_evaluation.json" --gif "$out/generator_evaluation.gif" --gif-frames 100
 task="${name%-*}"
 echo "== done; to add it to the zoo:"

@@ -76,6 +76,9 @@ class EvaluateGeneratorConfig:
     threads: int | None = None
     """Torch CPU threads; unset leaves torch's default. Batch-1 recurrent generation is too
     small a workload to split: on a busy machine one thread runs it fastest."""
+    device: str = "cpu"
+    """Device the generator runs on: ``cpu``, ``cuda[:N]`` or ``auto`` (CUDA when present);
+    the scores are computed on the CPU from the uint8 frames either way."""
     lpips_net: LpipsNet = "alex"
     """LPIPS backbone: ``alex`` (LPIPS's default), ``vgg``, or ``none`` to skip LPIPS. It is
     computed only from local weights; without them the JSON says what was missing."""
@@ -301,12 +304,13 @@ def score_episode(
 
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
+    from s2p_gym.devices import resolve_device
     from s2p_gym.models.generator import S2PGenerator
 
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     checkpoint = Path(config.checkpoint)
-    generator = S2PGenerator.load(checkpoint)
+    generator = S2PGenerator.load(checkpoint, device=resolve_device(config.device))
     lpips_model, lpips_missing = local_lpips(config, generator.config.image_size)
     data = load_offline_data(config.dataset)
     if data.frames is None:
