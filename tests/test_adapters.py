@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from tiny_models import tiny_offline_data
 
 from s2p_gym.data.loader import OfflineData
 from s2p_gym.data.mixing import MixedBatches, MixedSampler, draw_batch
@@ -34,24 +35,7 @@ SIZE, STATE_DIM, ACTION_DIM = 16, 6, 2
 def flagged_data(episodes: int = 4, steps: int = 8, context: int = 3, seed: int = 0):
     """Episodes shaped like an S2P-augmented dataset's: ``context`` real transitions, then
     imagined ones (flag True); every action is unique, so a row identifies its transition."""
-    rng = np.random.default_rng(seed)
-    frame_count = episodes * (steps + 1)
-    starts = np.repeat(np.arange(episodes) * (steps + 1), steps + 1)
-    obs_index = np.concatenate([np.arange(steps) + e * (steps + 1) for e in range(episodes)])
-    synthetic = np.tile(np.arange(steps) >= context, episodes)
-    timeouts = np.zeros(len(obs_index), bool)
-    timeouts[steps - 1 :: steps] = True
-    return OfflineData(
-        frames_chw=rng.integers(0, 256, (frame_count, 3, SIZE, SIZE), dtype=np.uint8),
-        states=rng.normal(size=(frame_count, STATE_DIM)).astype(np.float32),
-        episode_start=starts.astype(np.int64),
-        obs_index=obs_index.astype(np.int64),
-        actions=rng.uniform(-1, 1, (len(obs_index), ACTION_DIM)).astype(np.float32),
-        rewards=rng.random(len(obs_index)).astype(np.float32),
-        terminals=np.zeros(len(obs_index), bool),
-        timeouts=timeouts,
-        synthetic=synthetic,
-    )
+    return tiny_offline_data(STATE_DIM, ACTION_DIM, SIZE, episodes, steps, seed, context)
 
 
 def real_data(seed: int = 1) -> OfflineData:

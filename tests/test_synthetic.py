@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
-from tiny_models import tiny_dynamics, tiny_generator
+from tiny_models import tiny_dynamics, tiny_generator, tiny_offline_data
 
 from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
 from s2p_gym.data.build import BuildConfig, build_dataset
@@ -30,22 +30,7 @@ def tiny_models(seed: int = 0) -> tuple[DynamicsEnsemble, S2PGenerator]:
 
 
 def tiny_data(episodes: int = 3, steps: int = 10, seed: int = 0) -> OfflineData:
-    rng = np.random.default_rng(seed)
-    frames = episodes * (steps + 1)
-    starts = np.repeat(np.arange(episodes) * (steps + 1), steps + 1)
-    obs_index = np.concatenate(
-        [np.arange(e * (steps + 1), e * (steps + 1) + steps) for e in range(episodes)]
-    )
-    return OfflineData(
-        frames_chw=rng.integers(0, 256, (frames, 3, SIZE, SIZE), dtype=np.uint8),
-        states=rng.normal(size=(frames, STATE_DIM)).astype(np.float32),
-        episode_start=starts.astype(np.int64),
-        obs_index=obs_index.astype(np.int64),
-        actions=rng.uniform(-1, 1, (len(obs_index), ACTION_DIM)).astype(np.float32),
-        rewards=rng.random(len(obs_index)).astype(np.float32),
-        terminals=np.zeros(len(obs_index), bool),
-        timeouts=np.isin(np.arange(len(obs_index)), np.arange(1, episodes + 1) * steps - 1),
-    )
+    return tiny_offline_data(STATE_DIM, ACTION_DIM, SIZE, episodes, steps, seed)
 
 
 @pytest.fixture
