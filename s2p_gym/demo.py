@@ -200,9 +200,9 @@ def _zoo_entry(config: DemoConfig):
     return entry if entry is not None and entry.image_size == config.image_size else None
 
 
-def _models(config: DemoConfig, dataset_id: str, out: Path, stages: dict) -> _Models:
-    """The zoo's models of the task, a given generator, or models trained here."""
-    entry = _zoo_entry(config)
+def _models(config: DemoConfig, entry, dataset_id: str, out: Path, stages: dict) -> _Models:
+    """The zoo's models of the task (``entry``, None: none to use), a given generator, or
+    models trained here."""
     if entry is not None:
         with _timed(stages, "dynamics evaluation"):
             error = _dynamics_error(entry.folder, dataset_id, out)
@@ -319,7 +319,8 @@ def run_demo(config: DemoConfig) -> dict:
     total_start = time.perf_counter()
     dataset_id = f"s2p/{spec.name}-random"
     # Episodes the zoo's models never saw; trained here, the held-out split does the same.
-    seed = config.seed + (HELD_OUT_SEED_OFFSET if _zoo_entry(config) is not None else 0)
+    entry = _zoo_entry(config)
+    seed = config.seed + (HELD_OUT_SEED_OFFSET if entry is not None else 0)
     with minari_root(out / "datasets"):
         with _timed(stages, "dataset"):
             build_dataset(
@@ -331,7 +332,7 @@ def run_demo(config: DemoConfig) -> dict:
                     force=True,
                 )
             )
-        models = _models(config, dataset_id, out, stages)
+        models = _models(config, entry, dataset_id, out, stages)
         quality, augmented = _evaluate_and_augment(config, dataset_id, models, out, stages)
         data = load_offline_data(dataset_id, progress=False)
     with _timed(stages, "throughput"):

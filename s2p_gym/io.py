@@ -16,6 +16,7 @@ __all__ = [
     "atomic_path",
     "frame_strip",
     "process_alive",
+    "writer_pid",
     "save_gif",
     "save_strip",
     "write_json",
@@ -64,6 +65,14 @@ def process_alive(pid: int) -> bool:
     except PermissionError:  # alive, another user's
         return True
     return True
+
+
+def writer_pid(name: str, marker: str) -> int | None:
+    """The pid that a staging folder's name carries after ``marker`` (``<marker><pid>-...`` or
+    ``...<marker><pid>``), or None if it carries none."""
+    _, found, rest = name.partition(marker)
+    pid = rest.split("-", 1)[0]
+    return int(pid) if found and pid.isdigit() else None
 
 
 def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) -> Path:

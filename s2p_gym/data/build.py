@@ -42,7 +42,7 @@ from s2p_gym.data.behaviour import (
     uniform_random_policy,
 )
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
-from s2p_gym.io import process_alive, write_json
+from s2p_gym.io import process_alive, write_json, writer_pid
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
 DATASET_VERSION = 0
@@ -441,7 +441,7 @@ def _move_into_place(staged: Path, final: Path, force: bool) -> None:
     if final.exists():
         if not force:  # another build finished first while this one ran
             raise FileExistsError(f"{final} appeared during the build; pass --force to replace.")
-        old = final.with_name(f".{final.name}.replaced-{os.getpid()}")
+        old = final.with_name(f".{final.name}{REPLACED}{os.getpid()}")
         final.rename(old)
     staged.rename(final)
     if old is not None:
@@ -451,6 +451,9 @@ def _move_into_place(staged: Path, final: Path, force: bool) -> None:
 STAGING_PREFIX = ".s2p-staging-"
 """Hidden folder a dataset is written into before it is renamed into place; the writer's pid
 follows, so that the folders of builds that died (SIGKILL, power loss) can be told apart."""
+REPLACED = ".replaced-"
+"""Name part of a dataset moved aside by ``--force``, removed once its replacement is in place;
+the writer's pid follows."""
 LEGACY_STAGING_AGE_S = 24 * 3600
 """Staging folders without a pid (older versions) count as dead when nothing in them changed
 for this long; a live build writes into its folder at every episode."""
@@ -462,11 +465,10 @@ def remove_dead_staging(root: Path | None = None) -> list[Path]:
     still running (on this machine) are kept."""
     root = root or datasets_root()
     dead = []
-    for path in [*root.glob(f"{STAGING_PREFIX}*"), *root.glob(f"{NAMESPACE}/.*.replaced-*")]:
-        writer = path.name.removeprefix(STAGING_PREFIX).rsplit("replaced-", 1)[-1]
-        pid = writer.split("-", 1)[0]
-        if pid.isdigit() and len(pid) < 10:
-            alive = process_alive(int(pid))
+    for path in [*root.glob(f"{STAGING_PREFIX}*"), *root.glob(f"{NAMESPACE}/.*{REPLACED}*")]:
+        pid = writer_pid(path.name, STAGING_PREFIX) or writer_pid(path.name, REPLACED)
+        if pid is not None and pid < 10**9:
+            alive = process_alive(pid)
         else:  # mkdtemp's random suffix: a pre-pid staging folder
             alive = time.time() - _newest_mtime(path) < LEGACY_STAGING_AGE_S
         if not alive:
@@ -482,9 +484,10 @@ def _newest_mtime(path: Path) -> float:
 def list_datasets(root: Path | None = None) -> list[dict]:
     """The cards of the s2p datasets built under ``root`` (default: Minari's root); removes the
     staging folders of dead builds on the way (:func:`remove_dead_staging`)."""
-    if (root or datasets_root()).is_dir():
+    root = root or datasets_root()
+    if root.is_dir():
         remove_dead_staging(root)
-    namespace = (root or datasets_root()) / NAMESPACE
+    namespace = root / NAMESPACE
     if not namespace.is_dir():
         return []
     cards = []

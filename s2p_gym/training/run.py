@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from s2p_gym.io import append_csv_row, process_alive, write_json
+from s2p_gym.io import append_csv_row, process_alive, write_json, writer_pid
 
 __all__ = ["Run", "RunConfig", "latest_checkpoint"]
 
@@ -105,8 +105,7 @@ class Run:
 
         self.config, self.name, self.marker = config, name, checkpoint_marker
         self.out = Path(config.out)
-        self._legacy = [self.out / folder for folder in legacy_checkpoints]
-        self._legacy_names = tuple(legacy_checkpoints)
+        self._legacy = tuple(legacy_checkpoints)
         self.device = resolve_device(config.device)
         if config.threads is not None:
             import torch
@@ -132,7 +131,7 @@ class Run:
 
     def latest_checkpoint(self) -> Path | None:
         """The newest complete checkpoint folder of the run (a legacy one if it has no other)."""
-        return latest_checkpoint(self.out, self.marker, self._legacy_names)
+        return latest_checkpoint(self.out, self.marker, self._legacy)
 
     def save_checkpoint(self, step: int, write: Callable[[Path], None]) -> Path:
         """Calls ``write(folder)`` on an empty staging folder, then publishes it as the
@@ -160,8 +159,8 @@ class Run:
             if old is not None and path != target:
                 shutil.rmtree(path, ignore_errors=True)
         for folder in self._legacy:  # superseded; a run folder itself is never deleted
-            if folder != self.out:
-                shutil.rmtree(folder, ignore_errors=True)
+            if self.out / folder != self.out:
+                shutil.rmtree(self.out / folder, ignore_errors=True)
         return target
 
     def _remove_dead_staging(self) -> None:
@@ -170,8 +169,8 @@ class Run:
         if not root.is_dir():
             return
         for path in root.glob(f"{STAGING_PREFIX}*"):
-            pid = path.name[len(STAGING_PREFIX) :].split("-", 1)[0]
-            if not (pid.isdigit() and process_alive(int(pid))):
+            pid = writer_pid(path.name, STAGING_PREFIX)
+            if pid is None or not process_alive(pid):
                 shutil.rmtree(path, ignore_errors=True)
 
     # Logs, progress, summary --------------------------------------------------------------
