@@ -93,6 +93,9 @@ class ZooExportConfig:
     """The JSON of ``s2p-gym evaluate generator`` on that generator (its held-out scores)."""
     strip: str | None = None
     """The real | generated | error picture of the entry in ``docs/``, recorded on its card."""
+    why: str | None = None
+    """Why this model was picked for users (its recipe, what it draws well or badly), recorded
+    on its card."""
     destination: str | None = None
     """Zoo folder to write into; unset: the package's own zoo (a source checkout's)."""
     force: bool = False
@@ -138,15 +141,25 @@ def list_zoo(_: ZooListConfig) -> None:
     entries = zoo.entries()
     if not entries:
         print(f"The zoo is empty (see {zoo.ZOO_PATH_VARIABLE} to add one's own).")
-    print(f"{'task':<20}{'dataset':<28}{'steps':>7}{'MB':>6}  whole episodes: PSNR / SSIM")
+    print(
+        f"{'task':<20}{'dataset':<28}{'steps':>7}{'MB':>6}  whole episodes, PSNR / SSIM: "
+        "full frame [body region] (copying the previous real frame)"
+    )
     for task, entry in entries.items():
         card = entry.card
         episode = card["generator"]["held_out"]["episode"]
+        figures = {
+            who: f"{episode[f'{who}psnr']:.2f} / {episode[f'{who}ssim']:.3f}"
+            for who in ("", "copy_prev_")
+        }
+        for who in ("", "copy_prev_"):
+            if f"{who}body_psnr" in episode:
+                figures[who] += (
+                    f" [{episode[f'{who}body_psnr']:.2f} / {episode[f'{who}body_ssim']:.3f}]"
+                )
         print(
             f"{task:<20}{card['dataset']:<28}{card['generator']['steps']:>7}"
-            f"{entry.size_bytes / 1e6:>6.1f}  {episode['psnr']:.2f} / {episode['ssim']:.3f} "
-            f"(copy previous frame {episode['copy_prev_psnr']:.2f} / "
-            f"{episode['copy_prev_ssim']:.3f})"
+            f"{entry.size_bytes / 1e6:>6.1f}  {figures['']} ({figures['copy_prev_']})"
         )
 
 
@@ -158,9 +171,11 @@ def export_zoo_entry(config: ZooExportConfig) -> None:
 
     card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation)
     card["strip"] = config.strip
+    card["why"] = config.why
     flags = [config.task, "--generator", config.generator, "--dynamics", config.dynamics]
     flags += ["--evaluation", config.evaluation]
     flags += ["--strip", config.strip] if config.strip else []
+    flags += ["--why", config.why] if config.why else []
     card["exported_with"] = shlex.join([PROG, "zoo", "export", *flags])
     entry = zoo.export_entry(
         config.task, config.generator, config.dynamics, card, config.destination, config.force

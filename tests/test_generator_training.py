@@ -649,3 +649,60 @@ def test_a_time_budget_stops_training_with_a_checkpoint(dataset, tmp_path, monke
     summary = train(tiny(out, steps=1000, adversarial_weight=0.0, max_minutes=1e-6))
     assert summary["steps"] == 1 and trainer_meta(out)["step"] == 1
     assert [p.name for p in (out / "checkpoints").iterdir()] == ["step_000000001"]
+
+
+def test_pose_maps_fit_their_keypoints_once_and_evaluation_scores_the_body_region(
+    dataset, tmp_path, monkeypatch
+):
+    from s2p_gym.envs.body_geometry import env_for_dataset
+
+    _, root = dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    monkeypatch.setattr("s2p_gym.training.keypoints.STEPS", 200)
+    # The physics states read with the data are those that made its frames.
+    data = load_offline_data(DATASET, progress=False, with_physics=True)
+    env = env_for_dataset(DATASET, image_size=32)
+    np.testing.assert_array_equal(
+        env.render_physics_state(data.physics[7], data.scene[7]), data.frames[7]
+    )
+    env.close()
+
+    out = tmp_path / "pose"
+    options = dict(pose_maps=True, image_encoder=True, image_skips=True, adversarial_weight=0)
+    train(tiny(out, steps=4, checkpoint_every=2, **options))
+    fit = json.loads((out / "keypoints.json").read_text())
+    assert fit["geoms"] == ["cart", "pole_1"]
+    assert fit["holdout_frames"] > 0 and np.isfinite(fit["holdout_error_px_mean"])
+    saved = S2PGenerator.load(out)
+    assert saved.config.pose_maps and saved.config.body_geoms == 2
+    keypoints = {k: v.clone() for k, v in saved.keypoints.state_dict().items()}
+    # The image losses never move the keypoint network, and a resumed run keeps its fit.
+    written = (out / "keypoints.json").stat().st_mtime_ns
+    train(tiny(out, steps=6, checkpoint_every=2, resume=True, **options))
+    assert (out / "keypoints.json").stat().st_mtime_ns == written
+    for name, value in S2PGenerator.load(out).keypoints.state_dict().items():
+        torch.testing.assert_close(value, keypoints[name])
+
+    report = evaluate_generator(
+        EvaluateGeneratorConfig(checkpoint=str(out), dataset=DATASET, horizons=(1,), stride=20)
+    )
+    assert 0 < report["body_region"]["mean_fraction_of_frame"] < 0.5
+    episode = report["episode"]
+    for prefix in ("", "copy_prev_", "copy_first_"):
+        assert 0 < episode[f"{prefix}body_psnr"] < 100
+        assert -1 <= episode[f"{prefix}body_ssim"] <= 1
+    # What changes between frames is the bodies: copying the previous frame is worse there.
+    assert episode["copy_prev_body_psnr"] < episode["copy_prev_psnr"]
+    assert "body_psnr" not in report["episode_by_step"]
+    bare = evaluate_generator(
+        EvaluateGeneratorConfig(
+            checkpoint=str(out),
+            dataset=DATASET,
+            horizons=(1,),
+            stride=20,
+            body_region=False,
+            json=str(tmp_path / "bare.json"),
+        )
+    )
+    assert bare["body_region"] is None and "body_psnr" not in bare["episode"]
+    assert bare["episode"]["psnr"] == pytest.approx(episode["psnr"])

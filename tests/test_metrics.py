@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from s2p_gym.evaluation.metrics import psnr, ssim
+from s2p_gym.evaluation.metrics import dilate, psnr, ssim
 
 
 def constant(value: int, shape=(2, 32, 32, 3)) -> np.ndarray:
@@ -63,3 +63,37 @@ def test_matches_scikit_image_where_installed():
     assert psnr(image, noisy)[0] == pytest.approx(
         metrics.peak_signal_noise_ratio(image, noisy, data_range=255)
     )
+
+
+def test_region_metrics_score_only_the_region():
+    rng = np.random.default_rng(1)
+    target = rng.integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    predicted = target.copy()
+    region = np.zeros((2, 32, 32), bool)
+    region[:, 10:20, 12:22] = True
+    predicted[:, 10:20, 12:22] = 255 - predicted[:, 10:20, 12:22]  # wrong inside only
+    # Outside the region the frames agree, so the full-frame error is the region's diluted.
+    inside = psnr(predicted, target, region)
+    error = (predicted.astype(float) - target.astype(float)) ** 2
+    expected = 10 * np.log10(255**2 / error[:, 10:20, 12:22].mean(axis=(1, 2, 3)))
+    np.testing.assert_allclose(inside, expected)
+    assert (inside < psnr(predicted, target)).all()
+    assert (ssim(predicted, target, region) < ssim(predicted, target)).all()
+    # The whole frame as the region is the full-frame figure; an empty region scores nothing.
+    everywhere = np.ones((2, 32, 32), bool)
+    np.testing.assert_allclose(psnr(predicted, target, everywhere), psnr(predicted, target))
+    np.testing.assert_allclose(ssim(predicted, target, everywhere), ssim(predicted, target))
+    assert np.isnan(psnr(predicted, target, ~everywhere)).all()
+    assert np.isnan(ssim(predicted, target, ~everywhere)).all()
+    with pytest.raises(ValueError, match="bool region"):
+        psnr(predicted, target, region[:, :16])
+
+
+def test_dilate_grows_masks_by_whole_pixels():
+    mask = np.zeros((1, 9, 9), bool)
+    mask[0, 4, 4] = True
+    assert dilate(mask, 0).sum() == 1
+    assert dilate(mask, 2).sum() == 25 and dilate(mask, 2)[0, 2:7, 2:7].all()
+    corner = np.zeros((1, 9, 9), bool)
+    corner[0, 0, 0] = True
+    assert dilate(corner, 1).sum() == 4  # clipped at the frame's edge

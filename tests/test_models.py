@@ -398,3 +398,92 @@ def test_output_blend_mixes_the_rgb_head_with_the_previous_image_through_its_mas
         torch.testing.assert_close(blend(state, previous), previous)
         blend.conv_mask.bias.fill_(30.0)  # mask 1: the RGB head alone
         torch.testing.assert_close(blend(state, previous), rgb)
+
+
+def test_capsule_maps_cover_the_capsule_and_nothing_else():
+    from s2p_gym.models.pose import capsule_maps
+
+    # A horizontal capsule through the centre of a 16 px frame, 4 px long, 1.5 px radius.
+    pixel = 2 / 16
+    ends = torch.tensor([[[[-2 * pixel, 0.0], [2 * pixel, 0.0]]]])
+    maps = capsule_maps(ends, torch.tensor([1.5 * pixel]), 16)[0, 0]
+    centres = (torch.arange(16) + 0.5) * pixel - 1
+    y, x = torch.meshgrid(centres, centres, indexing="ij")
+    distance = torch.sqrt((x.abs() - 2 * pixel).clamp_min(0) ** 2 + y**2) / pixel
+    # Coverage 1 well inside, 0 well outside, and in between within a pixel of the outline.
+    assert (maps[distance < 1.0] == 1).all() and (maps[distance > 2.0] == 0).all()
+    # Anti-aliased coverage sums to about the capsule's area: a 4 x 3 px box and a disc.
+    assert maps.shape == (16, 16)
+    assert maps.sum().item() == pytest.approx(4 * 3 + np.pi * 1.5**2, abs=1.0)
+    # Row-major images: y is the row. The capsule is wider than it is tall.
+    assert maps.sum(dim=1).count_nonzero() < maps.sum(dim=0).count_nonzero()
+    with pytest.raises(ValueError, match="radii"):
+        capsule_maps(ends, torch.tensor([0.1, 0.2]), 16)
+
+
+def pose_generator(size: int = 16, **overrides) -> S2PGenerator:
+    torch.manual_seed(0)
+    config = GeneratorConfig(
+        state_dim=STATE_DIM,
+        image_size=size,
+        pose_maps=True,
+        body_geoms=2,
+        image_encoder=True,
+        image_skips=True,
+        **TINY | overrides,
+    )
+    return S2PGenerator(config).eval()
+
+
+def test_pose_maps_condition_the_generator_on_the_states_bodies(tmp_path):
+    generator = pose_generator()
+    assert generator.parameter_count() < sum(p.numel() for p in generator.parameters())
+    assert not any(p.requires_grad for p in generator.keypoints.parameters())
+    states, images = random_inputs(2, 16)
+    state, previous = torch.from_numpy(states), to_model_images(images)
+    condition = generator.conditioning(state, previous)
+    assert condition.shape == (2, 3 + 2, 16, 16)
+    torch.testing.assert_close(condition[:, :3], previous)
+    # Moving the predicted capsules changes the output even with the same state latent.
+    with torch.no_grad():
+        before = generator(state, previous)
+        generator.keypoints.set_radius(np.array([0.3, 0.3]))
+        after = generator(state, previous)
+    assert not torch.equal(before, after)
+    generator.save(tmp_path)
+    loaded = S2PGenerator.load(tmp_path)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(state, previous), after)
+    frames = generator.generate(states[:, None], images, batch_size=2)
+    assert frames.shape == (2, 1, 16, 16, 3)
+
+
+def test_pose_options_check_their_partners():
+    with pytest.raises(ValueError, match="image_skips"):
+        GeneratorArchitecture(image_skips=True)
+    with pytest.raises(ValueError, match="body_geoms"):
+        GeneratorConfig(state_dim=3, pose_maps=True)
+    with pytest.raises(ValueError, match="body_geoms"):
+        GeneratorConfig(state_dim=3, body_geoms=4)
+    architecture = GeneratorArchitecture(pose_maps=True)
+    assert GeneratorConfig.build(architecture, 3, 16, body_geoms=4).body_geoms == 4
+    assert GeneratorConfig.build(GeneratorArchitecture(), 3, 16, body_geoms=4).body_geoms == 0
+    with pytest.raises(ValueError, match="no body maps"):
+        tiny_generator(16).set_keypoints(pose_generator().keypoints)
+
+
+def test_image_skips_carry_the_previous_image_to_full_resolution():
+    # With SAT, no skips and an image encoder, I_{t-1} enters at the 4x4 map only; the skips
+    # add it at every resolution, so a one-pixel change stays local at the output.
+    states, images = random_inputs(1, 16)
+    changed = images.copy()
+    changed[0, 0, 0] = 255 - changed[0, 0, 0]
+    spread = {}
+    for skips in (False, True):
+        generator = tiny_generator(16, modulation="sat", image_encoder=True, image_skips=skips)
+        with torch.no_grad():
+            a = generator(torch.from_numpy(states), to_model_images(images))
+            b = generator(torch.from_numpy(states), to_model_images(changed))
+        difference = (a - b).abs().sum(dim=1)[0]
+        spread[skips] = difference[0, 0].item() / difference.sum().item()
+    assert spread[True] > 2 * spread[False]

@@ -23,7 +23,11 @@ CARD = {
     "generator": {
         "steps": 3,
         "held_out": {
-            "episode": {"psnr": 20.0, "ssim": 0.5, "copy_prev_psnr": 25.0, "copy_prev_ssim": 0.9}
+            "episode": {
+                "psnr": 20.0, "ssim": 0.5, "copy_prev_psnr": 25.0, "copy_prev_ssim": 0.9,
+                "body_psnr": 15.0, "body_ssim": 0.4,
+                "copy_prev_body_psnr": 12.0, "copy_prev_body_ssim": 0.3,
+            }
         },
     },  # fmt: skip
 }
@@ -95,7 +99,7 @@ def test_synthetic_env_by_id_needs_no_arguments_and_batches(own_zoo):
 def test_zoo_list_prints_each_entry(own_zoo, capsys):
     assert main(["zoo", "list"]) == 0
     line = [row for row in capsys.readouterr().out.splitlines() if row.startswith(TASK)][0]
-    assert "20.00 / 0.500" in line and "25.00 / 0.900" in line
+    assert "20.00 / 0.500 [15.00 / 0.400]" in line and "25.00 / 0.900 [12.00 / 0.300]" in line
 
 
 def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
@@ -147,3 +151,34 @@ def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
     assert set(report["dynamics_state_rmse"]) == {"1", "5"} or set(
         report["dynamics_state_rmse"]
     ) == {1, 5}
+
+
+def test_an_entry_keeps_a_pose_generators_keypoint_network(tmp_path):
+    from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
+
+    torch.manual_seed(0)
+    config = GeneratorConfig(
+        state_dim=SPEC.state_dim,
+        image_size=SIZE,
+        w_dim=16,
+        mapping_layers=2,
+        base_channels=4,
+        max_channels=16,
+        mat_hidden=4,
+        pose_maps=True,
+        body_geoms=4,
+        image_encoder=True,
+        image_skips=True,
+    )
+    generator = S2PGenerator(config).eval()
+    generator.keypoints.set_radius(np.full(4, 0.1))
+    generator.save(tmp_path / "generator")
+    tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")
+    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, tmp_path)
+    loaded = entry.load_generator()
+    states = torch.randn(3, SPEC.state_dim)
+    with torch.no_grad():
+        ends, saved_ends = generator.keypoints(states), loaded.keypoints(states)
+    # float16 weights move the predicted body parts by well under a pixel.
+    assert (ends - saved_ends).abs().max() * SIZE / 2 < 0.1
+    torch.testing.assert_close(loaded.keypoints.radius, generator.keypoints.radius)

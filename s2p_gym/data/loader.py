@@ -42,6 +42,9 @@ class OfflineData:
         requirements: the dataset's Minari requirements; an s2p dataset names the exact
             simulator versions that produced its episodes (another MuJoCo release simulates
             other episodes from the same seed).
+        physics: ``(F, P)`` float64, each frame's ``infos["physics"]``, and
+        scene: ``(F, S)`` float64, its ``infos["scene"]``: what renders the frame again and
+            locates its bodies (read with ``with_physics=True``; None otherwise).
     """
 
     frames_chw: np.ndarray | None
@@ -54,6 +57,8 @@ class OfflineData:
     timeouts: np.ndarray
     synthetic: np.ndarray | None = None
     requirements: tuple[str, ...] = ()
+    physics: np.ndarray | None = None
+    scene: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.obs_index)
@@ -132,9 +137,10 @@ class OfflineData:
         return batch
 
 
-def load_offline_data(dataset, progress: bool = True) -> OfflineData:
+def load_offline_data(dataset, progress: bool = True, with_physics: bool = False) -> OfflineData:
     """Reads a Minari dataset (object or id) whose observations are ``{"pixels", "state"}``
-    dicts or plain state vectors into :class:`OfflineData`."""
+    dicts or plain state vectors into :class:`OfflineData`; ``with_physics`` reads each
+    frame's ``infos["physics"]`` and ``infos["scene"]`` too (an s2p dataset stores them)."""
     import minari
 
     if isinstance(dataset, str):
@@ -145,7 +151,7 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
     actions = rewards = terminals = timeouts = None
     episode_start = np.empty(total_frames, np.int64)
     obs_index = np.empty(total_steps, np.int64)
-    synthetic = None
+    synthetic = physics = scene = None
     frame_cursor = step_cursor = 0
     episodes = dataset.iterate_episodes()
     for episode in tqdm(episodes, total=total_episodes, desc="loading", disable=not progress):
@@ -191,6 +197,8 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
             # infos has one entry per observation; a transition is imagined when its next
             # observation is.
             synthetic[step_slice] = np.asarray(flags, bool).reshape(-1)[1:]
+        if with_physics:
+            physics, scene = _read_physics(episode, frame_slice, total_frames, physics, scene)
         frame_cursor += steps + 1
         step_cursor += steps
     if states is None:
@@ -211,7 +219,27 @@ def load_offline_data(dataset, progress: bool = True) -> OfflineData:
         timeouts=timeouts,
         synthetic=synthetic,
         requirements=tuple(dataset.storage.metadata.get("requirements", ())),
+        physics=physics,
+        scene=scene,
     )
+
+
+def _read_physics(episode, frames: slice, total_frames: int, physics, scene):
+    """Copies one episode's ``infos["physics"]`` and ``infos["scene"]`` into the dataset-wide
+    arrays (allocated at the first episode)."""
+    infos = episode.infos if isinstance(episode.infos, dict) else {}
+    if "physics" not in infos or "scene" not in infos:
+        raise ValueError(
+            f"Episode {episode.id} stores no infos['physics'] and infos['scene']; only datasets "
+            "built by `s2p-gym datasets build` can be read with_physics."
+        )
+    episode_physics = np.asarray(infos["physics"], np.float64)
+    episode_scene = np.asarray(infos["scene"], np.float64).reshape(len(episode_physics), -1)
+    if physics is None:
+        physics = np.empty((total_frames, episode_physics.shape[1]), np.float64)
+        scene = np.empty((total_frames, episode_scene.shape[1]), np.float64)
+    physics[frames], scene[frames] = episode_physics, episode_scene
+    return physics, scene
 
 
 def other_build_warning(

@@ -223,6 +223,12 @@ class S2PPixelEnv(gym.Env):
         with self._at_physics_state(physics_state, scene):
             return self._render_frame()
 
+    def at_physics_state(self, physics_state: np.ndarray, scene: np.ndarray | None = None):
+        """A context in which the live physics holds a stored ``info["physics"]`` (and
+        ``info["scene"]``), derived quantities included; on exit the episode in progress
+        continues exactly as it was."""
+        return self._at_physics_state(physics_state, scene)
+
     def state_from_physics(
         self, physics_state: np.ndarray, scene: np.ndarray | None = None
     ) -> np.ndarray:

@@ -9,7 +9,12 @@ same dataset, otherwise every episode):
 
 Two baselines are scored on the same target frames: ``copy_prev`` (the real previous frame
 I_{t-1}, an oracle that knows the true past) and ``copy_first`` (the start frame I_0 or
-I_t0). PSNR and SSIM need no weights. LPIPS (:mod:`s2p_gym.evaluation.lpips`) is computed
+I_t0). PSNR and SSIM need no weights. Full-frame figures are dominated by the static floor
+and sky, so each is also reported over the **body region** (``body_psnr``, ``body_ssim``):
+the pixels MuJoCo's segmentation rendering gives the task's moving geoms in the target frame
+(:mod:`s2p_gym.envs.body_geometry`, from the stored physics state), dilated by
+:data:`BODY_DILATION` pixels; a model that erases or misplaces the agent scores badly there
+however well it draws the background. LPIPS (:mod:`s2p_gym.evaluation.lpips`) is computed
 when its weights are on disk, and the JSON says which files made it or why it is missing; FID is
 not computed (it needs Inception weights, and a few held-out episodes are too few frames for a
 stable estimate).
@@ -30,7 +35,7 @@ from tqdm import tqdm
 
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
-from s2p_gym.evaluation.metrics import psnr, ssim
+from s2p_gym.evaluation.metrics import dilate, psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
 from s2p_gym.models.backbones import existing_file
 
@@ -40,6 +45,10 @@ FID_NOT_COMPUTED = (
     "FID is not computed: it needs Inception weights, which are never downloaded, and a few "
     "held-out episodes are too few frames for a stable estimate."
 )
+
+BODY_DILATION = 2
+"""Pixels the body masks are grown by: the region also scores the body's outline, where a
+blurred or shifted limb shows first."""
 
 BY_STEP_SMOOTHING = 11
 """Steps of the running mean in the PSNR-by-step plot, odd to centre it (per-frame PSNR of a
@@ -88,6 +97,9 @@ class EvaluateGeneratorConfig:
     lpips_lin: str | None = None
     """LPIPS v0.1 linear weights (unset: ``weights/v0.1/<net>.pth`` of an installed ``lpips``
     package)."""
+    body_region: bool = True
+    """Also score the body region (``body_psnr``, ``body_ssim``), located from the dataset's
+    physics states; ``--no-body-region`` for datasets without them (augmented ones)."""
 
     def __post_init__(self) -> None:
         if self.lpips_net not in LPIPS_NETS:
@@ -247,28 +259,48 @@ class Scores:
             self.metrics["lpips"] = lpips_model.distance
         self.groups: dict[str, dict[str, list[np.ndarray]]] = {}
 
-    def record(self, group: str, prefix: str, predicted: np.ndarray, target: np.ndarray) -> None:
+    def record(
+        self,
+        group: str,
+        prefix: str,
+        predicted: np.ndarray,
+        target: np.ndarray,
+        region: np.ndarray | None = None,
+    ) -> None:
         """Scores ``predicted`` against ``target`` frames by every metric, under ``prefix``
-        (``""``: the generator; ``copy_prev_``, ``copy_first_``: the baselines)."""
+        (``""``: the generator; ``copy_prev_``, ``copy_first_``: the baselines), and PSNR and
+        SSIM over the body ``region`` (``(N, H, W)`` bool) when there is one."""
+        scored = dict(self.groups.setdefault(group, {}))
         for metric, score in self.metrics.items():
-            scores = self.groups.setdefault(group, {}).setdefault(f"{prefix}{metric}", [])
-            scores.append(score(predicted, target))
+            scored.setdefault(f"{prefix}{metric}", []).append(score(predicted, target))
+        if region is not None:
+            for metric, score in (("psnr", psnr), ("ssim", ssim)):
+                name = f"{prefix}body_{metric}"
+                scored.setdefault(name, []).append(score(predicted, target, region))
+        self.groups[group] = scored
 
     def record_baselines(
-        self, group: str, generated, target, previous: np.ndarray, start: np.ndarray
+        self,
+        group: str,
+        generated,
+        target,
+        previous: np.ndarray,
+        start: np.ndarray,
+        region: np.ndarray | None = None,
     ) -> None:
         """The generator's frames and the two baselines (the real previous frame, the real
         start frame) against the same ``target`` frames."""
-        self.record(group, "", generated, target)
-        self.record(group, "copy_prev_", previous, target)
-        self.record(group, "copy_first_", start, target)
+        self.record(group, "", generated, target, region)
+        self.record(group, "copy_prev_", previous, target, region)
+        self.record(group, "copy_first_", start, target, region)
 
     def means(self) -> dict[str, dict]:
-        """Mean of every score over all the frames of its group, and the group's frame count."""
+        """Mean of every score over all the frames of its group (body scores: over the frames
+        whose region is not empty), and the group's frame count."""
         report = {}
         for group, values in self.groups.items():
             report[group] = {
-                name: float(np.mean(np.concatenate(parts))) for name, parts in values.items()
+                name: float(np.nanmean(np.concatenate(parts))) for name, parts in values.items()
             }
             report[group]["frames"] = int(sum(len(p) for p in values["psnr"]))
         return report
@@ -276,27 +308,41 @@ class Scores:
     def episode_by_step(self) -> dict[str, list]:
         """The whole-episode scores per step of the episode, averaged over the episodes that
         long, and how many episodes each step averages (``episodes``)."""
-        by_step = {name: mean_by_step(parts) for name, parts in self.groups["episode"].items()}
+        by_step = {
+            name: mean_by_step(parts)
+            for name, parts in self.groups["episode"].items()
+            if "body_" not in name  # the per-step curves are full-frame
+        }
         report = {name: np.round(means, 3).tolist() for name, (means, _) in by_step.items()}
         report["episodes"] = by_step["psnr"][1].tolist()
         return report
 
 
 def score_episode(
-    generator, frames: np.ndarray, states: np.ndarray, config: EvaluateGeneratorConfig, scores
+    generator,
+    frames: np.ndarray,
+    states: np.ndarray,
+    config: EvaluateGeneratorConfig,
+    scores,
+    regions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Records the scores of one episode (whole-episode generation from the real I_0 and each
-    fixed horizon); returns its real | generated | error frames for the GIF."""
+    fixed horizon), over the body ``regions`` of its frames too when given; returns its
+    real | generated | error frames for the GIF."""
     generated = generator.generate(states[1:], frames[0], zero_image=config.zero_image)
     first = np.broadcast_to(frames[0], frames[1:].shape)
-    scores.record_baselines("episode", generated, frames[1:], frames[:-1], first)
+    region = None if regions is None else regions[1:]
+    scores.record_baselines("episode", generated, frames[1:], frames[:-1], first, region)
     for h in config.horizons:
         t0, last = fixed_horizon_rollouts(
             generator, frames, states, h, config.stride, zero_image=config.zero_image
         )
         if len(t0):
             target = frames[t0 + h]
-            scores.record_baselines(f"horizon_{h}", last, target, frames[t0 + h - 1], frames[t0])
+            region = None if regions is None else regions[t0 + h]
+            scores.record_baselines(
+                f"horizon_{h}", last, target, frames[t0 + h - 1], frames[t0], region
+            )
     shown = slice(None, config.gif_frames)
     error = np.abs(generated.astype(np.int16) - frames[1:].astype(np.int16)).astype(np.uint8)
     return np.concatenate([frames[1:][shown], generated[shown], error[shown]], axis=2)
@@ -305,6 +351,7 @@ def score_episode(
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
     from s2p_gym.devices import resolve_device
+    from s2p_gym.envs.body_geometry import body_masks, env_for_dataset
     from s2p_gym.models.generator import S2PGenerator
 
     if config.threads is not None:
@@ -312,10 +359,13 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     checkpoint = Path(config.checkpoint)
     generator = S2PGenerator.load(checkpoint, device=resolve_device(config.device))
     lpips_model, lpips_missing = local_lpips(config, generator.config.image_size)
-    data = load_offline_data(config.dataset)
+    data = load_offline_data(config.dataset, with_physics=config.body_region)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
+    body_env = None
+    if config.body_region:
+        body_env = env_for_dataset(config.dataset, generator.config.image_size)
     split = read_split(checkpoint) or {}
     trained_on = trained_on_builds(split) if split else None
     if split.get("dataset") == config.dataset:
@@ -326,12 +376,21 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             warnings.warn(warning, stacklevel=2)
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
 
-    scores, gif_frames = Scores(lpips_model), None
+    scores, gif_frames, body_fraction = Scores(lpips_model), None, []
     for start in tqdm(starts, desc="evaluating", unit="episode"):
         length = int(np.sum(data.episode_start == start))
         episode = slice(start, start + length)
-        strip = score_episode(generator, data.frames[episode], data.states[episode], config, scores)
+        regions = None
+        if body_env is not None:
+            masks = body_masks(body_env, data.physics[episode], data.scene[episode])
+            regions = dilate(masks, BODY_DILATION)
+            body_fraction.append(regions.mean())
+        strip = score_episode(
+            generator, data.frames[episode], data.states[episode], config, scores, regions
+        )
         gif_frames = strip if gif_frames is None else gif_frames
+    if body_env is not None:
+        body_env.close()
 
     report: dict = {
         "checkpoint": str(checkpoint),
@@ -353,6 +412,14 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "lpips": asdict(lpips_model.weights) if lpips_model else None,
         "fid": None,
         "not_computed": [reason for reason in (lpips_missing, FID_NOT_COMPUTED) if reason],
+        # What the body_* figures score: None when --no-body-region.
+        "body_region": {
+            "definition": "segmentation of the moving geoms in the target frame, dilated",
+            "dilation_px": BODY_DILATION,
+            "mean_fraction_of_frame": float(np.mean(body_fraction)),
+        }
+        if body_fraction
+        else None,
         **scores.means(),
     }
     if "episode" in scores.groups:

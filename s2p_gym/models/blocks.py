@@ -25,23 +25,32 @@ class ImageEncoder(nn.Module):
 
     Args:
         channels: the generator's channels (first feature map, then each block's output).
+        in_channels: channels of the encoded image (3, plus the body maps with ``pose_maps``).
         spectral_norm: spectral normalisation on every conv, as on the generator's.
     """
 
-    def __init__(self, channels: list[int], spectral_norm: bool = True) -> None:
+    def __init__(
+        self, channels: list[int], in_channels: int = 3, spectral_norm: bool = True
+    ) -> None:
         super().__init__()
         norm = _spectral_norm if spectral_norm else (lambda module: module)
-        layers = [norm(nn.Conv2d(3, channels[-1], 3, padding=1))]
+        layers = [norm(nn.Conv2d(in_channels, channels[-1], 3, padding=1))]
         for k in range(len(channels) - 2, -1, -1):
             layers.append(norm(nn.Conv2d(channels[k + 1], channels[k], 3, stride=2, padding=1)))
         self.convs = nn.ModuleList(layers)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, S, S)`` in ``[-1, 1]`` -> ``(B, channels[0], start, start)``."""
-        x = image
+    def features(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """Every conv's output, full resolution first: ``channels[-1]`` at ``S``, then
+        ``channels[k]`` at ``ceil(S / 2^(n - k))``; the last is :meth:`forward`'s."""
+        x, outputs = image, []
         for index, conv in enumerate(self.convs):
             x = conv(x if index == 0 else F.leaky_relu(x, 0.2))
-        return x
+            outputs.append(x)
+        return outputs
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """``(B, C, S, S)`` in ``[-1, 1]`` -> ``(B, channels[0], start, start)``."""
+        return self.features(image)[-1]
 
 
 class MATResBlock(nn.Module):
@@ -56,6 +65,7 @@ class MATResBlock(nn.Module):
         in_channels, out_channels: feature channels in and out.
         w_dim: size of the state latent.
         hidden_channels: width of each MAT's shared feature extractor.
+        image_channels: channels of the conditioning image (I_{t-1} and any body maps).
         use_image: ``False`` gives the SAT ablation.
         spectral_norm: spectral normalisation on ``conv_0``, ``conv_1``, ``conv_s`` and, since the
             paper normalises every generator conv, on the MAT convs too.
@@ -67,6 +77,7 @@ class MATResBlock(nn.Module):
         out_channels: int,
         w_dim: int,
         hidden_channels: int = 64,
+        image_channels: int = 3,
         use_image: bool = True,
         spectral_norm: bool = True,
     ) -> None:
@@ -78,6 +89,7 @@ class MATResBlock(nn.Module):
         mat_kwargs = {
             "w_dim": w_dim,
             "hidden_channels": hidden_channels,
+            "image_channels": image_channels,
             "use_image": use_image,
             "spectral_norm": spectral_norm,
         }

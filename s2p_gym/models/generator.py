@@ -33,6 +33,7 @@ from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.mapping import MappingNetwork
 from s2p_gym.models.norm import resize_image
+from s2p_gym.models.pose import KeypointNet
 
 __all__ = [
     "GENERATOR_FORMAT",
@@ -57,6 +58,9 @@ _FORMAT_DEFAULTS = {
     "mapping_input_norm": True,
     "image_encoder": False,
     "output_blend": False,
+    "pose_maps": False,
+    "image_skips": False,
+    "body_geoms": 0,
 }
 
 
@@ -108,6 +112,17 @@ class GeneratorArchitecture:
     near copying: ``m ~ 0.12``), as video predictors do: what does not move is copied exactly
     instead of being re-synthesised, but a wrongly drawn limb that the mask copies is never
     erased. Not in the paper."""
+    pose_maps: bool = False
+    """Condition every MAT (and the image encoder) on one map per moving body part beside
+    I_{t-1}: capsules drawn where a keypoint network, fitted to the dataset's physics states
+    before training, places each geom for the state (:mod:`s2p_gym.models.pose`). It tells
+    the generator where to draw the body instead of leaving it to learn that from a 4x4 map.
+    Not in the paper (docs/design.md, "Body maps")."""
+    image_skips: bool = False
+    """Add the image encoder's features to each block's output at the same resolution, as a
+    U-Net's skip connections do, so the previous image and the body maps reach the output at
+    full resolution instead of through the 4x4 start map only. Needs ``image_encoder``. Not in
+    the paper."""
 
     def __post_init__(self) -> None:
         for name, minimum in {
@@ -119,8 +134,20 @@ class GeneratorArchitecture:
             "mat_hidden": 1,
         }.items():
             _check_int(self, name, minimum)
-        for name in ("positional_encoding", "spectral_norm", "image_encoder", "output_blend"):
+        for name in (
+            "positional_encoding",
+            "spectral_norm",
+            "image_encoder",
+            "output_blend",
+            "pose_maps",
+            "image_skips",
+        ):
             _check_bool(self, name)
+        if self.image_skips and not self.image_encoder:
+            raise ValueError(
+                f"{type(self).__name__}.image_skips adds the image encoder's features: pass "
+                "image_encoder too (--image-encoder --image-skips)."
+            )
         if self.mapping_input_norm is not None:
             _check_bool(self, "mapping_input_norm")
         multiplier = self.mapping_lr_multiplier
@@ -170,21 +197,35 @@ class GeneratorConfig(GeneratorArchitecture):
     """Size ``ns`` of the flattened state (cheetah 17, walker 24, ...)."""
     image_size: int = 64
     """Height = width of the generated images (the paper trains at 128)."""
+    body_geoms: int = 0
+    """Moving geoms of the task, one body map each (with ``pose_maps``; 0 without)."""
 
     def __post_init__(self) -> None:
         _check_int(self, "state_dim", 1)
         _check_int(self, "image_size", 8)
+        _check_int(self, "body_geoms", 0)
         super().__post_init__()
+        if self.pose_maps != (self.body_geoms > 0):
+            raise ValueError(
+                f"GeneratorConfig.pose_maps ({self.pose_maps}) needs body_geoms > 0, and "
+                f"body_geoms ({self.body_geoms}) > 0 needs pose_maps."
+            )
         if self.mapping_input_norm is None:
             self.mapping_input_norm = self.positional_encoding
 
     @classmethod
     def build(
-        cls, architecture: GeneratorArchitecture, state_dim: int, image_size: int
+        cls,
+        architecture: GeneratorArchitecture,
+        state_dim: int,
+        image_size: int,
+        body_geoms: int = 0,
     ) -> GeneratorConfig:
-        """The config of ``architecture`` for states of ``state_dim`` and ``image_size`` px."""
+        """The config of ``architecture`` for states of ``state_dim``, ``image_size`` px and
+        (with ``pose_maps``) ``body_geoms`` moving geoms."""
         fields = {f.name: getattr(architecture, f.name) for f in dataclasses.fields(architecture)}
-        return cls(state_dim=state_dim, image_size=image_size, **fields)
+        body_geoms = body_geoms if architecture.pose_maps else 0
+        return cls(state_dim=state_dim, image_size=image_size, body_geoms=body_geoms, **fields)
 
     # -- derived layout -------------------------------------------------------------------------
     @property
@@ -202,6 +243,11 @@ class GeneratorConfig(GeneratorArchitecture):
     def block_sizes(self) -> list[int]:
         """Output side of each block: ``ceil(image_size / 2^k)`` for ``k = n-1 .. 0``."""
         return [math.ceil(self.image_size / 2**k) for k in range(self.num_blocks - 1, -1, -1)]
+
+    @property
+    def conditioning_channels(self) -> int:
+        """Channels of what the MATs and the image encoder see: I_{t-1}, then the body maps."""
+        return 3 + self.body_geoms
 
     @property
     def channels(self) -> list[int]:
@@ -261,16 +307,22 @@ class S2PGenerator(nn.Module):
         # the paper's "all convolution layers" does not cover it).
         self.fc = nn.Linear(config.w_dim, channels[0] * config.start_size**2)
         self.image_encoder = (
-            ImageEncoder(channels, spectral_norm=config.spectral_norm)
+            ImageEncoder(channels, config.conditioning_channels, spectral_norm=config.spectral_norm)
             if config.image_encoder
             else None
         )
+        self.keypoints: KeypointNet | None = None
+        if config.pose_maps:
+            # Fitted before the generator trains (set_keypoints) and frozen: the body maps are
+            # a function of the state, not something the image losses should bend.
+            self.keypoints = KeypointNet(config.state_dim, config.body_geoms).requires_grad_(False)
         self.blocks = nn.ModuleList(
             MATResBlock(
                 channels[i],
                 channels[i + 1],
                 config.w_dim,
                 hidden_channels=config.mat_hidden,
+                image_channels=config.conditioning_channels,
                 use_image=config.modulation == "mat",
                 spectral_norm=config.spectral_norm,
             )
@@ -297,6 +349,22 @@ class S2PGenerator(nn.Module):
     def set_state_statistics(self, mean: np.ndarray, std: np.ndarray) -> None:
         """Sets the dataset's state mean and std used to standardise raw states."""
         self.normalizer.set_statistics(mean, std)
+        if self.keypoints is not None:
+            self.keypoints.normalizer.set_statistics(mean, std)
+
+    def set_keypoints(self, keypoints: KeypointNet) -> None:
+        """Takes the weights of a fitted keypoint network (``pose_maps``), frozen."""
+        if self.keypoints is None:
+            raise ValueError("This generator has no body maps (pose_maps is off).")
+        self.keypoints.load_state_dict(keypoints.state_dict())
+
+    def conditioning(self, state: torch.Tensor, prev_image: torch.Tensor) -> torch.Tensor:
+        """What the MATs and the image encoder see: ``I_{t-1}`` and, with ``pose_maps``, the
+        body maps of ``state`` (in ``[-1, 1]`` like the image), ``(B, 3 + K, S, S)``."""
+        if self.keypoints is None:
+            return prev_image
+        maps = self.keypoints.maps(state, self.config.image_size).to(prev_image.dtype)
+        return torch.cat([prev_image, 2.0 * maps - 1.0], dim=1)
 
     # -- model ----------------------------------------------------------------------------------
     def _check_inputs(self, state: torch.Tensor, prev_image: torch.Tensor) -> None:
@@ -328,15 +396,23 @@ class S2PGenerator(nn.Module):
         self._check_inputs(state, prev_image)
         config = self.config
         prev_image = prev_image.to(self.fc.weight.dtype)
-        w = self.latent(state.to(self.fc.weight.dtype))
+        state = state.to(self.fc.weight.dtype)
+        w = self.latent(state)
+        condition = self.conditioning(state, prev_image)
         x = self.fc(w).view(-1, config.channels[0], config.start_size, config.start_size)
+        skips: list[torch.Tensor] = []
         if self.image_encoder is not None:
-            x = x + self.image_encoder(prev_image)
-        for block, size in zip(self.blocks, config.block_sizes, strict=True):
+            features = self.image_encoder.features(condition)  # full resolution first
+            x = x + features[-1]
+            # Block i outputs the resolution and channels of feature n - 1 - i.
+            skips = features[-2::-1] if config.image_skips else []
+        for index, (block, size) in enumerate(zip(self.blocks, config.block_sizes, strict=True)):
             x = F.interpolate(x, size=(size, size), mode="nearest")
             # Resized once per block, shared by the block's two or three MATs.
-            image = resize_image(prev_image, (size, size)) if config.modulation == "mat" else None
+            image = resize_image(condition, (size, size)) if config.modulation == "mat" else None
             x = block(x, w, image)
+            if skips:
+                x = x + skips[index]
         x = F.leaky_relu(x, 0.2)
         rgb = torch.tanh(self.conv_img(x))
         if self.conv_mask is None:

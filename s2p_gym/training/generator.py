@@ -70,6 +70,7 @@ from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
 from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig
+from s2p_gym.training.keypoints import body_geom_count, fit_keypoints
 from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
@@ -202,9 +203,11 @@ class GeneratorTrainConfig:
                 f"precision must be one of {PRECISION_CHOICES}, got {self.precision!r}."
             )
 
-    def generator_config(self, state_dim: int, image_size: int) -> GeneratorConfig:
+    def generator_config(
+        self, state_dim: int, image_size: int, body_geoms: int = 0
+    ) -> GeneratorConfig:
         """The :class:`GeneratorConfig` these arguments train on the given data."""
-        return GeneratorConfig.build(self.model, state_dim, image_size)
+        return GeneratorConfig.build(self.model, state_dim, image_size, body_geoms)
 
     def learning_rate(self, step: int) -> float:
         """The learning rate of gradient step ``step`` (0-based), after the linear decay."""
@@ -587,7 +590,7 @@ class Split(NamedTuple):
 def load_training_data(config: GeneratorTrainConfig) -> tuple[OfflineData, Split]:
     """The dataset of ``config`` at the generator's image side, and its split into whole
     training and held-out episodes."""
-    data = load_offline_data(config.dataset)
+    data = load_offline_data(config.dataset, with_physics=config.model.pose_maps)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; the generator needs pixels.")
     data = data.resized(config.image_size or data.frames.shape[1])
@@ -723,6 +726,29 @@ def _weights_source(run: Run, config: GeneratorTrainConfig) -> tuple[Path, Path,
     return None
 
 
+def _fit_keypoints(
+    run: Run, config: GeneratorTrainConfig, trainer: GeneratorTrainer, data, split: Split
+) -> None:
+    """Fits the body maps' keypoint network of a fresh ``pose_maps`` run into its generator and
+    records its figures in ``keypoints.json``."""
+    image_size = trainer.generator.config.image_size
+    fit = fit_keypoints(
+        data,
+        config.dataset,
+        split.train_pairs,
+        split.holdout_targets,
+        image_size,
+        config.seed,
+        run.device,
+    )
+    trainer.generator.set_keypoints(fit.model)
+    write_json(run.out / "keypoints.json", fit.report)
+    run.write(
+        f"keypoints: held-out end points {fit.report['holdout_error_px_mean']:.2f} px off on "
+        f"average (95th percentile {fit.report['holdout_error_px_p95']:.2f} px)"
+    )
+
+
 def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config`` in the run folder ``config.run.out`` (or resumes it);
     returns the summary (also in ``summary.json``)."""
@@ -730,7 +756,8 @@ def train(config: GeneratorTrainConfig) -> dict:
     torch.manual_seed(config.seed)
     precision = resolve_precision(config.precision, run.device)
     data, split = load_training_data(config)
-    model_config = config.generator_config(data.states.shape[1], data.frames.shape[1])
+    body_geoms = body_geom_count(config.dataset) if config.model.pose_maps else 0
+    model_config = config.generator_config(data.states.shape[1], data.frames.shape[1], body_geoms)
     source = _weights_source(run, config)
     if source is not None:
         norm = config.discriminator_norm if config.adversarial_weight > 0 else None
@@ -744,6 +771,8 @@ def train(config: GeneratorTrainConfig) -> dict:
         initial = trainer.load_checkpoint(run.checkpoint, optimizers=True)
     elif source is not None:
         trainer.load_checkpoint(source[1], optimizers=False)
+    elif model_config.pose_maps:
+        _fit_keypoints(run, config, trainer, data, split)
 
     rng = np.random.default_rng([config.seed, initial])
     samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]

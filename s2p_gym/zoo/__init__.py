@@ -199,7 +199,9 @@ def card_from_runs(
 ) -> dict[str, Any]:
     """What an entry's card records, read from the runs: the dataset and its simulator
     versions, both models' training configs and held-out scores (the generator's from the
-    JSON of ``s2p-gym evaluate generator``, beside copying the previous real frame)."""
+    JSON of ``s2p-gym evaluate generator``, full-frame and over the body region where it was
+    scored, beside copying the previous real frame; a ``pose_maps`` generator's keypoint
+    fit too)."""
     from s2p_gym.training.generator import CHECKPOINT_MARKER, run_checkpoint
 
     generator_run, dynamics_run = Path(generator_run), Path(dynamics_run)
@@ -207,11 +209,18 @@ def card_from_runs(
     split = json.loads((generator_run / "split.json").read_text())
     evaluation = json.loads(Path(generator_evaluation).read_text())
     dynamics_evaluation = json.loads((dynamics_run / "evaluation.json").read_text())
+    keys = [
+        f"{who}{region}{metric}"
+        for who in ("", "copy_prev_")
+        for region in ("", "body_")
+        for metric in ("psnr", "ssim")
+    ]
     scores = {
-        group: {key: figures[key] for key in ("psnr", "ssim", "copy_prev_psnr", "copy_prev_ssim")}
+        group: {key: figures[key] for key in keys if key in figures}
         for group, figures in evaluation.items()
         if group == "episode" or group.startswith("horizon_")
     }
+    keypoints = generator_run / "keypoints.json"
     return {
         "dataset": split["dataset"],
         "simulator_versions": split.get("trained_on_requirements", []),
@@ -220,6 +229,8 @@ def card_from_runs(
             "steps": trainer["step"],
             "held_out": scores,
             "held_out_episodes": evaluation.get("episodes"),
+            "body_region": evaluation.get("body_region"),
+            "keypoints": json.loads(keypoints.read_text()) if keypoints.is_file() else None,
         },
         "dynamics": {
             "training_config": _dynamics_config(dynamics_run),
