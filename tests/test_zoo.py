@@ -24,9 +24,14 @@ CARD = {
         "steps": 3,
         "held_out": {
             "episode": {
-                "psnr": 20.0, "ssim": 0.5, "copy_prev_psnr": 25.0, "copy_prev_ssim": 0.9,
-                "body_psnr": 15.0, "body_ssim": 0.4,
-                "copy_prev_body_psnr": 12.0, "copy_prev_body_ssim": 0.3,
+                "psnr": 20.0,
+                "ssim": 0.5,
+                "copy_prev_psnr": 25.0,
+                "copy_prev_ssim": 0.9,
+                "body_psnr": 15.0,
+                "body_ssim": 0.4,
+                "copy_prev_body_psnr": 12.0,
+                "copy_prev_body_ssim": 0.3,
             }
         },
     },  # fmt: skip
