@@ -32,10 +32,12 @@ CONFIGS = {
     "cpu-default": dict(w_dim=128, base_channels=16, max_channels=128, mat_hidden=32),
     "paper-wide": dict(w_dim=512, base_channels=32, max_channels=256, mat_hidden=64),
 }
+# The adversarial losses the recorded figures were measured with (discriminators included).
+PAPER_LOSSES = dict(l1_weight=10.0, l2_weight=0.0, adversarial_weight=1.0)
 RECIPES = {
-    "paper": dict(batch_size=16, unroll=1, precision="fp32"),
-    "default-fp32": dict(batch_size=3, unroll=6, precision="fp32"),
-    "default": dict(batch_size=3, unroll=6, precision="bf16"),
+    "paper": dict(batch_size=16, unroll=1, precision="fp32", **PAPER_LOSSES),
+    "default-fp32": dict(batch_size=3, unroll=6, precision="fp32", **PAPER_LOSSES),
+    "default": dict(batch_size=3, unroll=6, precision="bf16", **PAPER_LOSSES),
 }
 STATE_DIM = 17  # cheetah
 

@@ -270,6 +270,15 @@ def _report_cards(cards: dict, _config: Any) -> None:
         _report_card(card)
 
 
+def _report_latent(summary: dict, config: Any) -> None:
+    print(
+        f"latent: {summary['steps']} steps; held-out -ELBO "
+        f"{summary.get('holdout_neg_elbo_per_frame', float('nan')):.1f} per frame, "
+        f"reconstruction PSNR {summary.get('holdout_psnr', float('nan')):.2f} dB "
+        f"-> {config.run.out}"
+    )
+
+
 def _report_experiment(_result: Any, config: Any) -> None:
     print((config.out_dir() / "results.md").read_text())
 
@@ -324,6 +333,13 @@ COMMANDS: tuple[Command, ...] = (
         "s2p_gym.training.generator:GeneratorTrainConfig",
         "s2p_gym.training.generator:train",
         _report_generator,
+    ),
+    Command(
+        ("train", "latent"),
+        "The SLAC-style latent model whose space the offline learners train in.",
+        "s2p_gym.training.latent:LatentTrainConfig",
+        "s2p_gym.training.latent:train",
+        _report_latent,
     ),
     Command(
         ("train", "dynamics"),

@@ -24,6 +24,7 @@ from s2p_gym.models.backbones import file_sha256
 from s2p_gym.models.generator import GeneratorArchitecture, S2PGenerator
 from s2p_gym.models.images import to_model_images
 from s2p_gym.training.generator import (
+    BODY_MAPS,
     GeneratorTrainConfig,
     GeneratorTrainer,
     chain_batch,
@@ -81,6 +82,11 @@ def tiny(out, **overrides) -> GeneratorTrainConfig:
         sample_every=40,
         holdout_fraction=0.34,
         threads=1,
+        # The paper's losses: the tests below were written for its adversarial recipe.
+        l1_weight=10.0,
+        l2_weight=0.0,
+        adversarial_weight=1.0,
+        keypoint_steps=200,
     )
     values.update(overrides)
     return config_of(**values)
@@ -279,7 +285,7 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"discriminator_norm": "batch"}, "discriminator_norm must be one of"),
         ({"l2_weight": -1.0}, "l2_weight must be a finite number >= 0"),
         ({"l1_weight": float("nan")}, "l1_weight must be a finite number >= 0"),
-        ({"l1_weight": 0.0, "adversarial_weight": 0.0}, "nothing would train"),
+        ({"l2_weight": 0.0, "adversarial_weight": 0.0}, "nothing would train"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):
@@ -311,7 +317,13 @@ def test_command_line_flags_keep_their_names():
     assert (config.image_size, config.vgg_weights) == (32, "v")
     defaults = tyro.cli(GeneratorTrainConfig, args=[])
     assert defaults.init_from is None and defaults.image_size is None
-    assert defaults.vgg_weights is None and defaults.model == GeneratorArchitecture()
+    assert defaults.vgg_weights is None
+    # New runs get the body-map generator and the squared error; the paper's is a flag away.
+    assert defaults.model == GeneratorArchitecture(**BODY_MAPS)
+    assert (defaults.l1_weight, defaults.l2_weight, defaults.adversarial_weight) == (0, 10, 0)
+    paper = "--no-pose-maps --no-image-encoder --no-image-skips --l1-weight 10 --l2-weight 0"
+    paper = tyro.cli(GeneratorTrainConfig, args=[*paper.split(), "--adversarial-weight", "1"])
+    assert paper.model == GeneratorArchitecture() and paper.adversarial_weight == 1
     evaluate = tyro.cli(
         EvaluateGeneratorConfig,
         args=[
@@ -658,7 +670,6 @@ def test_pose_maps_fit_their_keypoints_once_and_evaluation_scores_the_body_regio
 
     _, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    monkeypatch.setattr("s2p_gym.training.keypoints.STEPS", 200)
     # The physics states read with the data are those that made its frames.
     data = load_offline_data(DATASET, progress=False, with_physics=True)
     env = env_for_dataset(DATASET, image_size=32)

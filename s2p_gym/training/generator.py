@@ -12,17 +12,20 @@ forcing never shows the model its own outputs, so at inference, where each outpu
 input, errors compound (ghost limbs, a smeared floor); unrolled chains train exactly the
 recurrence that ``generate`` and ``s2p-gym evaluate generator`` run.
 
-Loss (paper, section 3.1): ``l1 * L1 + perceptual * L_VGG + adversarial * L_hinge``; without
-local VGG19 weights the perceptual term is replaced by pix2pixHD's discriminator feature
-matching (logged). ``l2 * MSE`` (not in the paper, off by default) is the squared pixel error
-that PSNR scores.
+Loss: ``l1 * L1 + l2 * MSE + perceptual * L_VGG + adversarial * L_hinge``; the paper's
+(section 3.1) is ``10 L1 + 10 L_VGG + 1 L_hinge``, and without local VGG19 weights the
+perceptual term is replaced by pix2pixHD's discriminator feature matching (logged).
 
-The defaults are sized for a CPU: the narrower architecture of
-:class:`~s2p_gym.models.generator.GeneratorArchitecture`, a few thousand steps at the dataset's
-resolution, 3 chains of 6 steps (18 frames a step), the mapping network learning at the full
-rate and bfloat16 autocast where the hardware has it. The paper's recipe (Adam 2e-4, 16
-teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at 128 px) is ``--unroll 1
---batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its width ``--w-dim 512
+The defaults are our body-map generator, sized for a CPU: the narrower architecture of
+:class:`~s2p_gym.models.generator.GeneratorArchitecture` with ``pose_maps``, ``image_encoder``
+and ``image_skips`` (:data:`BODY_MAPS`), the squared pixel error alone (the adversarial term
+was there to keep uncertain limbs sharp; with body maps the limbs are no longer uncertain),
+a few thousand steps at the dataset's resolution, 3 chains of 6 steps (18 frames a step), the
+mapping network learning at the full rate and bfloat16 autocast where the hardware has it.
+The paper's architecture and loss are ``--no-pose-maps --no-image-encoder --no-image-skips
+--l1-weight 10 --l2-weight 0 --adversarial-weight 1``; its training recipe (Adam 2e-4, 16
+teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at 128 px) adds ``--unroll
+1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its width ``--w-dim 512
 --base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md says why the defaults
 differ).
 
@@ -85,6 +88,9 @@ LEGACY_CHECKPOINTS = (".",)
 """Where runs written before the run scaffold kept their one checkpoint: the run folder."""
 DISCRIMINATOR_CHANNELS = 32
 """Channels of the discriminators' first conv (pix2pixHD: 64), narrower for CPUs."""
+BODY_MAPS = {"pose_maps": True, "image_encoder": True, "image_skips": True}
+"""The architecture options of a new run by default: the paper's generator conditioned on
+body maps, with U-Net skips (docs/design.md, "Body maps")."""
 
 
 @dataclass
@@ -109,9 +115,9 @@ class GeneratorTrainConfig:
     the CPU/GPU has it in hardware (the paper: float32)."""
     image_size: int | None = None
     """Side of the generated frames; unset: the dataset's."""
-    l1_weight: float = 10.0
-    """Weight of the pixel L1 loss (images in ``[-1, 1]``)."""
-    l2_weight: float = 0.0
+    l1_weight: float = 0.0
+    """Weight of the pixel L1 loss (images in ``[-1, 1]``; the paper: 10)."""
+    l2_weight: float = 10.0
     """Weight of the pixel mean squared error (images in ``[-1, 1]``), the loss PSNR measures.
     L1's gradient has the same size at every pixel however small its error, so the many
     nearly right background pixels outvote the few badly drawn body pixels, and under
@@ -119,8 +125,8 @@ class GeneratorTrainConfig:
     error weighs each pixel by its error and its optimum is the mean. Not in the paper (0)."""
     perceptual_weight: float = 10.0
     """Weight of the VGG19 perceptual loss (when weights exist locally)."""
-    adversarial_weight: float = 1.0
-    """Weight of the hinge adversarial loss; 0 trains without discriminators."""
+    adversarial_weight: float = 0.0
+    """Weight of the hinge adversarial loss (the paper: 1); 0 trains without discriminators."""
     feature_matching_weight: float = 10.0
     """Weight of discriminator feature matching, the perceptual fallback without VGG."""
     discriminator_norm: DiscriminatorNorm = "none"
@@ -149,7 +155,11 @@ class GeneratorTrainConfig:
     optimisers, step and schedule start afresh): fine-tuning, e.g. with longer ``unroll``
     chains at a lower ``lr``. That run's architecture and held-out episodes must match these
     arguments. A resumed run ignores it (its own checkpoint already holds the weights)."""
-    model: Inline[GeneratorArchitecture] = field(default_factory=GeneratorArchitecture)
+    keypoint_steps: int = 4000
+    """Adam steps of the keypoint network's fit before training (``pose_maps``)."""
+    model: Inline[GeneratorArchitecture] = field(
+        default_factory=lambda: GeneratorArchitecture(**BODY_MAPS)
+    )
     """The generator's architecture (its state size and image side come from the dataset)."""
     run: Inline[RunConfig] = field(
         default_factory=lambda: RunConfig(out="runs/generator/reacher-easy-random")
@@ -166,6 +176,7 @@ class GeneratorTrainConfig:
             "sample_every": 1,
             "holdout_eval_episodes": 0,
             "holdout_eval_horizon": 1,
+            "keypoint_steps": 1,
         }
         for name, minimum in at_least.items():
             if getattr(self, name) < minimum:
@@ -740,6 +751,7 @@ def _fit_keypoints(
         image_size,
         config.seed,
         run.device,
+        steps=config.keypoint_steps,
     )
     trainer.generator.set_keypoints(fit.model)
     write_json(run.out / "keypoints.json", fit.report)

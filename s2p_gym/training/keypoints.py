@@ -20,8 +20,6 @@ from s2p_gym.models.pose import KeypointNet
 
 __all__ = ["KeypointFit", "body_geom_count", "fit_keypoints"]
 
-STEPS = 4000
-"""Adam steps of the fit."""
 BATCH_SIZE = 512
 """Frames per step."""
 LEARNING_RATE = 1e-3
@@ -55,9 +53,10 @@ def fit_keypoints(
     image_size: int,
     seed: int,
     device: torch.device,
+    steps: int = 4000,
 ) -> KeypointFit:
-    """Fits a :class:`KeypointNet` on ``train_frames`` of ``data`` (read ``with_physics``) and
-    scores it on ``holdout_frames``."""
+    """Fits a :class:`KeypointNet` on ``train_frames`` of ``data`` (read ``with_physics``) in
+    ``steps`` Adam steps and scores it on ``holdout_frames``."""
     from s2p_gym.envs.body_geometry import body_segments, env_for_dataset
 
     if data.physics is None or data.scene is None:
@@ -75,9 +74,9 @@ def fit_keypoints(
     model.set_radius(np.median(segments.radius[train_frames], axis=0))
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(model.mlp.parameters(), LEARNING_RATE)
-    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: 1.0 - step / STEPS)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: 1.0 - step / steps)
     train_index = torch.from_numpy(train_frames).to(device)
-    progress = tqdm(range(STEPS), desc="fitting keypoints", unit="step")
+    progress = tqdm(range(steps), desc="fitting keypoints", unit="step")
     for step in progress:
         pick = train_index[torch.randint(len(train_index), (BATCH_SIZE,), generator=generator)]
         loss = ((model(states[pick]).reshape(BATCH_SIZE, -1) - targets[pick]) ** 2).mean()
@@ -91,7 +90,7 @@ def fit_keypoints(
     report = {
         "geoms": list(segments.names),
         "radius_px": (model.radius.cpu().numpy() * image_size / 2).round(3).tolist(),
-        "steps": STEPS,
+        "steps": steps,
         "train_frames": len(train_frames),
         "holdout_frames": len(holdout_frames),
         **_pixel_errors(model, states, targets, train_frames, image_size, "train"),

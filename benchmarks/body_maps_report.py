@@ -1,0 +1,83 @@
+"""The table and the picture of the body-maps comparison (docs/results/generator.md).
+
+Reads the evaluation JSONs and GIFs that ``benchmarks/generator_body_maps.sh OUT`` leaves in
+``OUT`` (``<task>-body.json``, ``<task>-paper.json`` and their GIFs) and writes
+``OUT/table.md`` (full frame and body region, per horizon, both arms and copying the previous
+real frame) and ``OUT/<task>_strip.png`` (rows: real, paper's architecture, body maps; columns:
+steps of the first held-out episode, generated recurrently from its first frame).
+
+python benchmarks/body_maps_report.py OUT --tasks cheetah walker reacher
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+GROUPS = ("horizon_1", "horizon_5", "horizon_25", "episode")
+STRIP_STEPS = (1, 5, 10, 25, 50, 100)
+"""Steps of the episode shown in the strip (GIF frame ``k`` is step ``k + 1``)."""
+
+
+def figure(report: dict, group: str, who: str, region: str) -> str:
+    values = report[group]
+    return f"{values[f'{who}{region}psnr']:.2f} / {values[f'{who}{region}ssim']:.3f}"
+
+
+def table(out: Path, tasks: list[str]) -> str:
+    header = "| task, arm | region | " + " | ".join(GROUPS) + " |"
+    lines = [header, "|" + "---|" * (len(GROUPS) + 2)]
+    for task in tasks:
+        reports = {
+            arm: json.loads((out / f"{task}-{arm}.json").read_text()) for arm in ("paper", "body")
+        }
+        rows = [("paper's architecture", reports["paper"], ""), ("body maps", reports["body"], "")]
+        rows.append(("copy previous real frame", reports["body"], "copy_prev_"))
+        for region, label in (("", "full frame"), ("body_", "body region")):
+            for name, report, who in rows:
+                cells = " | ".join(figure(report, g, who, region) for g in GROUPS)
+                lines.append(f"| {task}, {name} | {label} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def gif_frames(path: Path) -> list[np.ndarray]:
+    with Image.open(path) as gif:
+        frames = []
+        for index in range(gif.n_frames):
+            gif.seek(index)
+            frames.append(np.asarray(gif.convert("RGB")))
+    return frames
+
+
+def strip(out: Path, task: str) -> Path:
+    """Real, paper's architecture and body maps at :data:`STRIP_STEPS` of the first held-out
+    episode (the GIFs' frames are real | generated | error side by side)."""
+    paper, body = gif_frames(out / f"{task}-paper.gif"), gif_frames(out / f"{task}-body.gif")
+    width = paper[0].shape[1] // 3
+    rows = []
+    for frames, part in ((paper, 0), (paper, 1), (body, 1)):
+        row = [frames[step - 1][:, part * width : (part + 1) * width] for step in STRIP_STEPS]
+        rows.append(np.concatenate(row, axis=1))
+    path = out / f"{task}_strip.png"
+    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--tasks", nargs="+", default=["cheetah", "walker", "reacher"])
+    args = parser.parse_args()
+    text = table(args.out, args.tasks)
+    (args.out / "table.md").write_text(text)
+    print(text)
+    for task in args.tasks:
+        print(f"wrote {strip(args.out, task)}")
+
+
+if __name__ == "__main__":
+    main()

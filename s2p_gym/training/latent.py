@@ -1,0 +1,232 @@
+"""``s2p-gym train latent``: pretrain the sequential latent model of the offline-RL protocol.
+
+The paper (section 5, appendix B) trains IQL and CQL in the latent space of a SLAC-style
+variational model pretrained on the offline frames (:mod:`s2p_gym.models.latent`). Each step
+draws ``batch_size`` windows of ``sequence_length`` consecutive frames (the paper: 8) inside
+training episodes, with the actions between them, and takes one Adam step on the negative
+ELBO (SLAC: lr 1e-4). Whole episodes are held out (``split.json``); every checkpoint scores
+the held-out negative ELBO per frame and the PSNR of the posterior's reconstructions beside
+their real frames, logs them to ``log.csv``, and saves a strip (real over reconstructed).
+
+The paper pretrains 300k steps on a GPU; on a CPU a few thousand steps are what a session
+affords, and ``--max-minutes`` bounds a run by time.
+
+The run folder (:class:`~s2p_gym.training.run.Run`) holds ``checkpoints/step_<N>/trainer.*``
+(model, optimiser, step: ``--resume``), the drop-in model ``latent.safetensors``/``.json``
+(``LatentModel.load(out)``), ``split.json``, ``log.csv``, ``samples/`` and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from s2p_gym.checkpoint import (
+    load_tensors,
+    module_state_from_tensors,
+    module_to_tensors,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    save_tensors,
+)
+from s2p_gym.config import Inline
+from s2p_gym.data.episodes import pair_targets, split_episodes
+from s2p_gym.data.loader import OfflineData, load_offline_data
+from s2p_gym.io import write_json
+from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
+from s2p_gym.training.run import Run, RunConfig
+
+__all__ = ["LatentTrainConfig", "SequenceSampler", "train"]
+
+TRAINER = "trainer"
+"""Name of a checkpoint's files, ``trainer.safetensors``/``.json``: model, optimiser, step."""
+HOLDOUT_SEQUENCES = 32
+"""Held-out windows scored at each checkpoint (the same ones every time)."""
+
+
+@dataclass
+class LatentTrainConfig:
+    """Arguments of ``s2p-gym train latent``."""
+
+    dataset: str = "s2p/reacher-easy-random"
+    """Minari dataset id (pixels + state observations; only pixels and actions are used)."""
+    steps: int = 5000
+    """Gradient steps (the paper: 300k, on a GPU)."""
+    batch_size: int = 16
+    """Sequences per step (SLAC: 32)."""
+    sequence_length: int = 8
+    """Frames per sequence (the paper's tau: 8)."""
+    lr: float = 1e-4
+    """Adam learning rate (SLAC: 1e-4)."""
+    holdout_fraction: float = 0.1
+    """Share of whole episodes held out for the checkpoints' scores (at least one)."""
+    checkpoint_every: int = 500
+    """Steps between checkpoints (each scores the held-out sequences)."""
+    seed: int = 0
+    """Seed of the split, the initialisation and the batches."""
+    model: Inline[LatentArchitecture] = field(default_factory=LatentArchitecture)
+    """The latent model (its action size and image side come from the dataset)."""
+    run: Inline[RunConfig] = field(
+        default_factory=lambda: RunConfig(out="runs/latent/reacher-easy-random")
+    )
+    """The run folder, resume flag, device, threads and time budget."""
+
+    def __post_init__(self) -> None:
+        for name, minimum in (
+            ("steps", 1),
+            ("batch_size", 1),
+            ("sequence_length", 2),
+            ("checkpoint_every", 1),
+        ):
+            if getattr(self, name) < minimum:
+                raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}.")
+
+
+class SequenceSampler:
+    """Windows of consecutive frames inside episodes, with the actions between them.
+
+    ``ends`` are the last frames of every window the episodes allow (a frame with
+    ``length - 1`` predecessors in its episode); frame ``f`` and ``f + 1`` are joined by the
+    transition whose observation is ``f``.
+    """
+
+    def __init__(self, data: OfflineData, episode_starts: np.ndarray, length: int) -> None:
+        if data.frames_chw is None:
+            raise ValueError("The latent model trains on pixels; this dataset has none.")
+        self.data, self.length = data, int(length)
+        self.ends = pair_targets(data, episode_starts, predecessors=self.length - 1)
+        if len(self.ends) == 0:
+            raise ValueError(f"No episode is at least {self.length} frames long.")
+        self._transition = np.full(len(data.episode_start), -1, np.int64)
+        self._transition[data.obs_index] = np.arange(len(data.obs_index))
+
+    def windows(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Images ``(B, T, 3, S, S)`` in ``[-1, 1]`` and actions ``(B, T - 1, a)`` of the
+        windows ending at ``ends``."""
+        frames = ends[:, None] + np.arange(-self.length + 1, 1)[None, :]
+        images = torch.from_numpy(self.data.frames_chw[frames]).float() / 127.5 - 1.0
+        actions = torch.from_numpy(self.data.actions[self._transition[frames[:, :-1]]])
+        return images, actions
+
+    def sample(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """``count`` windows drawn uniformly."""
+        return self.windows(self.ends[rng.integers(0, len(self.ends), count)])
+
+
+def held_out_scores(
+    model: LatentModel, images: torch.Tensor, actions: torch.Tensor
+) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+    """Negative ELBO per frame and the PSNR of the posterior-mean reconstructions, and the
+    real and reconstructed frames (uint8, sequence after sequence)."""
+    from s2p_gym.evaluation.metrics import psnr
+    from s2p_gym.models.images import to_uint8_images
+
+    model.eval()
+    with torch.no_grad():
+        torch.manual_seed(0)  # the ELBO samples the posterior: the same draw every time
+        result = model.elbo(images, actions)
+        latent = model.filter(images, actions)
+        reconstruction = model.decode(latent)
+    model.train()
+    real = to_uint8_images(images.flatten(0, 1))
+    decoded = to_uint8_images(reconstruction.flatten(0, 1))
+    frames = images.shape[1]
+    return {
+        "holdout_neg_elbo_per_frame": result["loss"].item() / frames,
+        "holdout_kl_per_frame": result["kl"].item() / frames,
+        "holdout_psnr": float(psnr(decoded, real).mean()),
+    }, (real, decoded)
+
+
+def _save_strip(path: Path, real: np.ndarray, decoded: np.ndarray, frames: int) -> None:
+    """Real frames over their reconstructions, the first held-out window."""
+    from PIL import Image
+
+    rows = [np.concatenate(list(images[:frames]), axis=1) for images in (real, decoded)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
+
+
+def _write_checkpoint(folder: Path, model, optimizer, step: int, config) -> None:
+    tensors = module_to_tensors(model, "model")
+    optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
+    meta = {
+        "step": step,
+        "model": model.config.to_dict(),
+        "optimizer": optimizer_meta,
+        "config": config,
+    }
+    save_tensors(folder, TRAINER, tensors | optimizer_tensors, meta)
+
+
+def train(config: LatentTrainConfig) -> dict:
+    """Trains the latent model of ``config`` in ``config.run.out`` (or resumes it); returns the
+    summary (also in ``summary.json``)."""
+    from dataclasses import asdict
+
+    run = Run(config.run, "latent", f"{TRAINER}.json")
+    torch.manual_seed(config.seed)
+    data = load_offline_data(config.dataset)
+    if data.frames is None:
+        raise ValueError(f"{config.dataset} stores states only; the latent model needs pixels.")
+    train_starts, holdout_starts = split_episodes(data, config.holdout_fraction, config.seed)
+    sampler = SequenceSampler(data, train_starts, config.sequence_length)
+    holdout = SequenceSampler(data, holdout_starts, config.sequence_length)
+    pick = np.linspace(0, len(holdout.ends) - 1, min(HOLDOUT_SEQUENCES, len(holdout.ends)))
+    holdout_images, holdout_actions = holdout.windows(holdout.ends[pick.astype(int)])
+    model_config = LatentModelConfig.build(
+        config.model, data.actions.shape[1], data.frames_chw.shape[-1]
+    )
+    model = LatentModel(model_config).to(run.device)
+    optimizer = torch.optim.Adam(model.parameters(), config.lr)
+    initial = 0
+    if run.checkpoint is not None:
+        tensors, saved = load_tensors(run.checkpoint, TRAINER)
+        if saved["model"] != model_config.to_dict():
+            raise ValueError(
+                f"Cannot resume {run.out}: its latent model is {saved['model']}, these "
+                f"arguments build {model_config.to_dict()}. Pass the run's own arguments."
+            )
+        model.load_state_dict(module_state_from_tensors(tensors, "model"))
+        optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
+        initial = saved["step"]
+    write_json(
+        run.out / "split.json",
+        {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()},
+    )
+    holdout_images = holdout_images.to(run.device)
+    holdout_actions = holdout_actions.to(run.device)
+    rng = np.random.default_rng([config.seed, initial])
+    losses: dict[str, float] = {}
+    scores: dict[str, float] = {}
+    for step in run.steps(config.steps, initial=initial):
+        images, actions = sampler.sample(config.batch_size, rng)
+        result = model.elbo(images.to(run.device), actions.to(run.device))
+        optimizer.zero_grad(set_to_none=True)
+        result["loss"].backward()
+        optimizer.step()
+        losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
+        if step % 10 == 0:
+            run.postfix(**losses)
+        if step % config.checkpoint_every == 0 or run.final_step:
+            scores, (real, decoded) = held_out_scores(model, holdout_images, holdout_actions)
+            run.save_checkpoint(
+                step,
+                lambda folder, step=step: _write_checkpoint(
+                    folder, model, optimizer, step, asdict(config)
+                ),
+            )
+            model.save(run.out)
+            run.log("log", {"step": step, **losses, **scores})
+            frames = config.sequence_length
+            _save_strip(run.out / "samples" / f"step_{step:07d}.png", real, decoded, frames)
+            run.write(
+                f"step {step}: held-out -ELBO {scores['holdout_neg_elbo_per_frame']:.1f} per "
+                f"frame, reconstruction PSNR {scores['holdout_psnr']:.2f} dB"
+            )
+    return run.finish({"losses": losses, **scores, "latent_dim": model_config.latent_dim})

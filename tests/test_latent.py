@@ -1,0 +1,89 @@
+"""The SLAC-style latent model of the offline-RL protocol and its pretraining run."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from s2p_gym.cli import main
+from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.models.latent import LatentModel, LatentModelConfig, conv_plan
+from s2p_gym.training.latent import LatentTrainConfig, SequenceSampler, train
+from s2p_gym.training.run import RunConfig
+
+DATASET = "s2p/cartpole-swingup-random"
+SMALL = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
+
+
+def small_model(image_size: int = 16, action_dim: int = 2) -> LatentModel:
+    torch.manual_seed(0)
+    config = LatentModelConfig(action_dim=action_dim, image_size=image_size, **SMALL)
+    return LatentModel(config).eval()
+
+
+def test_conv_plan_is_the_papers_at_128_px_and_one_conv_shorter_at_64():
+    assert [kernel for kernel, _, _ in conv_plan(128)] == [5, 3, 3, 3, 3, 4]
+    assert [kernel for kernel, _, _ in conv_plan(64)] == [5, 3, 3, 3, 4]
+    with pytest.raises(ValueError, match="power of two"):
+        conv_plan(84)
+    assert LatentModelConfig(action_dim=6).latent_dim == 288  # the paper's latent
+
+
+def test_the_decoder_mirrors_the_encoder_and_the_elbo_has_both_terms():
+    model = small_model(32)
+    images = torch.rand(3, 4, 3, 32, 32) * 2 - 1
+    actions = torch.randn(3, 3, 2)
+    assert model.encode(images).shape == (3, 4, 16)
+    result = model.elbo(images, actions)
+    assert result["images"].shape == images.shape
+    assert result["kl"] > 0 and result["reconstruction"] > 0
+    assert result["loss"].item() == pytest.approx((result["kl"] + result["reconstruction"]).item())
+    with pytest.raises(ValueError, match="one between each pair"):
+        model.elbo(images, torch.randn(3, 4, 2))
+
+
+def test_filtering_step_by_step_gives_the_sequences_features(tmp_path):
+    model = small_model()
+    images, actions = torch.rand(2, 5, 3, 16, 16) * 2 - 1, torch.randn(2, 4, 2)
+    with torch.no_grad():
+        sequence = model.filter(images, actions)
+        latent = None
+        for t in range(5):
+            latent = model.filter_step(images[:, t], latent, None if t == 0 else actions[:, t - 1])
+            torch.testing.assert_close(latent, sequence[:, t])
+    model.save(tmp_path)
+    with torch.no_grad():
+        torch.testing.assert_close(LatentModel.load(tmp_path).filter(images, actions), sequence)
+
+
+def test_training_lowers_the_held_out_loss_and_resumes(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=375, image_size=16))
+    data = load_offline_data(DATASET, progress=False)
+    sampler = SequenceSampler(data, np.unique(data.episode_start), 4)
+    images, actions = sampler.windows(sampler.ends[:2])
+    # Window frames and actions line up with the dataset's transitions.
+    first = sampler.ends[0] - 3
+    np.testing.assert_array_equal(actions[0, 0].numpy(), data.actions[first])
+    assert images.shape == (2, 4, 3, 16, 16) and images.min() >= -1
+
+    out = tmp_path / "latent"
+    small = [f"--{name.replace('_', '-')}={value}" for name, value in SMALL.items()]
+    common = ["train", "latent", "--dataset", DATASET, "--out", str(out), "--batch-size", "4"]
+    common += ["--sequence-length", "4", "--lr", "1e-3", "--checkpoint-every", "15", *small]
+    common += ["--threads", "1", "--holdout-fraction", "0.34"]
+    assert main([*common, "--steps", "15"]) == 0
+    assert main([*common, "--steps", "30", "--resume"]) == 0
+    log = [line.split(",") for line in (out / "log.csv").read_text().splitlines()]
+    header, rows = log[0], log[1:]
+    assert [row[0] for row in rows] == ["15", "30"]
+    loss = header.index("holdout_neg_elbo_per_frame")
+    assert float(rows[1][loss]) < float(rows[0][loss])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 30 and summary["latent_dim"] == 12
+    assert (out / "samples" / "step_0000030.png").is_file()
+    assert LatentModel.load(out).config.image_size == 16
+    with pytest.raises(FileExistsError, match="--resume"):  # a finished run is not overwritten
+        train(LatentTrainConfig(dataset=DATASET, run=RunConfig(out=str(out))))
