@@ -36,9 +36,9 @@ done
   arm walker-body s2p/walker-walk-random "$minutes" $BODY --pe-frequencies 6 $L2 &
   arm walker-paper s2p/walker-walk-random "$minutes" --pe-frequencies 6 $L2 &
   wait
-  # reacher: L1 alone (the squared error erases the arm); the paper arm's recorded run took
-  # 26.5 minutes for its 2000 steps.
-  arm reacher-body s2p/reacher-easy-random 26.5 $BODY --adversarial-weight 0 &
+  # reacher: the paper's architecture with L1 alone (its squared error erases the arm); its
+  # recorded run took 26.5 minutes for 2000 steps, the budget of both arms here.
+  arm reacher-body s2p/reacher-easy-random 26.5 $BODY $L2 &
   arm reacher-paper s2p/reacher-easy-random 26.5 --adversarial-weight 0 &
   wait
 }

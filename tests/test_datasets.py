@@ -415,3 +415,8 @@ def test_dead_builds_staging_folders_are_removed_and_only_those(minari_root):
     assert list_datasets() == []
     assert not dead.exists() and not old_unnamed.exists()
     assert alive.exists() and fresh_unnamed.exists()
+
+
+def test_a_dataset_id_without_its_namespace_names_the_one_meant():
+    with pytest.raises(ValueError, match="pass 's2p/cheetah-run-mixed'"):
+        load_offline_data("cheetah-run-mixed")

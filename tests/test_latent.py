@@ -87,3 +87,46 @@ def test_training_lowers_the_held_out_loss_and_resumes(tmp_path, monkeypatch):
     assert LatentModel.load(out).config.image_size == 16
     with pytest.raises(FileExistsError, match="--resume"):  # a finished run is not overwritten
         train(LatentTrainConfig(dataset=DATASET, run=RunConfig(out=str(out))))
+
+
+def test_features_are_encoded_once_per_model_and_build_and_match_online_filtering(
+    tmp_path, monkeypatch
+):
+    from s2p_gym.offline import latent_features
+    from s2p_gym.offline.latent_features import cached_features
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    model = small_model(16, action_dim=1)
+    model.save(tmp_path / "latent")
+    cache = tmp_path / "cache"
+    first = cached_features(tmp_path / "latent", DATASET, cache)
+    data = load_offline_data(DATASET, progress=False)
+    assert first.features.shape == (len(data.episode_start), 12)
+    # A frame's cached feature is what filtering its episode online gives (the evaluation
+    # encodes the real env's frames one by one with filter_step).
+    start = int(np.unique(data.episode_start)[1])
+    latent = None
+    with torch.no_grad():
+        for t in range(4):
+            frame = torch.from_numpy(data.frames_chw[start + t][None]).float() / 127.5 - 1
+            # The action taken in frame start + t - 1 (transitions are numbered apart from
+            # frames: an episode has one frame more than transitions).
+            taken = int(np.searchsorted(data.obs_index, start + t - 1))
+            action = None if t == 0 else torch.from_numpy(data.actions[taken][None])
+            latent = model.filter_step(frame, latent, action)
+            np.testing.assert_allclose(latent[0].numpy(), first.features[start + t], atol=1e-5)
+    obs, next_obs = first.transitions(data)
+    np.testing.assert_array_equal(next_obs[0], first.features[1])
+    # Reused, not recomputed ...
+    monkeypatch.setattr(latent_features, "encode_episodes", lambda *a, **k: 1 / 0)
+    again = cached_features(tmp_path / "latent", DATASET, cache)
+    assert again.folder == first.folder
+    np.testing.assert_array_equal(again.features, first.features)
+    # ... but another model is another cache entry.
+    other = small_model(16, action_dim=1)
+    with torch.no_grad():
+        next(other.parameters()).add_(1.0)
+    other.save(tmp_path / "other")
+    with pytest.raises(ZeroDivisionError):
+        cached_features(tmp_path / "other", DATASET, cache)

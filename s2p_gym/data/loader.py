@@ -144,6 +144,7 @@ def load_offline_data(dataset, progress: bool = True, with_physics: bool = False
     import minari
 
     if isinstance(dataset, str):
+        _check_namespace(dataset)
         dataset = minari.load_dataset(dataset)
     total_steps, total_episodes = dataset.total_steps, dataset.total_episodes
     total_frames = total_steps + total_episodes
@@ -221,6 +222,23 @@ def load_offline_data(dataset, progress: bool = True, with_physics: bool = False
         requirements=tuple(dataset.storage.metadata.get("requirements", ())),
         physics=physics,
         scene=scene,
+    )
+
+
+def _check_namespace(dataset_id: str) -> None:
+    """Minari ids carry a namespace: ``cheetah-run-mixed`` alone would fail deep inside Minari
+    with a message about downloading; name the id that was meant instead."""
+    if "/" in dataset_id:
+        return
+    from s2p_gym.data.ids import NAMESPACE, DatasetId
+
+    try:
+        DatasetId.parse(f"{NAMESPACE}/{dataset_id}")
+    except ValueError:
+        return
+    raise ValueError(
+        f"Dataset ids carry their namespace: pass '{NAMESPACE}/{dataset_id}' instead of "
+        f"'{dataset_id}'."
     )
 
 

@@ -1,0 +1,149 @@
+"""Encode once: every frame of a dataset as the latent model's features, cached on disk.
+
+The offline learners of the paper's protocol train in the latent space of a pretrained model
+(:mod:`s2p_gym.models.latent`). A frame's feature is the posterior mean given its episode's
+frames and actions so far (:meth:`LatentModel.filter`), deterministic, so it is computed once
+per (model, dataset build) and reused by every learner run of an experiment. Imagined
+episodes of an augmented dataset are filtered the same way: each holds real context frames
+followed by the generator's, with the actions between them.
+
+The cache is one folder per pair, ``<cache>/<dataset name>/<model digest>-<build digest>/``
+holding ``features.safetensors`` (``(F, latent_dim)`` float32, frames in the loader's order)
+and ``features.json`` (what made it). The model digest is the SHA-256 of its weights file; the
+build digest is that of the dataset's Minari metadata (id, episode and step counts, its
+requirements with the simulator versions), so a rebuilt dataset or a retrained model never
+reads stale features.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.data.loader import OfflineData
+
+__all__ = ["CACHE_VARIABLE", "LatentFeatures", "cached_features", "encode_episodes"]
+
+CACHE_VARIABLE = "S2P_GYM_FEATURE_CACHE"
+"""Environment variable naming the cache folder (default ``~/.cache/s2p_gym/features``)."""
+_NAME = "features"
+_EPISODES_PER_BATCH = 16
+
+
+@dataclass
+class LatentFeatures:
+    """Per-frame latent features of a dataset: ``features (F, latent_dim)`` in the order of
+    :class:`~s2p_gym.data.loader.OfflineData`'s frames, and the cache folder they came from."""
+
+    features: np.ndarray
+    folder: Path | None = None
+
+    def transitions(self, data: OfflineData) -> tuple[np.ndarray, np.ndarray]:
+        """The features of each transition's observation and next observation."""
+        return self.features[data.obs_index], self.features[data.next_obs_index]
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def build_digest(dataset) -> str:
+    """SHA-256 of what identifies a dataset build (a Minari dataset object)."""
+    metadata = dataset.storage.metadata
+    identity = {
+        "dataset_id": metadata.get("dataset_id"),
+        "total_episodes": dataset.total_episodes,
+        "total_steps": dataset.total_steps,
+        "requirements": list(metadata.get("requirements", [])),
+    }
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
+
+
+def encode_episodes(model, data: OfflineData, progress: bool = True) -> np.ndarray:
+    """Filters every episode of ``data`` through ``model`` (a :class:`LatentModel`);
+    ``(F, latent_dim)`` float32. Episodes are batched by length."""
+    if data.frames_chw is None:
+        raise ValueError("The dataset stores states only; the latent model encodes pixels.")
+    size = model.config.image_size
+    if data.frames_chw.shape[-1] != size:
+        raise ValueError(
+            f"The latent model encodes {size} px frames, the dataset's are "
+            f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
+        )
+    transition = np.full(len(data.episode_start), -1, np.int64)
+    transition[data.obs_index] = np.arange(len(data.obs_index))
+    starts, lengths = np.unique(data.episode_start, return_counts=True)
+    features = np.empty((len(data.episode_start), model.config.latent_dim), np.float32)
+    device = next(model.parameters()).device
+    order = np.argsort(lengths, kind="stable")
+    bar = tqdm(total=len(starts), desc="encoding episodes", unit="episode", disable=not progress)
+    with torch.no_grad():
+        for length in np.unique(lengths[order]):
+            same = starts[lengths == length]
+            for batch in np.array_split(same, max(1, len(same) // _EPISODES_PER_BATCH)):
+                frames = batch[:, None] + np.arange(length)[None, :]
+                images = torch.from_numpy(data.frames_chw[frames]).to(device).float()
+                images = images / 127.5 - 1.0
+                actions = data.actions[transition[frames[:, :-1]]] if length > 1 else None
+                if actions is None:
+                    actions = np.zeros((len(batch), 0, data.actions.shape[1]), np.float32)
+                latent = model.filter(images, torch.from_numpy(actions).to(device))
+                features[frames.reshape(-1)] = latent.reshape(-1, latent.shape[-1]).cpu().numpy()
+                bar.update(len(batch))
+    bar.close()
+    return features
+
+
+def _cache_root() -> Path:
+    default = Path.home() / ".cache" / "s2p_gym" / "features"
+    return Path(os.environ.get(CACHE_VARIABLE, default))
+
+
+def cached_features(
+    model_dir: str | os.PathLike,
+    dataset_id: str,
+    cache: str | os.PathLike | None = None,
+    device: str = "cpu",
+) -> LatentFeatures:
+    """The features of ``dataset_id`` under the latent model saved in ``model_dir``: read from
+    the cache when this (model, build) pair was encoded before, else encoded and cached."""
+    import minari
+
+    from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.models.latent import LatentModel
+
+    model_dir = Path(model_dir)
+    model_digest = _sha256(model_dir / "latent.safetensors")
+    dataset = minari.load_dataset(dataset_id)
+    build = build_digest(dataset)
+    name = dataset.storage.metadata.get("dataset_id", dataset_id).replace("/", "_")
+    root = Path(cache) if cache is not None else _cache_root()
+    folder = root / name / f"{model_digest[:16]}-{build[:16]}"
+    if (folder / f"{_NAME}.json").is_file():
+        tensors, _ = load_tensors(folder, _NAME)
+        return LatentFeatures(tensors["features"].numpy(), folder)
+    model = LatentModel.load(model_dir, device=device)
+    data = load_offline_data(dataset).resized(model.config.image_size)
+    features = encode_episodes(model, data)
+    meta = {
+        "dataset": dataset_id,
+        "model": str(model_dir),
+        "model_sha256": model_digest,
+        "build_sha256": build,
+        "frames": len(features),
+        "latent_dim": int(features.shape[1]),
+    }
+    save_tensors(folder, _NAME, {"features": torch.from_numpy(features)}, meta)
+    return LatentFeatures(features, folder)
