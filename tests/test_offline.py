@@ -517,3 +517,32 @@ def test_line_plot_marks_the_points_of_sparse_series_only(tmp_path):
 
     # The same flat line; only the sparse one carries a dot on each of its points.
     assert coloured_pixels(MAX_MARKED_POINTS + 1) < 0.8 * coloured_pixels(MAX_MARKED_POINTS)
+
+
+@pytest.mark.parametrize("algo", ["bc", "iql", "cql"])
+def test_learners_train_and_act_on_latent_features(algo, tmp_path):
+
+    torch.manual_seed(0)
+    configs = {"bc": BCConfig, "iql": IQLConfig, "cql": CQLConfig}
+    learner = make_algorithm(algo, (12,), 2, configs[algo](hidden=16))
+    assert learner.on_latents and learner.feature_size == 12
+    assert not list(learner.networks["encoder"].parameters())  # the latent is the feature
+    rng = np.random.default_rng(0)
+    batch = {
+        "latent": rng.normal(size=(8, 12)).astype(np.float32),
+        "next_latent": rng.normal(size=(8, 12)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (8, 2)).astype(np.float32),
+        "reward": rng.normal(size=8).astype(np.float32),
+        "terminal": np.zeros(8, bool),
+    }
+    losses = learner.update(batch)
+    assert all(np.isfinite(value) for value in losses.values())
+    assert learner.act(batch["latent"][0]).shape == (2,)
+    assert learner.act(batch["latent"]).shape == (8, 2)
+    with pytest.raises(ValueError, match="latent observations"):
+        learner.update(
+            {**{k: v for k, v in batch.items() if k != "latent"}, "pixels": batch["latent"]}
+        )
+    learner.save(tmp_path)
+    loaded = load_algorithm(tmp_path)
+    np.testing.assert_allclose(loaded.act(batch["next_latent"]), learner.act(batch["next_latent"]))

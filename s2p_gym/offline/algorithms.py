@@ -1,4 +1,4 @@
-"""Offline RL learners on frame-stacked pixels: behaviour cloning, IQL and CQL.
+"""Offline RL learners on frame-stacked pixels or latent features: BC, IQL and CQL.
 
 All three share one layout, that of DrQ(-v2): a :class:`~s2p_gym.offline.encoder.PixelEncoder`
 turns the (optionally randomly shifted) frame stack into a feature ``z``; the critic's loss
@@ -7,7 +7,11 @@ policy cannot reshape the features to its liking. Target critics are target *hea
 online encoder's features of the next observation (DrQ-v2 does the same), which saves a
 second encoder per learner.
 
-A learner is built from the observation shape ``(3k, H, W)``, the action size and its own
+A learner is built from the observation shape, the action size and its own config. An
+observation shape ``(3k, H, W)`` trains on pixels through the encoder above; a shape ``(D,)``
+trains on latent features (the paper's protocol: a pretrained latent model's features,
+:mod:`s2p_gym.offline.latent_features`), which the MLPs read directly, batches then carrying
+``latent``/``next_latent`` instead of ``pixels``/``next_pixels``. Each learner takes its
 config (:class:`BCConfig`, :class:`IQLConfig`, :class:`CQLConfig`, whose docstrings give the
 losses); it offers
 
@@ -15,8 +19,8 @@ losses); it offers
   :meth:`s2p_gym.data.loader.OfflineData.sample` (``pixels``, ``next_pixels``, ``action``,
   ``reward``, ``terminal``; ``timeout`` is ignored: a truncated episode's next observation is
   real, so the learners bootstrap through it);
-- ``act(pixels) -> np.ndarray``: deterministic actions for ``(3k, H, W)`` or
-  ``(B, 3k, H, W)`` uint8 stacks;
+- ``act(observation) -> np.ndarray``: deterministic actions for one ``(3k, H, W)`` uint8
+  stack or ``(D,)`` latent, or a batch of them;
 - ``tensors()``/``load_tensors()`` for resumable checkpoints (networks and optimisers) and
   ``save()``/:func:`load_algorithm` for a policy file (safetensors + JSON, no pickle).
 """
@@ -232,21 +236,26 @@ class OfflineAlgorithm:
 
     def __init__(
         self,
-        obs_shape: tuple[int, int, int],
+        obs_shape: tuple[int, ...],
         action_dim: int,
         config: LearnerConfig | None = None,
         device: str | torch.device = "cpu",
         seed: int = 0,
     ) -> None:
-        channels, height, width = obs_shape
-        if height != width:
+        obs_shape = tuple(int(size) for size in obs_shape)
+        if len(obs_shape) == 3 and obs_shape[1] != obs_shape[2]:
             raise ValueError(f"Expected square frames, got observations of shape {obs_shape}.")
+        if len(obs_shape) not in (1, 3) or min(obs_shape) < 1:
+            raise ValueError(
+                f"Expected observations of shape (3k, H, W) (pixels) or (D,) (latent "
+                f"features), got {obs_shape}."
+            )
         if config is not None and type(config) is not self.config_class:
             raise TypeError(
                 f"{type(self).__name__} takes a {self.config_class.__name__}, got a "
                 f"{type(config).__name__}."
             )
-        self.obs_shape = (int(channels), int(height), int(width))
+        self.obs_shape = obs_shape
         self.action_dim = int(action_dim)
         self.config = config or self.config_class()
         self.device = torch.device(device)
@@ -276,7 +285,24 @@ class OfflineAlgorithm:
 
     # -- shared ----------------------------------------------------------------------------
 
-    def _encoder(self) -> PixelEncoder:
+    @property
+    def on_latents(self) -> bool:
+        """Whether observations are latent feature vectors rather than pixel stacks."""
+        return len(self.obs_shape) == 1
+
+    @property
+    def observation_key(self) -> str:
+        """The batch entry holding observations: ``pixels`` or ``latent``."""
+        return "latent" if self.on_latents else "pixels"
+
+    @property
+    def feature_size(self) -> int:
+        """Size of what the MLPs read: the latent itself, or the pixel encoder's feature."""
+        return self.obs_shape[0] if self.on_latents else self.config.feature_dim
+
+    def _encoder(self) -> nn.Module:
+        if self.on_latents:
+            return nn.Identity()  # the pretrained latent is the feature (the paper's protocol)
         return PixelEncoder(
             self.obs_shape[0],
             self.obs_shape[1],
@@ -286,7 +312,7 @@ class OfflineAlgorithm:
 
     def _build_encoder_and_critics(self) -> None:
         """The encoder, twin critic heads and their frozen Polyak copy (IQL and CQL)."""
-        feature, hidden = self.config.feature_dim, self.config.hidden
+        feature, hidden = self.feature_size, self.config.hidden
         self.networks["encoder"] = self._encoder()
         self.networks["critic"] = TwinCritic(feature, self.action_dim, hidden)
         self.networks["critic_target"] = TwinCritic(feature, self.action_dim, hidden)
@@ -294,21 +320,35 @@ class OfflineAlgorithm:
         self.networks["critic_target"].requires_grad_(False)
 
     def _tensors_of(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-        """The batch on the device: pixels stay uint8 (4x fewer bytes to move), shifted."""
-        pixels, next_pixels = batch["pixels"], batch["next_pixels"]
-        if tuple(pixels.shape[1:]) != self.obs_shape:
+        """The batch on the device as ``obs``/``next_obs``: pixels stay uint8 (4x fewer bytes
+        to move) and are shifted; latents become float32."""
+        key = self.observation_key
+        if key not in batch:
+            raise ValueError(
+                f"This {self.name} learner was built for {key} observations "
+                f"{self.obs_shape}; the batch has {sorted(batch)}."
+            )
+        observations, next_observations = batch[key], batch[f"next_{key}"]
+        if tuple(observations.shape[1:]) != self.obs_shape:
+            differs = "latent size" if self.on_latents else "frame_stack or image size"
             raise ValueError(
                 f"This {self.name} learner was built for observations {self.obs_shape}, got "
-                f"a batch of {tuple(pixels.shape[1:])} (frame_stack or image size differs)."
+                f"a batch of {tuple(observations.shape[1:])} ({differs} differs)."
             )
 
         def to_device(array, dtype=None) -> torch.Tensor:
             tensor = torch.as_tensor(np.ascontiguousarray(array))
             return tensor.to(self.device, dtype=dtype, non_blocking=True)
 
+        if self.on_latents:
+            obs = to_device(observations, torch.float32)
+            next_obs = to_device(next_observations, torch.float32)
+        else:
+            obs = self._augment(to_device(observations))
+            next_obs = self._augment(to_device(next_observations))
         out = {
-            "pixels": self._augment(to_device(pixels)),
-            "next_pixels": self._augment(to_device(next_pixels)),
+            "obs": obs,
+            "next_obs": next_obs,
             "action": to_device(batch["action"], torch.float32),
             "reward": to_device(batch["reward"], torch.float32).reshape(-1),
             # Only a terminal stops bootstrapping; a timeout's next observation is real.
@@ -322,14 +362,17 @@ class OfflineAlgorithm:
         return random_shift(pixels, 4, self.augment_generator)
 
     @torch.no_grad()
-    def act(self, pixels: np.ndarray) -> np.ndarray:
-        """Deterministic actions for a ``(3k, H, W)`` or ``(B, 3k, H, W)`` uint8 stack.
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """Deterministic actions for one observation (a ``(3k, H, W)`` uint8 stack or a
+        ``(D,)`` latent) or a batch of them.
 
         Returns float32 ``(action_dim,)`` or ``(B, action_dim)`` in ``[-1, 1]``.
         """
-        array = np.asarray(pixels)
-        single = array.ndim == 3
+        array = np.asarray(observation)
+        single = array.ndim == len(self.obs_shape)
         tensor = torch.as_tensor(array[None] if single else array).to(self.device)
+        if self.on_latents:
+            tensor = tensor.float()
         action = self._policy_action(self.networks["encoder"](tensor)).float().cpu().numpy()
         return action[0] if single else action
 
@@ -380,7 +423,7 @@ class BC(OfflineAlgorithm):
         config = self.config
         self.networks["encoder"] = self._encoder()
         self.networks["actor"] = nn.Sequential(
-            mlp(config.feature_dim, self.action_dim, config.hidden), nn.Tanh()
+            mlp(self.feature_size, self.action_dim, config.hidden), nn.Tanh()
         )
 
     def _make_optimizers(self) -> None:
@@ -393,7 +436,7 @@ class BC(OfflineAlgorithm):
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One step of the MSE regression."""
         data = self._tensors_of(batch)
-        prediction = self.networks["actor"](self.networks["encoder"](data["pixels"]))
+        prediction = self.networks["actor"](self.networks["encoder"](data["obs"]))
         loss = F.mse_loss(prediction, data["action"])
         _gradient_step(self.optimizers["bc"], loss)
         return {"bc_mse": loss.item()}
@@ -412,7 +455,7 @@ class IQL(OfflineAlgorithm):
     config: IQLConfig
 
     def _build(self) -> None:
-        config, feature = self.config, self.config.feature_dim
+        config, feature = self.config, self.feature_size
         self._build_encoder_and_critics()
         self.networks["value"] = mlp(feature, 1, config.hidden)
         self.networks["actor"] = GaussianPolicy(feature, self.action_dim, config.hidden)
@@ -431,10 +474,10 @@ class IQL(OfflineAlgorithm):
         """One IQL step on value, actor and critics (see the class docstring)."""
         config, net, data = self.config, self.networks, self._tensors_of(batch)
         action = data["action"]
-        z = net["encoder"](data["pixels"])
+        z = net["encoder"](data["obs"])
         z_detached = z.detach()
         with torch.no_grad():
-            next_value = net["value"](net["encoder"](data["next_pixels"])).squeeze(-1)
+            next_value = net["value"](net["encoder"](data["next_obs"])).squeeze(-1)
             target = data["reward"] + config.gamma * data["not_done"] * next_value
             target_q = torch.min(*net["critic_target"](z_detached, action))
 
@@ -480,7 +523,7 @@ class CQL(OfflineAlgorithm):
     config: CQLConfig
 
     def _build(self) -> None:
-        config, feature = self.config, self.config.feature_dim
+        config, feature = self.config, self.feature_size
         self._build_encoder_and_critics()
         self.networks["actor"] = Actor(feature, self.action_dim, config.hidden)
         self.networks["log_alpha"] = _Scalar(math.log(config.initial_temperature))
@@ -548,10 +591,10 @@ class CQL(OfflineAlgorithm):
         """One CQL step on critics (with encoder), actor and temperature."""
         config, net, data = self.config, self.networks, self._tensors_of(batch)
         temperature = net["log_alpha"].value.exp().detach()
-        z = net["encoder"](data["pixels"])
+        z = net["encoder"](data["obs"])
         z_detached = z.detach()
         with torch.no_grad():
-            z_next = net["encoder"](data["next_pixels"])
+            z_next = net["encoder"](data["next_obs"])
             next_action, next_log_prob = net["actor"].sample(z_next)
             next_q = torch.min(*net["critic_target"](z_next, next_action))
             soft_next_value = next_q - temperature * next_log_prob
@@ -588,7 +631,7 @@ ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {"bc": BC, "iql": IQL, "cql": CQ
 
 def make_algorithm(
     algo: Algo,
-    obs_shape: tuple[int, int, int],
+    obs_shape: tuple[int, ...],
     action_dim: int,
     config: LearnerConfig | None = None,
     device: str | torch.device = "cpu",
