@@ -4,7 +4,8 @@ Random 288-d latents (the paper's latent size) and actions, batch 128, one torch
 a learner costs once the frames are encoded. Widths: 256 (the CPU default) and 1024 (the
 paper's Q and pi MLPs).
 
-python benchmarks/latent_learner_throughput.py --json benchmarks/results/latent_learner_throughput.json
+python benchmarks/latent_learner_throughput.py \
+    --json benchmarks/results/latent_learner_throughput.json
 """
 
 from __future__ import annotations
