@@ -130,3 +130,31 @@ def test_features_are_encoded_once_per_model_and_build_and_match_online_filterin
     other.save(tmp_path / "other")
     with pytest.raises(ZeroDivisionError):
         cached_features(tmp_path / "other", DATASET, cache)
+
+
+def test_a_latent_policy_filters_the_real_envs_frames_as_the_data_was_encoded():
+    from s2p_gym.offline.algorithms import BCConfig, make_algorithm
+    from s2p_gym.offline.evaluation import evaluate_policy
+    from s2p_gym.offline.latent_features import LatentPolicy
+
+    model = small_model(16, action_dim=1)
+    learner = make_algorithm("bc", (12,), 1, BCConfig(hidden=8))
+    policy = LatentPolicy(model, learner)
+    seen = []
+    original = policy.latent
+    policy.latent = lambda frame: seen.append(frame) or original(frame)
+    taken = []
+    original_act = learner.act
+    learner.act = lambda latent: taken.append(original_act(latent)) or taken[-1]
+    result = evaluate_policy(
+        policy, "cartpole-swingup", episodes=2, frame_stack=1, image_size=16, max_episode_steps=4
+    )
+    assert result["lengths"] == [4, 4] and len(seen) == 8
+    # The online latents of the second episode are the filter over its frames and actions.
+    images = torch.from_numpy(np.stack(seen[4:]))[None].float() / 127.5 - 1
+    actions = torch.from_numpy(np.stack(taken[4:7]).astype(np.float32))[None]
+    with torch.no_grad():
+        expected = model.filter(images, actions)[0, -1]
+    np.testing.assert_allclose(policy._latent[0].numpy(), expected.numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="latent model gives"):
+        LatentPolicy(model, make_algorithm("bc", (5,), 1, BCConfig(hidden=8)))

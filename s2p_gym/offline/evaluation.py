@@ -79,7 +79,10 @@ def evaluate_policy(
     Args:
         policy: An object with ``act(stack) -> action`` (every learner of
             :mod:`s2p_gym.offline.algorithms`) or a callable ``stack -> action``; ``stack`` is
-            ``(3 * frame_stack, H, W)`` uint8.
+            ``(3 * frame_stack, H, W)`` uint8. A policy with a ``reset()`` method (one that
+            keeps state along an episode, such as
+            :class:`~s2p_gym.offline.latent_features.LatentPolicy`) is reset before each
+            episode.
         task: The task (name or spec) whose env is made and whose scores normalise returns.
         episodes: Number of episodes (10 by default).
         seed: Episode ``i`` resets with ``seed + i``.
@@ -110,6 +113,8 @@ def evaluate_policy(
         for episode in range(episodes):
             observation, _ = env.reset(seed=seed + episode)
             stack = stacker.reset(_pixels_of(observation))
+            if hasattr(policy, "reset"):
+                policy.reset()
             episode_return, steps, done = 0.0, 0, False
             while not done:
                 action = np.asarray(act(stack), dtype=np.float32)

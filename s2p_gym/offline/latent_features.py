@@ -30,7 +30,13 @@ from tqdm import tqdm
 from s2p_gym.checkpoint import load_tensors, save_tensors
 from s2p_gym.data.loader import OfflineData
 
-__all__ = ["CACHE_VARIABLE", "LatentFeatures", "cached_features", "encode_episodes"]
+__all__ = [
+    "CACHE_VARIABLE",
+    "LatentFeatures",
+    "LatentPolicy",
+    "cached_features",
+    "encode_episodes",
+]
 
 CACHE_VARIABLE = "S2P_GYM_FEATURE_CACHE"
 """Environment variable naming the cache folder (default ``~/.cache/s2p_gym/features``)."""
@@ -147,3 +153,40 @@ def cached_features(
     }
     save_tensors(folder, _NAME, {"features": torch.from_numpy(features)}, meta)
     return LatentFeatures(features, folder)
+
+
+class LatentPolicy:
+    """A learner on latent features acting in the real env: each frame is filtered online
+    (:meth:`LatentModel.filter_step`, with the action the policy took before it), the same
+    features :func:`encode_episodes` caches for the data. ``act`` takes one-frame stacks
+    ``(3, S, S)`` uint8 (``evaluate_policy(..., frame_stack=1)``); ``reset`` starts an
+    episode."""
+
+    def __init__(self, model, learner) -> None:
+        if learner.obs_shape != (model.config.latent_dim,):
+            raise ValueError(
+                f"The learner reads observations {learner.obs_shape}; the latent model gives "
+                f"({model.config.latent_dim},)."
+            )
+        self.model, self.learner = model.eval(), learner
+        self.device = next(model.parameters()).device
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets the episode: the next frame is a first frame."""
+        self._latent: torch.Tensor | None = None
+        self._action: torch.Tensor | None = None
+
+    @torch.no_grad()
+    def latent(self, frame: np.ndarray) -> np.ndarray:
+        """Filters the next frame ``(3, S, S)`` uint8 of the episode; its feature ``(D,)``."""
+        image = torch.from_numpy(np.ascontiguousarray(frame)).to(self.device).float()
+        image = image[None] / 127.5 - 1.0
+        self._latent = self.model.filter_step(image, self._latent, self._action)
+        return self._latent[0].cpu().numpy()
+
+    def act(self, stack: np.ndarray) -> np.ndarray:
+        """The learner's deterministic action for the newest frame of ``stack``."""
+        action = self.learner.act(self.latent(np.asarray(stack)[-3:]))
+        self._action = torch.from_numpy(np.asarray(action, np.float32)[None]).to(self.device)
+        return action
