@@ -158,3 +158,41 @@ def test_a_latent_policy_filters_the_real_envs_frames_as_the_data_was_encoded():
     np.testing.assert_allclose(policy._latent[0].numpy(), expected.numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="latent model gives"):
         LatentPolicy(model, make_algorithm("bc", (5,), 1, BCConfig(hidden=8)))
+
+
+def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_real_env(
+    tmp_path, monkeypatch
+):
+    from s2p_gym.data.mixing import MixedSampler
+    from s2p_gym.offline.algorithms import IQLConfig
+    from s2p_gym.offline.latent_features import LatentData, cached_features
+    from s2p_gym.offline.train import OfflineTrainConfig, latent_evaluator
+    from s2p_gym.offline.train import train as train_learner
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    model = small_model(16, action_dim=1)
+    model.save(tmp_path / "latent")
+    data = load_offline_data(DATASET, progress=False)
+    latent = LatentData(data, cached_features(tmp_path / "latent", DATASET, tmp_path / "cache"))
+    batch = latent.sample(5, np.random.default_rng(0))
+    assert batch["latent"].shape == (5, 12) and "pixels" not in batch
+    mixed = MixedSampler(latent, latent, real_fraction=0.5)
+    assert mixed.sample(6, np.random.default_rng(0))["next_latent"].shape == (6, 12)
+    config = OfflineTrainConfig(
+        steps=6, batch_size=8, eval_every=6, eval_episodes=1, log_every=3, iql=IQLConfig(hidden=8)
+    )
+    run = RunConfig(out=str(tmp_path / "iql"), threads=1)
+    with pytest.raises(ValueError, match="latent_evaluator"):
+        train_learner(config, mixed, run, "cartpole-swingup")
+    summary = train_learner(
+        config,
+        mixed,
+        RunConfig(out=str(tmp_path / "iql-latent"), threads=1),
+        "cartpole-swingup",
+        evaluator=latent_evaluator(config, "cartpole-swingup", 0, model),
+    )
+    assert summary["steps"] == 6 and summary["obs_shape"] == [12]
+    assert np.isfinite(summary["final_return_mean"])
+    with pytest.raises(ValueError, match="encode this"):
+        LatentData(data, np.zeros((3, 12), np.float32))

@@ -32,6 +32,7 @@ from s2p_gym.data.loader import OfflineData
 
 __all__ = [
     "CACHE_VARIABLE",
+    "LatentData",
     "LatentFeatures",
     "LatentPolicy",
     "cached_features",
@@ -55,6 +56,57 @@ class LatentFeatures:
     def transitions(self, data: OfflineData) -> tuple[np.ndarray, np.ndarray]:
         """The features of each transition's observation and next observation."""
         return self.features[data.obs_index], self.features[data.next_obs_index]
+
+
+class LatentData:
+    """The transitions of an :class:`~s2p_gym.data.loader.OfflineData` with every frame seen
+    through its latent feature: the batch source of a latent-space learner. Batches hold
+    ``latent``/``next_latent`` ``(B, D)`` float32 where pixel batches hold ``pixels``, and
+    the rest of :meth:`OfflineData.batch`'s entries; two of them (real and augmented) mix in
+    a :class:`~s2p_gym.data.mixing.MixedSampler` like pixel data. The features already carry
+    the episode's history (the filter), so ``frame_stack`` is ignored."""
+
+    frames_chw = None  # no pixels: what MixedSampler checks before mixing two sources
+
+    def __init__(self, data: OfflineData, features: LatentFeatures | np.ndarray) -> None:
+        features = features.features if isinstance(features, LatentFeatures) else features
+        if len(features) != len(data.episode_start):
+            raise ValueError(
+                f"{len(features)} features for {len(data.episode_start)} frames: encode this "
+                "very dataset (cached_features)."
+            )
+        self.data, self.features = data, np.asarray(features, np.float32)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    @property
+    def states(self) -> np.ndarray:
+        return self.data.states
+
+    @property
+    def synthetic(self) -> np.ndarray | None:
+        return self.data.synthetic
+
+    def batch(self, index: np.ndarray, frame_stack: int = 1) -> dict[str, np.ndarray]:
+        """The transitions at ``index``."""
+        frame = self.data.obs_index[index]
+        return {
+            "latent": self.features[frame],
+            "next_latent": self.features[frame + 1],
+            "state": self.data.states[frame],
+            "next_state": self.data.states[frame + 1],
+            "action": self.data.actions[index],
+            "reward": self.data.rewards[index],
+            "terminal": self.data.terminals[index],
+            "timeout": self.data.timeouts[index],
+        }
+
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, frame_stack: int = 1
+    ) -> dict[str, np.ndarray]:
+        """A uniform batch of transitions."""
+        return self.batch(rng.integers(0, len(self), batch_size), frame_stack)
 
 
 def _sha256(path: Path) -> str:

@@ -52,6 +52,7 @@ __all__ = [
     "BatchSource",
     "EVAL_HEADER",
     "OfflineTrainConfig",
+    "latent_evaluator",
     "read_eval_log",
     "train",
 ]
@@ -168,14 +169,37 @@ def _real_env_evaluator(
     return evaluate
 
 
+def latent_evaluator(config: OfflineTrainConfig, task: str, seed: int, model) -> Evaluator:
+    """The real-env evaluator of a learner on ``model``'s latent features
+    (:class:`~s2p_gym.offline.latent_features.LatentPolicy`: each frame filtered online), on
+    the same episodes as :func:`_real_env_evaluator`'s."""
+    from s2p_gym.offline.latent_features import LatentPolicy
+
+    def evaluate(algorithm: OfflineAlgorithm, step: int) -> dict[str, Any]:
+        return evaluate_policy(
+            LatentPolicy(model, algorithm),
+            task,
+            episodes=config.eval_episodes,
+            seed=1_000_000 + 1000 * seed,
+            frame_stack=1,
+            image_size=model.config.image_size,
+        )
+
+    return evaluate
+
+
 def _build_learner(
     config: OfflineTrainConfig, batch_source: BatchSource, seed: int, device: torch.device
 ) -> OfflineAlgorithm:
     """The learner for the shapes of the batch source's pixels and actions."""
     probe = batch_source.sample(2, np.random.default_rng(seed), config.frame_stack)
-    if "pixels" not in probe:
-        raise ValueError("The batch source has no pixels: offline pixel RL needs pixel data.")
-    obs_shape = tuple(int(n) for n in probe["pixels"].shape[1:])
+    key = next((key for key in ("pixels", "latent") if key in probe), None)
+    if key is None:
+        raise ValueError(
+            "The batch source has neither pixels nor latent features: offline pixel RL needs "
+            "one of them (a LatentData gives the latent protocol's)."
+        )
+    obs_shape = tuple(int(n) for n in probe[key].shape[1:])
     torch.manual_seed(seed)
     return make_algorithm(
         config.algo, obs_shape, int(probe["action"].shape[-1]), config.learner(), device, seed
@@ -322,6 +346,11 @@ def train(
     write_json(run.out / "config.json", {**about, "run": asdict(run_config)})
     rng = np.random.default_rng(seed)
     algorithm = _build_learner(config, batch_source, seed, run.device)
+    if evaluator is None and algorithm.on_latents:
+        raise ValueError(
+            "A learner on latent features acts through its latent model: pass "
+            "evaluator=latent_evaluator(config, task, seed, model)."
+        )
     image_size = algorithm.obs_shape[-1]
     evaluate = evaluator or _real_env_evaluator(config, spec.name, seed, image_size)
     checkpoint_every = config.checkpoint_every or config.eval_every
