@@ -196,3 +196,22 @@ def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_r
     assert np.isfinite(summary["final_return_mean"])
     with pytest.raises(ValueError, match="encode this"):
         LatentData(data, np.zeros((3, 12), np.float32))
+
+
+def test_an_experiment_cell_runs_in_a_latent_models_space(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    small_model(16, action_dim=1).save(tmp_path / "latent")
+    out = tmp_path / "cell"
+    args = ["experiment", DATASET, "--latent-model", str(tmp_path / "latent"), "--seeds", "1"]
+    args += ["--variants", "real", "real+s2p", "--synthetic-dataset", DATASET, "--out", str(out)]
+    args += ["--steps", "4", "--eval-every", "4", "--eval-episodes", "1", "--iql.hidden", "8"]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["variants"]) == {"real", "real+s2p"}
+    summary = json.loads((out / "real" / "seed0" / "summary.json").read_text())
+    assert summary["obs_shape"] == [12] and summary["metadata"]["latent_model"]
+    assert "latent space of the pretrained model" in (out / "results.md").read_text()
+    # Encoded once: one cache entry for the dataset, shared by both variants.
+    assert len(list((tmp_path / "cache").glob("*/*/features.json"))) == 1

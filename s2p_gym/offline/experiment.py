@@ -102,6 +102,10 @@ class ExperimentConfig:
     """A real dataset of 100k transitions (id or folder) for ``real100k``; required by it."""
     ratio: float = 0.5
     """Share f of real transitions in each ``real+s2p`` batch (paper: 0.5)."""
+    latent_model: str | None = None
+    """Run folder of a pretrained latent model (``s2p-gym train latent``): the learners train
+    in its latent space, on every dataset's frames encoded once and cached, and act through
+    it (the paper's protocol, appendix B). Unset: end to end on frame-stacked pixels."""
     train: Inline[OfflineTrainConfig] = field(default_factory=OfflineTrainConfig)
     """The learner, its settings and the schedule, the same for every run."""
     run: Inline[RunConfig] = field(default_factory=lambda: RunConfig(out=OUT_TEMPLATE, threads=1))
@@ -188,8 +192,8 @@ class DatasetBatchSources:
     dropped from the cache (a 64 px dataset of 50k transitions holds 0.6 GB of frames).
     """
 
-    def __init__(self, progress: bool = True) -> None:
-        self.progress = progress
+    def __init__(self, progress: bool = True, latent_model: str | None = None) -> None:
+        self.progress, self.latent_model = progress, latent_model
         self._cache: dict[str, Any] = {}
 
     def _datasets(self, variant: str, config: ExperimentConfig) -> list[str]:
@@ -206,7 +210,12 @@ class DatasetBatchSources:
     def _load(self, dataset: str, config: ExperimentConfig):
         if dataset not in self._cache:
             try:
-                self._cache[dataset] = load_dataset_source(dataset, self.progress)
+                data = load_dataset_source(dataset, self.progress)
+                if self.latent_model is not None:
+                    from s2p_gym.offline.latent_features import LatentData, cached_features
+
+                    data = LatentData(data, cached_features(self.latent_model, dataset))
+                self._cache[dataset] = data
             except FileNotFoundError as error:
                 if dataset == config.synthetic_id():
                     raise FileNotFoundError(
@@ -286,14 +295,18 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
         f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
         for k, v in asdict(train_config.learner()).items()
     )
-    lines += [
-        "",
-        f"Learner: {settings}; batch {train_config.batch_size}, frame stack "
-        f"{train_config.frame_stack}. A small DrQ-style encoder trained end to end by the "
-        "critic, not the paper's pretrained SLAC latent model, so scores are comparable in "
-        "trend rather than to the decimal.",
-        "",
-    ]
+    if config.latent_model is None:
+        protocol = (
+            f"frame stack {train_config.frame_stack}. A small DrQ-style encoder trained end to "
+            "end by the critic, not the paper's pretrained SLAC latent model, so scores are "
+            "comparable in trend rather than to the decimal."
+        )
+    else:
+        protocol = (
+            f"in the latent space of the pretrained model {config.latent_model} (features "
+            "encoded once, the paper's protocol)."
+        )
+    lines += ["", f"Learner: {settings}; batch {train_config.batch_size}, {protocol}", ""]
     return "\n".join(lines)
 
 
@@ -316,7 +329,14 @@ def _train_or_reuse(
         "data": config.data_description(variant),
         "transitions": len(source) if hasattr(source, "__len__") else None,
         "experiment": str(config.out_dir()),
+        "latent_model": config.latent_model,
     }
+    if evaluator is None and config.latent_model is not None:
+        from s2p_gym.models.latent import LatentModel
+        from s2p_gym.offline.train import latent_evaluator
+
+        model = LatentModel.load(config.latent_model)
+        evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
 
 
@@ -393,7 +413,7 @@ def run_experiment(
     if make_batch_source is None and "real100k" in config.variants:
         config.real100k_id()  # fail before training anything, naming the build command
     out = _start_experiment(config)
-    make_batch_source = make_batch_source or DatasetBatchSources()
+    make_batch_source = make_batch_source or DatasetBatchSources(latent_model=config.latent_model)
     results = {}
     for variant in config.variants:
         summaries = [
