@@ -47,8 +47,10 @@ class AugmentConfig:
     """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``); unset: the
     zoo's ensemble of the dataset's task."""
     policy: str = "random"
-    """Rollout policy eta: ``random`` (uniform; the paper's choice for mixed/expert data) or
-    the path stem of a SAC policy, e.g. ``<policies>/reacher-easy/expert`` (stochastic)."""
+    """Rollout policy eta: ``random`` (uniform; the paper's choice for mixed/expert data), the
+    run folder of ``s2p-gym train eta`` (a state-based offline RL policy trained on the
+    dataset: the paper's choice for random data, Table 2), or the path stem of a SAC policy,
+    e.g. ``<policies>/reacher-easy/expert`` (stochastic)."""
     horizon: int = 1
     """Imagined steps per rollout, M (paper: 1; 5 tested). Frames are generated recurrently."""
     transitions: int | None = None
@@ -91,15 +93,24 @@ def augmented_dataset_name(dataset_id: str) -> str:
 
 
 def rollout_policy(policy: str, action_dim: int) -> BatchPolicy:
-    """The batched rollout policy named by ``policy`` (``random`` or a SAC path stem)."""
+    """The batched rollout policy named by ``policy``: ``random``, the run folder of a
+    state-based offline policy (``s2p-gym train eta``; deterministic) or a SAC path stem."""
     if policy == "random":
         return lambda states, rng: rng.uniform(-1.0, 1.0, (len(states), action_dim)).astype(
             np.float32
         )
     stem = Path(policy)
+    if (stem / "policy.json").is_file():
+        from s2p_gym.offline.algorithms import load_algorithm
+
+        learner = load_algorithm(stem)
+        if not learner.on_latents:
+            raise ValueError(f"{stem} holds a pixel policy; eta acts on states.")
+        return lambda states, rng: learner.act(np.asarray(states, np.float32))
     if not stem.with_suffix(".safetensors").is_file():
         raise FileNotFoundError(
-            f"No policy at {stem}.safetensors; pass 'random' or a path stem like "
+            f"No policy at {stem}.safetensors nor a run folder with policy.json; pass "
+            "'random', a `s2p-gym train eta` run folder or a path stem like "
             "<policies>/reacher-easy/expert."
         )
     from s2p_gym.data.behaviour import actor_policy

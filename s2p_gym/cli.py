@@ -279,6 +279,16 @@ def _report_latent(summary: dict, config: Any) -> None:
     )
 
 
+def _report_eta(summary: dict, config: Any) -> None:
+    score = summary.get("final_normalized_score")
+    print(
+        f"eta: {summary['steps']} steps of {summary['algo'].upper()} on states, return "
+        f"{summary['final_return_mean']:.1f}"
+        + ("" if score is None else f" (normalised {score:.1f})")
+        + f" -> {config.run.out}"
+    )
+
+
 def _report_experiment(_result: Any, config: Any) -> None:
     print((config.out_dir() / "results.md").read_text())
 
@@ -340,6 +350,13 @@ COMMANDS: tuple[Command, ...] = (
         "s2p_gym.training.latent:LatentTrainConfig",
         "s2p_gym.training.latent:train",
         _report_latent,
+    ),
+    Command(
+        ("train", "eta"),
+        "The state-based offline policy that rolls out a random dataset's augmentation.",
+        "s2p_gym.offline.state_policy:StatePolicyConfig",
+        "s2p_gym.offline.state_policy:train_state_policy",
+        _report_eta,
     ),
     Command(
         ("train", "dynamics"),

@@ -546,3 +546,23 @@ def test_learners_train_and_act_on_latent_features(algo, tmp_path):
     learner.save(tmp_path)
     loaded = load_algorithm(tmp_path)
     np.testing.assert_allclose(loaded.act(batch["next_latent"]), learner.act(batch["next_latent"]))
+
+
+def test_eta_is_an_offline_policy_on_the_datasets_states_that_augment_takes(tmp_path, monkeypatch):
+    from s2p_gym.augment import rollout_policy
+    from s2p_gym.cli import main
+    from s2p_gym.data.build import BuildConfig, build_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    out = tmp_path / "eta"
+    args = ["train", "eta", "--dataset", "s2p/cartpole-swingup-random", "--out", str(out)]
+    args += ["--steps", "6", "--eval-every", "6", "--eval-episodes", "1", "--iql.hidden", "8"]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["obs_shape"] == [5] and np.isfinite(summary["final_return_mean"])
+    policy = rollout_policy(str(out), 1)
+    actions = policy(np.zeros((4, 5), np.float32), np.random.default_rng(0))
+    assert actions.shape == (4, 1) and np.all(np.abs(actions) <= 1)
+    with pytest.raises(FileNotFoundError, match="train eta"):
+        rollout_policy(str(tmp_path / "nothing"), 1)

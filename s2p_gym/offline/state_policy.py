@@ -1,0 +1,104 @@
+"""``s2p-gym train eta``: the rollout policy of a random dataset's augmentation.
+
+For the random datasets the paper's rollout policy eta is a state-based offline RL policy
+trained on the dataset's own states (section 3.2, Table 2 compares it with uniform random),
+not an online-trained expert: the imagined transitions should come from a policy the data
+can support. This trains one of the offline learners on the dataset's state vectors
+(:class:`~s2p_gym.offline.latent_features.LatentData` with the states as the features; minutes
+on a CPU), scores it on the real env's state observations, and leaves the learner in the run
+folder, which ``s2p-gym augment --policy RUN`` takes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from s2p_gym.config import Inline
+from s2p_gym.offline.train import Evaluator, OfflineTrainConfig
+from s2p_gym.training.run import RunConfig
+
+__all__ = ["StatePolicyConfig", "evaluate_state_policy", "train_state_policy"]
+
+
+@dataclass
+class StatePolicyConfig:
+    """Arguments of ``s2p-gym train eta``."""
+
+    dataset: str = "s2p/reacher-easy-random"
+    """The dataset whose states and actions the policy learns from (and later augments)."""
+    seed: int = 0
+    """Seed of the batches, the initialisation and the evaluation episodes."""
+    train: Inline[OfflineTrainConfig] = field(
+        default_factory=lambda: OfflineTrainConfig(
+            steps=20_000, eval_every=5_000, eval_episodes=5, log_every=500
+        )
+    )
+    """The learner (IQL by default) and its schedule."""
+    run: Inline[RunConfig] = field(
+        default_factory=lambda: RunConfig(out="runs/eta/reacher-easy-random", threads=1)
+    )
+    """The run folder, resume flag, device and threads."""
+
+
+def evaluate_state_policy(
+    policy: Any, task: str, episodes: int, seed: int, max_episode_steps: int | None = None
+) -> dict[str, Any]:
+    """Episodes of ``policy.act(state)`` on the task's real env with state observations:
+    ``return_mean``/``return_std`` and the normalised score (as
+    :func:`~s2p_gym.offline.evaluation.evaluate_policy` reports them)."""
+    import gymnasium as gym
+
+    import s2p_gym  # noqa: F401  (registers the ids)
+    from s2p_gym.offline.evaluation import score_of
+    from s2p_gym.tasks import get_task
+
+    spec = get_task(task)
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env = gym.make(spec.env_id, obs_type="state", **kwargs)
+    returns = []
+    try:
+        for episode in range(episodes):
+            state, _ = env.reset(seed=seed + episode)
+            total, done = 0.0, False
+            while not done:
+                state, reward, terminated, truncated, _ = env.step(policy.act(state))
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+    finally:
+        env.close()
+    mean, std = float(np.mean(returns)), float(np.std(returns))
+    score = score_of(spec, mean)
+    scale = None if score is None else 100.0 / (spec.expert_score - spec.random_score)
+    return {
+        "returns": returns,
+        "return_mean": mean,
+        "return_std": std,
+        "normalized_score": score,
+        "normalized_std": None if scale is None else std * scale,
+    }
+
+
+def state_evaluator(config: OfflineTrainConfig, task: str, seed: int) -> Evaluator:
+    """The real-env evaluator of a learner on states, the same episodes at every evaluation."""
+    return lambda learner, step: evaluate_state_policy(
+        learner, task, config.eval_episodes, 1_000_000 + 1000 * seed
+    )
+
+
+def train_state_policy(config: StatePolicyConfig) -> dict[str, Any]:
+    """Trains the rollout policy of ``config``; returns the run's summary."""
+    from s2p_gym.data.ids import DatasetId
+    from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.offline.latent_features import LatentData
+    from s2p_gym.offline.train import train
+
+    task = DatasetId.from_id_or_folder(config.dataset).task
+    data = load_offline_data(config.dataset)
+    source = LatentData(data, data.states)
+    evaluator = state_evaluator(config.train, task, config.seed)
+    metadata = {"dataset": config.dataset, "role": "rollout policy eta (state-based)"}
+    return train(config.train, source, config.run, task, config.seed, evaluator, metadata)
