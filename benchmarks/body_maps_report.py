@@ -1,10 +1,12 @@
 """The table and the picture of the body-maps comparison (docs/results/generator.md).
 
 Reads the evaluation JSONs and GIFs that ``benchmarks/generator_body_maps.sh OUT`` leaves in
-``OUT`` (``<task>-body.json``, ``<task>-paper.json`` and their GIFs) and writes
-``OUT/table.md`` (full frame and body region, per horizon, both arms and copying the previous
-real frame) and ``OUT/<task>_strip.png`` (rows: real, paper's architecture, body maps; columns:
-steps of the first held-out episode, generated recurrently from its first frame).
+``OUT`` (``<task>-body.json``, ``<task>-paper.json`` and their GIFs; the training logs as
+``runs/<task>-<arm>/log.csv``) and writes ``OUT/table.md`` (full frame and body region, per
+horizon, both arms and copying the previous real frame), ``OUT/<task>_strip.png`` (rows: real,
+paper's architecture, body maps; columns: steps of the first held-out episode, generated
+recurrently from its first frame) and ``OUT/<task>_curves.png`` (held-out PSNR after 25
+recurrent steps against the training step, both arms).
 
 python benchmarks/body_maps_report.py OUT --tasks cheetah walker reacher
 """
@@ -67,6 +69,35 @@ def strip(out: Path, task: str) -> Path:
     return path
 
 
+def curves(out: Path, task: str) -> Path:
+    """Held-out PSNR after 25 recurrent steps while training, both arms and the baseline."""
+    import csv
+
+    from s2p_gym.plot import Series, line_plot
+
+    series = []
+    for arm, label in (("paper", "paper's architecture"), ("body", "body maps")):
+        with open(out / "runs" / f"{task}-{arm}" / "log.csv", newline="") as handle:
+            rows = [row for row in csv.DictReader(handle) if row.get("holdout_psnr_h25")]
+        series.append(
+            Series(
+                label,
+                [int(row["step"]) for row in rows],
+                [float(row["holdout_psnr_h25"]) for row in rows],
+                reference=float(rows[-1]["copy_prev_psnr_h25"]),
+            )
+        )
+    path = out / f"{task}_curves.png"
+    line_plot(
+        path,
+        series,
+        title=f"{task}: held-out PSNR after 25 recurrent steps (dashed: copy previous frame)",
+        xlabel="gradient step",
+        ylabel="PSNR (dB)",
+    )
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
@@ -76,7 +107,7 @@ def main() -> None:
     (args.out / "table.md").write_text(text)
     print(text)
     for task in args.tasks:
-        print(f"wrote {strip(args.out, task)}")
+        print(f"wrote {strip(args.out, task)} and {curves(args.out, task)}")
 
 
 if __name__ == "__main__":
