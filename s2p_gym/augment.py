@@ -60,6 +60,11 @@ class AugmentConfig:
     variance of the members' means, or their average."""
     penalty: float | None = None
     """lambda of ``r - lambda * u``; unset: the task's value (paper, appendix: 2; finger-spin 1)."""
+    oracle: bool = False
+    """Render the imagined states with MuJoCo instead of the generator (reacher-easy,
+    cartpole-swingup, ball-in-cup-catch, whose observed state determines the physics): the
+    same imagined transitions with true frames, which separates what the generator's image
+    errors cost from what the dynamics model's cost. Not in the paper."""
     context_frames: int = 3
     """Real frames stored in front of each rollout (up to and including I_t): the frame stack
     learners will use."""
@@ -199,10 +204,13 @@ def _check(config: AugmentConfig) -> None:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
 
 
-def resolve_models(config: AugmentConfig, task: str) -> tuple[str, str]:
-    """The generator and dynamics folders: the config's, or the zoo's entry of ``task``."""
+def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str]:
+    """The generator and dynamics folders: the config's, or the zoo's entry of ``task``
+    (no generator for the oracle)."""
     from s2p_gym.zoo import folder_or_entry
 
+    if config.oracle:  # MuJoCo draws the frames: no generator to find
+        return None, folder_or_entry(config.dynamics, task, "--dynamics")
     generator = folder_or_entry(config.generator, task, "--generator")
     return generator, folder_or_entry(config.dynamics, task, "--dynamics")
 
@@ -288,9 +296,18 @@ def augment(
     if config.threads:
         torch.set_num_threads(config.threads)
     source = minari.load_dataset(config.dataset)
+    if config.oracle and not config.name:
+        raise ValueError(
+            "An oracle dataset is not the S2P one: name it, e.g. --name "
+            f"{augmented_dataset_name(config.dataset).removesuffix('-s2p')}-oracle."
+        )
     output = (config.name or augmented_dataset_name(config.dataset)) + f"-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)  # before minutes of generation, not after
     data = load_offline_data(source) if data is None else data
+    if config.oracle:
+        from s2p_gym.envs.state_physics import OracleRenderer
+
+        generator = OracleRenderer(spec.name, data.frames_chw.shape[-1])
     imagination = Imagination(
         dynamics,
         generator,
@@ -334,7 +351,13 @@ def augment(
         ref_max_score=spec.expert_score,
         description=(
             f"S2P-synthetic transitions imagined from {config.dataset}: a dynamics ensemble "
-            f"({dynamics}) and the S2P generator ({generator}). Each episode "
+            f"({dynamics}) and "
+            + (
+                "MuJoCo's rendering (the oracle)"
+                if config.oracle
+                else f"the S2P generator ({generator})"
+            )
+            + ". Each episode "
             "is one rollout after up to "
             f"{config.context_frames - 1} real context transitions; infos['synthetic'] marks "
             "the imagined observations, infos['raw_reward'] the unpenalised rewards."

@@ -42,7 +42,9 @@ class Imagination:
         dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder;
             None: the zoo's ensemble of ``task`` (:mod:`s2p_gym.zoo`).
         generator: an :class:`~s2p_gym.models.generator.S2PGenerator` or its checkpoint folder;
-            None: the zoo's generator of ``task``.
+            None: the zoo's generator of ``task``; an
+            :class:`~s2p_gym.envs.state_physics.OracleRenderer` renders the imagined states
+            with MuJoCo instead (the oracle).
         dataset: the start distribution: an s2p Minari dataset id or an
             :class:`~s2p_gym.data.loader.OfflineData` with frames; None: ``reset_starts``
             resets of the real env (:mod:`s2p_gym.envs.reset_starts`).
@@ -80,13 +82,18 @@ class Imagination:
             raise ValueError(
                 f"uncertainty must be one of {UNCERTAINTY_TYPES}, got {uncertainty!r}."
             )
+        from s2p_gym.envs.state_physics import OracleRenderer
+
         self.device = resolve_device(device)
         self.task = _task_of(dataset, task)
         dynamics, generator = self._models(dynamics, generator)
         dataset = self._start_data(dataset, generator.config.image_size, reset_starts)
         self._check_sizes(dynamics, generator, dataset, self.task)
         self.dynamics = dynamics.to(self.device).eval()
-        self.renderer = FrameRenderer(generator.to(self.device), precision, compile)
+        if isinstance(generator, OracleRenderer):  # MuJoCo draws the imagined states
+            self.renderer = generator
+        else:
+            self.renderer = FrameRenderer(generator.to(self.device), precision, compile)
         self.data = dataset
         self.uncertainty = uncertainty
         self.penalty = self.task.uncertainty_penalty if penalty is None else float(penalty)

@@ -1,0 +1,62 @@
+"""The oracle: imagined states rendered by MuJoCo instead of the generator."""
+
+import minari
+import numpy as np
+import pytest
+import torch
+from tiny_models import tiny_dynamics
+
+from s2p_gym.augment import AugmentConfig, augment
+from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.envs.pixel_env import S2PPixelEnv
+from s2p_gym.envs.state_physics import ORACLE_TASKS, OracleRenderer, physics_from_state
+from s2p_gym.models.images import to_model_images
+
+
+@pytest.mark.parametrize("task", ORACLE_TASKS)
+def test_the_observed_state_gives_back_the_frame(task):
+    env = S2PPixelEnv(task, image_size=24)
+    env.action_space.seed(1)
+    observation, _ = env.reset(seed=1)
+    for _ in range(3):
+        observation, *_ = env.step(env.action_space.sample())
+    physics, scene = physics_from_state(env, observation["state"])
+    np.testing.assert_array_equal(env.render_physics_state(physics, scene), observation["pixels"])
+    state = env.state_from_physics(physics, scene)
+    np.testing.assert_allclose(state, observation["state"], atol=1e-5)
+    renderer = OracleRenderer(task, image_size=24)
+    frames = renderer(torch.from_numpy(observation["state"][None]), torch.zeros(1, 3, 24, 24))
+    torch.testing.assert_close(frames, to_model_images(observation["pixels"][None]))
+    env.close()
+
+
+def test_tasks_whose_state_hides_the_physics_have_no_oracle():
+    with pytest.raises(ValueError, match="does not determine"):
+        OracleRenderer("cheetah-run")
+
+
+def test_an_oracle_augmentation_draws_the_imagined_states_true_frames(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    tiny_dynamics(5, 1).save(tmp_path / "dynamics")
+    config = AugmentConfig(
+        dataset="s2p/cartpole-swingup-random",
+        dynamics=str(tmp_path / "dynamics"),
+        oracle=True,
+        transitions=6,
+        horizon=3,
+    )
+    with pytest.raises(ValueError, match="--name"):
+        augment(config)
+    config.name = "s2p/cartpole-swingup-random-oracle"
+    augment(config)
+    data = load_offline_data("s2p/cartpole-swingup-random-oracle-v0", progress=False)
+    env = S2PPixelEnv("cartpole-swingup", image_size=16)
+    imagined = np.flatnonzero(data.synthetic)
+    assert len(imagined) == 6
+    for frame in data.obs_index[imagined] + 1:
+        drawn = env.render_physics_state(*physics_from_state(env, data.states[frame]))
+        np.testing.assert_array_equal(drawn, data.frames[frame])
+    card = minari.load_dataset("s2p/cartpole-swingup-random-oracle-v0").storage.metadata
+    assert "oracle" in card["description"]
