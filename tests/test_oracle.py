@@ -60,3 +60,26 @@ def test_an_oracle_augmentation_draws_the_imagined_states_true_frames(tmp_path, 
         np.testing.assert_array_equal(drawn, data.frames[frame])
     card = minari.load_dataset("s2p/cartpole-swingup-random-oracle-v0").storage.metadata
     assert "oracle" in card["description"]
+
+
+def test_the_oracle_variant_needs_its_dataset_and_mixes_it(monkeypatch):
+    from s2p_gym.offline import experiment
+    from s2p_gym.offline.experiment import DatasetBatchSources, ExperimentConfig
+
+    config = ExperimentConfig("s2p/reacher-easy-random", variants=("real+oracle",))
+    with pytest.raises(ValueError, match="augment --dataset s2p/reacher-easy-random --oracle"):
+        experiment.run_experiment(config)
+    loaded = []
+
+    def fake_load(dataset, progress=True):
+        from tiny_models import tiny_offline_data
+
+        loaded.append(dataset)
+        return tiny_offline_data(6, 2)
+
+    monkeypatch.setattr(experiment, "load_dataset_source", fake_load)
+    config.oracle_dataset = "s2p/reacher-easy-random-oracle-v0"
+    source = DatasetBatchSources(progress=False)("real+oracle", config)
+    assert loaded == ["s2p/reacher-easy-random", "s2p/reacher-easy-random-oracle-v0"]
+    assert source.real_fraction == config.ratio
+    assert "oracle" in config.data_description("real+oracle")

@@ -19,7 +19,10 @@ Variants (``--variants real real+s2p real100k``):
   (:class:`s2p_gym.data.mixing.MixedSampler`; f = 0.5 as in the paper);
 - ``real100k``: a real dataset of 100k transitions, the paper's reference for "as much real
   data as real + synthetic";
-- ``s2p``: the imagined transitions of the synthetic dataset alone.
+- ``s2p``: the imagined transitions of the synthetic dataset alone;
+- ``real+oracle``: as ``real+s2p``, with the same kind of imagined transitions rendered by
+  MuJoCo instead of the generator (``s2p-gym augment --oracle``; reacher, cartpole,
+  ball-in-cup): what the generator's image errors cost, apart from the dynamics model's.
 """
 
 from __future__ import annotations
@@ -50,9 +53,9 @@ __all__ = [
     "run_experiment",
 ]
 
-Variant = Literal["real", "real+s2p", "real100k", "s2p"]
+Variant = Literal["real", "real+s2p", "real100k", "s2p", "real+oracle"]
 """The data a run of the experiment trains on (see the module docstring)."""
-VARIANTS: tuple[Variant, ...] = ("real", "real+s2p", "real100k", "s2p")
+VARIANTS: tuple[Variant, ...] = ("real", "real+s2p", "real100k", "s2p", "real+oracle")
 
 # Table 1 of the S2P paper (normalised scores): "real" = the algorithm on 50k real
 # transitions, "real+s2p" = 50k real + 50k S2P, "real100k" = the parenthesised values, the
@@ -100,6 +103,9 @@ class ExperimentConfig:
     """The S2P dataset for ``real+s2p`` and ``s2p`` (unset: ``s2p/<task>-<kind>-s2p``)."""
     real100k_dataset: str | None = None
     """A real dataset of 100k transitions (id or folder) for ``real100k``; required by it."""
+    oracle_dataset: str | None = None
+    """The oracle's augmented dataset (``s2p-gym augment --oracle --name ...``, a versioned id)
+    for ``real+oracle``; required by it."""
     ratio: float = 0.5
     """Share f of real transitions in each ``real+s2p`` batch (paper: 0.5)."""
     latent_model: str | None = None
@@ -162,6 +168,17 @@ class ExperimentConfig:
             f"{root}/s2p/{self.dataset_name}-v0 (a dataset folder is accepted as well as an id)."
         )
 
+    def oracle_id(self) -> str:
+        """The oracle's augmented dataset; a clear error says how to make one."""
+        if self.oracle_dataset:
+            return self.oracle_dataset
+        name = f"s2p/{self.dataset_name}-oracle"
+        raise ValueError(
+            "The real+oracle variant needs --oracle-dataset, the same augmentation rendered by "
+            f"MuJoCo:\n  s2p-gym augment --dataset {self.dataset} --oracle --name {name}\nthen "
+            f"pass --oracle-dataset {name}-v0."
+        )
+
     def data_description(self, variant: Variant) -> str:
         """What a variant trains on, for the results table."""
         return {
@@ -169,6 +186,8 @@ class ExperimentConfig:
             "real+s2p": f"{self.dataset} + {self.synthetic_id()} (f = {self.ratio:g})",
             "real100k": self.real100k_dataset or "(not given)",
             "s2p": self.synthetic_id(),
+            "real+oracle": f"{self.dataset} + {self.oracle_dataset or '(not given)'} "
+            f"(f = {self.ratio:g})",
         }[variant]
 
 
@@ -205,6 +224,8 @@ class DatasetBatchSources:
             return [config.real100k_id()]  # raises, naming the build command, when unset
         if variant == "s2p":
             return [config.synthetic_id()]
+        if variant == "real+oracle":
+            return [config.dataset, config.oracle_id()]
         raise ValueError(f"Unknown variant {variant!r}; choose from {', '.join(VARIANTS)}.")
 
     def _load(self, dataset: str, config: ExperimentConfig):
@@ -231,7 +252,7 @@ class DatasetBatchSources:
         for dataset in list(self._cache):
             if dataset not in needed:
                 del self._cache[dataset]
-        if variant in ("real+s2p", "s2p"):
+        if variant in ("real+s2p", "s2p", "real+oracle"):
             # Imported here: the mixing module is not needed by the other variants.
             from s2p_gym.data.mixing import MixedSampler
 
@@ -412,6 +433,8 @@ def run_experiment(
     """
     if make_batch_source is None and "real100k" in config.variants:
         config.real100k_id()  # fail before training anything, naming the build command
+    if make_batch_source is None and "real+oracle" in config.variants:
+        config.oracle_id()
     out = _start_experiment(config)
     make_batch_source = make_batch_source or DatasetBatchSources(latent_model=config.latent_model)
     results = {}
