@@ -420,3 +420,24 @@ def test_dead_builds_staging_folders_are_removed_and_only_those(minari_root):
 def test_a_dataset_id_without_its_namespace_names_the_one_meant():
     with pytest.raises(ValueError, match="pass 's2p/cheetah-run-mixed'"):
         load_offline_data("cheetah-run-mixed")
+
+
+def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    in_memory = load_offline_data("s2p/cartpole-swingup-random", progress=False)
+    path = tmp_path / "frames" / "cartpole.npy"
+    mapped = load_offline_data("s2p/cartpole-swingup-random", progress=False, frames_file=path)
+    assert isinstance(mapped.frames_chw, np.memmap) and not mapped.frames_chw.flags.writeable
+    expected = in_memory.sample(32, np.random.default_rng(7), frame_stack=3)
+    batch = mapped.sample(32, np.random.default_rng(7), frame_stack=3)
+    for key, value in expected.items():
+        np.testing.assert_array_equal(batch[key], value, err_msg=key)
+    # Written once for this build: a second load reuses the file.
+    written = path.stat().st_mtime_ns
+    again = load_offline_data("s2p/cartpole-swingup-random", progress=False, frames_file=path)
+    assert path.stat().st_mtime_ns == written
+    np.testing.assert_array_equal(again.frames_chw, in_memory.frames_chw)
+    assert not list(path.parent.glob(".*partial"))
+    with pytest.raises(ValueError, match=r"\.npy"):
+        load_offline_data("s2p/cartpole-swingup-random", frames_file=tmp_path / "f.bin")

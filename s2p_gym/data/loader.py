@@ -14,8 +14,10 @@ transpose of every batch, which costs more than the gather.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -137,10 +139,21 @@ class OfflineData:
         return batch
 
 
-def load_offline_data(dataset, progress: bool = True, with_physics: bool = False) -> OfflineData:
+def load_offline_data(
+    dataset,
+    progress: bool = True,
+    with_physics: bool = False,
+    frames_file: str | os.PathLike | None = None,
+) -> OfflineData:
     """Reads a Minari dataset (object or id) whose observations are ``{"pixels", "state"}``
     dicts or plain state vectors into :class:`OfflineData`; ``with_physics`` reads each
-    frame's ``infos["physics"]`` and ``infos["scene"]`` too (an s2p dataset stores them)."""
+    frame's ``infos["physics"]`` and ``infos["scene"]`` too (an s2p dataset stores them).
+
+    ``frames_file`` keeps the frames out of memory, for datasets larger than RAM: they are
+    written once, an episode at a time, into that ``.npy`` file, and :attr:`frames_chw` is a
+    read-only memory map of it, so sampling reads only the pages its batches touch (the
+    operating system's page cache keeps the hot ones). A file written for the same dataset
+    build is reused; batches are the same as from memory for the same seed."""
     import minari
 
     if isinstance(dataset, str):
@@ -149,6 +162,7 @@ def load_offline_data(dataset, progress: bool = True, with_physics: bool = False
     total_steps, total_episodes = dataset.total_steps, dataset.total_episodes
     total_frames = total_steps + total_episodes
     frames = states = None
+    mapped = _MappedFrames(frames_file, dataset) if frames_file is not None else None
     actions = rewards = terminals = timeouts = None
     episode_start = np.empty(total_frames, np.int64)
     obs_index = np.empty(total_steps, np.int64)
@@ -179,11 +193,12 @@ def load_offline_data(dataset, progress: bool = True, with_physics: bool = False
             timeouts = np.empty(total_steps, bool)
             if episode_pixels is not None:
                 height, width, channels = episode_pixels.shape[1:]
-                frames = np.empty((total_frames, channels, height, width), np.uint8)
+                shape = (total_frames, channels, height, width)
+                frames = mapped.open(shape) if mapped is not None else np.empty(shape, np.uint8)
         frame_slice = slice(frame_cursor, frame_cursor + steps + 1)
         step_slice = slice(step_cursor, step_cursor + steps)
         states[frame_slice] = episode_states
-        if frames is not None:
+        if frames is not None and (mapped is None or mapped.writing):
             frames[frame_slice] = episode_pixels.transpose(0, 3, 1, 2)
         episode_start[frame_slice] = frame_cursor
         obs_index[step_slice] = np.arange(frame_cursor, frame_cursor + steps)
@@ -204,6 +219,8 @@ def load_offline_data(dataset, progress: bool = True, with_physics: bool = False
         step_cursor += steps
     if states is None:
         raise ValueError("The dataset has no episodes.")
+    if mapped is not None and frames is not None:
+        frames = mapped.finish()
     if (frame_cursor, step_cursor) != (total_frames, total_steps):
         raise ValueError(
             f"The dataset's metadata announces {total_steps} steps in {total_episodes} episodes "
@@ -240,6 +257,54 @@ def _check_namespace(dataset_id: str) -> None:
         f"Dataset ids carry their namespace: pass '{NAMESPACE}/{dataset_id}' instead of "
         f"'{dataset_id}'."
     )
+
+
+class _MappedFrames:
+    """The ``.npy`` file behind a memory-mapped ``frames_chw``: reused when a sidecar JSON says
+    it holds this dataset build's frames, else written (to a temporary name, renamed when
+    complete, so an interrupted load never leaves a file that looks whole)."""
+
+    def __init__(self, path: str | os.PathLike, dataset) -> None:
+        import json
+
+        self.path = Path(path)
+        if self.path.suffix != ".npy":
+            raise ValueError(f"frames_file must end in .npy, got {self.path}.")
+        metadata = dataset.storage.metadata
+        self.identity = {
+            "dataset_id": metadata.get("dataset_id"),
+            "total_steps": dataset.total_steps,
+            "total_episodes": dataset.total_episodes,
+            "requirements": list(metadata.get("requirements", [])),
+        }
+        self.sidecar = self.path.with_suffix(".json")
+        self.writing = not (
+            self.path.is_file()
+            and self.sidecar.is_file()
+            and json.loads(self.sidecar.read_text()) == self.identity
+        )
+        self._temporary = self.path.with_name(f".{self.path.name}.partial")
+        self._array: np.ndarray | None = None
+
+    def open(self, shape: tuple[int, ...]) -> np.ndarray:
+        if not self.writing:
+            array = np.load(self.path, mmap_mode="r")
+            if array.shape != shape or array.dtype != np.uint8:
+                raise ValueError(f"{self.path} holds {array.shape} {array.dtype}, not {shape}.")
+            return array
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._array = np.lib.format.open_memmap(self._temporary, "w+", np.uint8, shape)
+        return self._array
+
+    def finish(self) -> np.ndarray:
+        import json
+
+        if self.writing:
+            self._array.flush()
+            del self._array
+            os.replace(self._temporary, self.path)
+            self.sidecar.write_text(json.dumps(self.identity, indent=2) + "\n")
+        return np.load(self.path, mmap_mode="r")
 
 
 def _read_physics(episode, frames: slice, total_frames: int, physics, scene):
