@@ -5,8 +5,10 @@ Reads the evaluation JSONs and GIFs that ``benchmarks/generator_body_maps.sh OUT
 ``runs/<task>-<arm>/log.csv``) and writes ``OUT/table.md`` (full frame and body region, per
 horizon, both arms and copying the previous real frame), ``OUT/<task>_strip.png`` (rows: real,
 paper's architecture, body maps; columns: steps of the first held-out episode, generated
-recurrently from its first frame) and ``OUT/<task>_curves.png`` (held-out PSNR after 25
-recurrent steps against the training step, both arms).
+recurrently from its first frame), ``OUT/<task>_curves.png`` (held-out PSNR after 25
+recurrent steps against the training step, both arms) and, with ``--late DATASET`` per task,
+``OUT/<task>_late_strip.png``: real over generated at steps 10 to the last of the first
+held-out episode, generated again by the body-maps run ``OUT/runs/<task>-body``.
 
 python benchmarks/body_maps_report.py OUT --tasks cheetah walker reacher
 """
@@ -98,16 +100,48 @@ def curves(out: Path, task: str) -> Path:
     return path
 
 
+LATE_STEPS = (10, 100, 200, 300, 400)
+"""Steps of the late strip, then the episode's last."""
+
+
+def late_strip(out: Path, task: str, dataset: str) -> Path:
+    """Real over generated across a whole held-out episode (recurrent from its first frame)."""
+    from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.models.generator import S2PGenerator
+
+    run = out / "runs" / f"{task}-body"
+    generator = S2PGenerator.load(run)
+    data = load_offline_data(dataset, progress=False)
+    start = json.loads((run / "split.json").read_text())["holdout_episode_starts"][0]
+    length = int((data.episode_start == start).sum())
+    frames, states = data.frames[start : start + length], data.states[start : start + length]
+    generated = generator.generate(states[1:], frames[0])
+    steps = [step for step in LATE_STEPS if step < length - 1] + [length - 1]
+    rows = [
+        np.concatenate([images[step - 1] for step in steps], axis=1)
+        for images in (frames[1:], generated)
+    ]
+    path = out / f"{task}_late_strip.png"
+    image = Image.fromarray(np.concatenate(rows, axis=0))
+    image.resize((image.width * 2, image.height * 2), Image.NEAREST).save(path)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
     parser.add_argument("--tasks", nargs="+", default=["cheetah", "walker", "reacher"])
+    parser.add_argument(
+        "--late", nargs="*", default=[], help="One dataset id per task, for the late strips."
+    )
     args = parser.parse_args()
     text = table(args.out, args.tasks)
     (args.out / "table.md").write_text(text)
     print(text)
     for task in args.tasks:
         print(f"wrote {strip(args.out, task)} and {curves(args.out, task)}")
+    for task, dataset in zip(args.tasks, args.late, strict=False):
+        print(f"wrote {late_strip(args.out, task, dataset)}")
 
 
 if __name__ == "__main__":

@@ -184,6 +184,7 @@ def export_entry(
         dynamics_meta = json.loads((Path(dynamics_run) / "dynamics.json").read_text())
         save_tensors(staging, "dynamics", _half_precision(dynamics), dynamics_meta)
         (staging / CARD).write_text(json.dumps({"task": task, **card}, indent=2) + "\n")
+        staging.chmod(0o755)  # mkdtemp's folder is private; an installed zoo is read by all
         if final.exists():
             shutil.rmtree(final)
         staging.rename(final)
