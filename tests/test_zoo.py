@@ -74,7 +74,7 @@ def test_an_entry_stores_float16_weights_that_load_as_the_models(own_zoo, tmp_pa
 
 def test_missing_entry_names_what_to_do(own_zoo):
     with pytest.raises(KeyError, match="s2p-gym zoo export"):
-        zoo.entry("walker-walk")
+        zoo.entry("cheetah-jump")  # a zero-shot task: never an entry of its own
 
 
 def test_reset_starts_are_the_real_envs_resets():
@@ -187,3 +187,15 @@ def test_an_entry_keeps_a_pose_generators_keypoint_network(tmp_path):
     # float16 weights move the predicted body parts by well under a pixel.
     assert (ends - saved_ends).abs().max() * SIZE / 2 < 0.1
     torch.testing.assert_close(loaded.keypoints.radius, generator.keypoints.radius)
+
+
+def test_the_shipped_entries_load_and_draw_frames_of_their_size():
+    """Every entry that ships (package data) loads as the models its card describes."""
+    shipped = [entry for entry in zoo.entries().values() if entry.folder.parent == zoo.SHIPPED]
+    for entry in shipped:
+        card, generator = entry.card, entry.load_generator()
+        assert card["task"] == entry.task and card["why"]
+        assert generator.config.state_dim == get_task(entry.task).state_dim
+        assert entry.load_dynamics().config.state_dim == generator.config.state_dim
+        assert set(card["generator"]["held_out"]["episode"]) >= {"psnr", "body_psnr"}
+        assert entry.size_bytes < 20e6
