@@ -139,7 +139,7 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_
     episode = next(augmented.iterate_episodes())
     assert episode.infos["synthetic"][-1] and episode.observations["pixels"].shape[1] == SIZE
     with pytest.raises(FileNotFoundError, match="s2p-gym augment"):
-        minari.load_dataset("s2p/walker-walk-random-s2p", download=True)  # not in the zoo
+        minari.load_dataset("s2p/finger-spin-random-s2p", download=True)  # not in the zoo
 
 
 def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
