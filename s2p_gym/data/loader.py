@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-__all__ = ["OfflineData", "load_offline_data", "other_build_warning"]
+__all__ = ["OfflineData", "build_identity", "load_offline_data", "other_build_warning"]
 
 
 @dataclass
@@ -170,21 +170,8 @@ def load_offline_data(
     frame_cursor = step_cursor = 0
     episodes = dataset.iterate_episodes()
     for episode in tqdm(episodes, total=total_episodes, desc="loading", disable=not progress):
-        observations = episode.observations
-        if isinstance(observations, dict):
-            if "state" not in observations:
-                raise ValueError(
-                    f"Expected observations with a 'state' entry, got keys {list(observations)}."
-                )
-            episode_states, episode_pixels = observations["state"], observations.get("pixels")
-        else:
-            episode_states, episode_pixels = observations, None
+        episode_states, episode_pixels = _observations_of(episode)
         steps = len(episode.rewards)
-        if len(episode_states) != steps + 1:
-            raise ValueError(
-                f"Episode {episode.id} has {len(episode_states)} observations for {steps} "
-                "steps; expected steps + 1 (the final observation included)."
-            )
         if states is None:
             states = np.empty((total_frames, episode_states.shape[-1]), np.float32)
             actions = np.empty((total_steps, *episode.actions.shape[1:]), np.float32)
@@ -242,6 +229,40 @@ def load_offline_data(
     )
 
 
+def _observations_of(episode) -> tuple[np.ndarray, np.ndarray | None]:
+    """An episode's states and pixels (None for state-only data), checked to hold one
+    observation more than steps."""
+    observations = episode.observations
+    if isinstance(observations, dict):
+        if "state" not in observations:
+            raise ValueError(
+                f"Expected observations with a 'state' entry, got keys {list(observations)}."
+            )
+        states, pixels = observations["state"], observations.get("pixels")
+    else:
+        states, pixels = observations, None
+    steps = len(episode.rewards)
+    if len(states) != steps + 1:
+        raise ValueError(
+            f"Episode {episode.id} has {len(states)} observations for {steps} steps; expected "
+            "steps + 1 (the final observation included)."
+        )
+    return states, pixels
+
+
+def build_identity(dataset) -> dict:
+    """What identifies a build of a Minari dataset (object): its id, counts and requirements
+    (an s2p dataset's name the simulator versions). Files derived from a dataset (memory-mapped
+    frames, encoded features) are keyed by it, so a rebuilt dataset never reads stale ones."""
+    metadata = dataset.storage.metadata
+    return {
+        "dataset_id": metadata.get("dataset_id"),
+        "total_steps": dataset.total_steps,
+        "total_episodes": dataset.total_episodes,
+        "requirements": list(metadata.get("requirements", [])),
+    }
+
+
 def _check_namespace(dataset_id: str) -> None:
     """Minari ids carry a namespace: ``cheetah-run-mixed`` alone would fail deep inside Minari
     with a message about downloading; name the id that was meant instead."""
@@ -270,13 +291,7 @@ class _MappedFrames:
         self.path = Path(path)
         if self.path.suffix != ".npy":
             raise ValueError(f"frames_file must end in .npy, got {self.path}.")
-        metadata = dataset.storage.metadata
-        self.identity = {
-            "dataset_id": metadata.get("dataset_id"),
-            "total_steps": dataset.total_steps,
-            "total_episodes": dataset.total_episodes,
-            "requirements": list(metadata.get("requirements", [])),
-        }
+        self.identity = build_identity(dataset)
         self.sidecar = self.path.with_suffix(".json")
         self.writing = not (
             self.path.is_file()

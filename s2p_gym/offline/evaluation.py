@@ -16,7 +16,7 @@ import numpy as np
 
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
-__all__ = ["FrameStacker", "evaluate_policy", "score_of"]
+__all__ = ["FrameStacker", "evaluate_policy", "return_statistics", "score_of"]
 
 
 class FrameStacker:
@@ -130,14 +130,23 @@ def evaluate_policy(
     finally:
         if own_env:
             env.close()
+    return {
+        "task": spec.name,
+        "episodes": episodes,
+        "lengths": lengths,
+        **return_statistics(spec, returns),
+    }
+
+
+def return_statistics(spec: TaskSpec, returns: list[float]) -> dict[str, Any]:
+    """``returns`` with their mean and std, raw and normalised (``None`` for a task without
+    reference scores); the score of the mean return equals the mean score, the map being
+    affine."""
     mean, std = float(np.mean(returns)), float(np.std(returns))
     score = score_of(spec, mean)
     scale = None if score is None else 100.0 / (spec.expert_score - spec.random_score)
     return {
-        "task": spec.name,
-        "episodes": episodes,
         "returns": returns,
-        "lengths": lengths,
         "return_mean": mean,
         "return_std": std,
         "normalized_score": score,

@@ -118,14 +118,10 @@ def _sha256(path: Path) -> str:
 
 
 def build_digest(dataset) -> str:
-    """SHA-256 of what identifies a dataset build (a Minari dataset object)."""
-    metadata = dataset.storage.metadata
-    identity = {
-        "dataset_id": metadata.get("dataset_id"),
-        "total_episodes": dataset.total_episodes,
-        "total_steps": dataset.total_steps,
-        "requirements": list(metadata.get("requirements", [])),
-    }
+    """SHA-256 of :func:`~s2p_gym.data.loader.build_identity` (a Minari dataset object)."""
+    from s2p_gym.data.loader import build_identity
+
+    identity = build_identity(dataset)
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 

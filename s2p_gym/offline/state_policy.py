@@ -14,8 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from s2p_gym.config import Inline
 from s2p_gym.offline.train import Evaluator, OfflineTrainConfig
 from s2p_gym.training.run import RunConfig
@@ -52,7 +50,7 @@ def evaluate_state_policy(
     import gymnasium as gym
 
     import s2p_gym  # noqa: F401  (registers the ids)
-    from s2p_gym.offline.evaluation import score_of
+    from s2p_gym.offline.evaluation import return_statistics
     from s2p_gym.tasks import get_task
 
     spec = get_task(task)
@@ -70,16 +68,7 @@ def evaluate_state_policy(
             returns.append(total)
     finally:
         env.close()
-    mean, std = float(np.mean(returns)), float(np.std(returns))
-    score = score_of(spec, mean)
-    scale = None if score is None else 100.0 / (spec.expert_score - spec.random_score)
-    return {
-        "returns": returns,
-        "return_mean": mean,
-        "return_std": std,
-        "normalized_score": score,
-        "normalized_std": None if scale is None else std * scale,
-    }
+    return return_statistics(spec, returns)
 
 
 def state_evaluator(config: OfflineTrainConfig, task: str, seed: int) -> Evaluator:
