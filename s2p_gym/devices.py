@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import contextlib
+from typing import Literal, get_args
 
 import torch
 
-__all__ = ["PRECISIONS", "autocast", "resolve_device", "resolve_precision"]
+__all__ = [
+    "PRECISIONS",
+    "TRAINING_PRECISIONS",
+    "TrainingPrecision",
+    "autocast",
+    "resolve_device",
+    "resolve_precision",
+]
 
 PRECISIONS = ("fp32", "bf16")
 """``fp32``: exact float32. ``bf16``: bfloat16 autocast (weights and losses stay float32)."""
+TrainingPrecision = Literal["auto", "fp32", "bf16"]
+"""A trainer's precision: one of :data:`PRECISIONS`, or ``auto`` (:func:`resolve_precision`)."""
+TRAINING_PRECISIONS: tuple[str, ...] = get_args(TrainingPrecision)
 
 
 def resolve_device(name: str | torch.device) -> torch.device:

@@ -44,6 +44,18 @@ def test_the_decoder_mirrors_the_encoder_and_the_elbo_has_both_terms():
         model.elbo(images, torch.randn(3, 4, 2))
 
 
+def test_the_elbo_under_bfloat16_autocast_is_float32_and_near_the_float32_one():
+    model = small_model(32)
+    images, actions = torch.rand(3, 4, 3, 32, 32) * 2 - 1, torch.randn(3, 3, 2)
+    torch.manual_seed(1)
+    exact = model.elbo(images, actions)["loss"]
+    torch.manual_seed(1)
+    with torch.autocast("cpu", torch.bfloat16):
+        mixed = model.elbo(images, actions)
+    assert mixed["loss"].dtype == mixed["kl"].dtype == torch.float32
+    assert mixed["loss"].item() == pytest.approx(exact.item(), rel=0.02)
+
+
 def test_filtering_step_by_step_gives_the_sequences_features(tmp_path):
     model = small_model()
     images, actions = torch.rand(2, 5, 3, 16, 16) * 2 - 1, torch.randn(2, 4, 2)
@@ -75,7 +87,7 @@ def test_training_lowers_the_held_out_loss_and_resumes(tmp_path, monkeypatch):
     common += ["--sequence-length", "4", "--lr", "1e-3", "--checkpoint-every", "15", *small]
     common += ["--threads", "1", "--holdout-fraction", "0.34"]
     assert main([*common, "--steps", "15"]) == 0
-    assert main([*common, "--steps", "30", "--resume"]) == 0
+    assert main([*common, "--steps", "30", "--resume", "--precision", "bf16"]) == 0
     log = [line.split(",") for line in (out / "log.csv").read_text().splitlines()]
     header, rows = log[0], log[1:]
     assert [row[0] for row in rows] == ["15", "30"]
@@ -123,6 +135,10 @@ def test_features_are_encoded_once_per_model_and_build_and_match_online_filterin
     again = cached_features(tmp_path / "latent", DATASET, cache)
     assert again.folder == first.folder
     np.testing.assert_array_equal(again.features, first.features)
+    # A dataset named by its folder (a real100k build kept outside the Minari root) is the
+    # same build, so the same entry.
+    folder = tmp_path / "minari" / f"{DATASET}-v0"
+    assert cached_features(tmp_path / "latent", str(folder), cache).folder == first.folder
     # ... but another model is another cache entry.
     other = small_model(16, action_dim=1)
     with torch.no_grad():

@@ -22,7 +22,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-__all__ = ["OfflineData", "build_identity", "load_offline_data", "other_build_warning"]
+__all__ = [
+    "OfflineData",
+    "build_identity",
+    "load_offline_data",
+    "open_dataset",
+    "other_build_warning",
+]
 
 
 @dataclass
@@ -145,20 +151,17 @@ def load_offline_data(
     with_physics: bool = False,
     frames_file: str | os.PathLike | None = None,
 ) -> OfflineData:
-    """Reads a Minari dataset (object or id) whose observations are ``{"pixels", "state"}``
-    dicts or plain state vectors into :class:`OfflineData`; ``with_physics`` reads each
-    frame's ``infos["physics"]`` and ``infos["scene"]`` too (an s2p dataset stores them).
+    """Reads a Minari dataset (object, id or folder: :func:`open_dataset`) whose observations
+    are ``{"pixels", "state"}`` dicts or plain state vectors into :class:`OfflineData`;
+    ``with_physics`` reads each frame's ``infos["physics"]`` and ``infos["scene"]`` too (an
+    s2p dataset stores them).
 
     ``frames_file`` keeps the frames out of memory, for datasets larger than RAM: they are
     written once, an episode at a time, into that ``.npy`` file, and :attr:`frames_chw` is a
     read-only memory map of it, so sampling reads only the pages its batches touch (the
     operating system's page cache keeps the hot ones). A file written for the same dataset
     build is reused; batches are the same as from memory for the same seed."""
-    import minari
-
-    if isinstance(dataset, str):
-        _check_namespace(dataset)
-        dataset = minari.load_dataset(dataset)
+    dataset = open_dataset(dataset)
     total_steps, total_episodes = dataset.total_steps, dataset.total_episodes
     total_frames = total_steps + total_episodes
     frames = states = None
@@ -248,6 +251,23 @@ def _observations_of(episode) -> tuple[np.ndarray, np.ndarray | None]:
             "steps + 1 (the final observation included)."
         )
     return states, pixels
+
+
+def open_dataset(dataset):
+    """A Minari dataset from an id (``s2p/reacher-easy-random[-v0]``, read from
+    ``MINARI_DATASETS_PATH``) or a dataset folder (one that holds ``data/``, or ``data/``
+    itself: a dataset outside the Minari root, such as a 100k-step build kept apart); a
+    ``MinariDataset`` is returned as it is."""
+    if not isinstance(dataset, (str, os.PathLike)):
+        return dataset
+    import minari
+
+    path = Path(dataset).expanduser()
+    if path.is_dir():
+        data_path = path / "data" if (path / "data").is_dir() else path
+        return minari.MinariDataset(str(data_path))
+    _check_namespace(str(dataset))
+    return minari.load_dataset(str(dataset))
 
 
 def build_identity(dataset) -> dict:

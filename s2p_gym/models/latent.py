@@ -153,7 +153,8 @@ class Gaussian(nn.Module):
         )
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, raw = self.net(torch.cat(inputs, dim=-1)).chunk(2, dim=-1)
+        # float32 out whatever the autocast: the KL and the sampling need the precision.
+        mean, raw = self.net(torch.cat(inputs, dim=-1)).float().chunk(2, dim=-1)
         return mean, F.softplus(raw) + _MIN_STD
 
 
@@ -254,7 +255,7 @@ class LatentModel(nn.Module):
         reconstructed mean images."""
         self._check(images, actions)
         posterior = self._posterior(self.encode(images), actions, sample=True)
-        reconstruction = self.decode(posterior["latent"])
+        reconstruction = self.decode(posterior["latent"]).float()  # float32 under autocast
         std = self.config.decoder_std
         log_likelihood = -0.5 * ((images - reconstruction) / std) ** 2 - math.log(
             std * math.sqrt(2 * math.pi)

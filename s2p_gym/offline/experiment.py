@@ -195,12 +195,6 @@ def load_dataset_source(dataset: str, progress: bool = True):
     """An :class:`~s2p_gym.data.loader.OfflineData` from a Minari id or a dataset folder."""
     from s2p_gym.data.loader import load_offline_data
 
-    path = Path(dataset).expanduser()
-    if path.is_dir():
-        from minari import MinariDataset
-
-        data_path = path / "data" if (path / "data").is_dir() else path
-        return load_offline_data(MinariDataset(str(data_path)), progress=progress)
     return load_offline_data(dataset, progress=progress)
 
 

@@ -171,16 +171,15 @@ def cached_features(
     cache: str | os.PathLike | None = None,
     device: str = "cpu",
 ) -> LatentFeatures:
-    """The features of ``dataset_id`` under the latent model saved in ``model_dir``: read from
-    the cache when this (model, build) pair was encoded before, else encoded and cached."""
-    import minari
-
-    from s2p_gym.data.loader import load_offline_data
+    """The features of ``dataset_id`` (an id or a dataset folder) under the latent model saved
+    in ``model_dir``: read from the cache when this (model, build) pair was encoded before,
+    else encoded and cached."""
+    from s2p_gym.data.loader import load_offline_data, open_dataset
     from s2p_gym.models.latent import LatentModel
 
     model_dir = Path(model_dir)
     model_digest = _sha256(model_dir / "latent.safetensors")
-    dataset = minari.load_dataset(dataset_id)
+    dataset = open_dataset(dataset_id)
     build = build_digest(dataset)
     name = dataset.storage.metadata.get("dataset_id", dataset_id).replace("/", "_")
     root = Path(cache) if cache is not None else _cache_root()

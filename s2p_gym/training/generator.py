@@ -51,7 +51,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, NamedTuple, get_args
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -68,7 +68,7 @@ from s2p_gym.checkpoint import (
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
-from s2p_gym.devices import autocast, resolve_precision
+from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
 from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
@@ -79,8 +79,6 @@ from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
     from s2p_gym.plot import Series
 
-Precision = Literal["auto", "fp32", "bf16"]
-PRECISION_CHOICES: tuple[str, ...] = get_args(Precision)
 TRAINER = "trainer"
 """Name of a checkpoint's files, ``trainer.safetensors``/``.json``: models, optimisers, step."""
 CHECKPOINT_MARKER = f"{TRAINER}.json"
@@ -110,7 +108,7 @@ class GeneratorTrainConfig:
     lr_decay_steps: int = 0
     """Decay both learning rates linearly over the last N of ``steps`` (the last step runs at
     ``lr / N``); 0 keeps them constant."""
-    precision: Precision = "auto"
+    precision: TrainingPrecision = "auto"
     """``fp32``, ``bf16`` (autocast; weights and losses stay float32) or ``auto``: bf16 where
     the CPU/GPU has it in hardware (the paper: float32)."""
     image_size: int | None = None
@@ -209,9 +207,9 @@ class GeneratorTrainConfig:
                 f"discriminator_norm must be one of {DISCRIMINATOR_NORMS}, got "
                 f"{self.discriminator_norm!r}."
             )
-        if self.precision not in PRECISION_CHOICES:
+        if self.precision not in TRAINING_PRECISIONS:
             raise ValueError(
-                f"precision must be one of {PRECISION_CHOICES}, got {self.precision!r}."
+                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
             )
 
     def generator_config(

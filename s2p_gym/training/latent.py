@@ -35,6 +35,7 @@ from s2p_gym.checkpoint import (
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
+from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
 from s2p_gym.io import write_json
 from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
 from s2p_gym.training.run import Run, RunConfig
@@ -67,6 +68,9 @@ class LatentTrainConfig:
     """Steps between checkpoints (each scores the held-out sequences)."""
     seed: int = 0
     """Seed of the split, the initialisation and the batches."""
+    precision: TrainingPrecision = "fp32"
+    """``fp32``, ``bf16`` (autocast of the convolutions and matmuls; the likelihood, the KL and
+    the weights stay float32) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
     model: Inline[LatentArchitecture] = field(default_factory=LatentArchitecture)
     """The latent model (its action size and image side come from the dataset)."""
     run: Inline[RunConfig] = field(
@@ -85,6 +89,10 @@ class LatentTrainConfig:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
+        if self.precision not in TRAINING_PRECISIONS:
+            raise ValueError(
+                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
+            )
 
 
 class SequenceSampler:
@@ -170,6 +178,7 @@ def train(config: LatentTrainConfig) -> dict:
     from dataclasses import asdict
 
     run = Run(config.run, "latent", f"{TRAINER}.json")
+    precision = resolve_precision(config.precision, run.device)
     torch.manual_seed(config.seed)
     data = load_offline_data(config.dataset)
     if data.frames is None:
@@ -206,7 +215,8 @@ def train(config: LatentTrainConfig) -> dict:
     scores: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
         images, actions = sampler.sample(config.batch_size, rng)
-        result = model.elbo(images.to(run.device), actions.to(run.device))
+        with autocast(run.device, precision):
+            result = model.elbo(images.to(run.device), actions.to(run.device))
         optimizer.zero_grad(set_to_none=True)
         result["loss"].backward()
         optimizer.step()
@@ -229,4 +239,5 @@ def train(config: LatentTrainConfig) -> dict:
                 f"step {step}: held-out -ELBO {scores['holdout_neg_elbo_per_frame']:.1f} per "
                 f"frame, reconstruction PSNR {scores['holdout_psnr']:.2f} dB"
             )
-    return run.finish({"losses": losses, **scores, "latent_dim": model_config.latent_dim})
+    summary = {"losses": losses, **scores, "latent_dim": model_config.latent_dim}
+    return run.finish({**summary, "precision": precision})

@@ -1,0 +1,84 @@
+"""Raw reward against the uncertainty penalty ``lambda * u`` of imagined transitions.
+
+For start states and actions drawn as the augmentation draws them (dataset states, the rollout
+policy's actions), the dynamics ensemble's one-step predictions give the raw reward and, per
+uncertainty type (paper, section 3.2 and the uncertainty ablation of its appendix), ``u`` and
+``lambda * u``. The breakdown names which predicted outputs (state deltas, reward; in the
+ensemble's normalised target space) make the largest member's std vector long, which is what
+``max_var`` measures.
+
+python benchmarks/penalty_statistics.py --dataset s2p/reacher-easy-random \
+    --policy runs/eta/reacher-easy-random --json benchmarks/results/penalty/reacher.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from s2p_gym.augment import rollout_policy
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.models.dynamics import UNCERTAINTY_TYPES, DynamicsEnsemble
+from s2p_gym.offline.experiment import parse_dataset
+from s2p_gym.tasks import get_task
+from s2p_gym.zoo import folder_or_entry
+
+
+def summary(values: np.ndarray) -> dict[str, float]:
+    return {
+        "mean": float(values.mean()),
+        "std": float(values.std()),
+        "p10": float(np.quantile(values, 0.1)),
+        "p50": float(np.quantile(values, 0.5)),
+        "p90": float(np.quantile(values, 0.9)),
+        "max": float(values.max()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--dynamics", default=None, help="unset: the zoo's ensemble of the task")
+    parser.add_argument("--policy", default="random", help="random or an eta run folder")
+    parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    task, _ = parse_dataset(args.dataset)
+    penalty = get_task(task).uncertainty_penalty
+    data = load_offline_data(args.dataset, progress=False)
+    model = DynamicsEnsemble.load(folder_or_entry(args.dynamics, task, "--dynamics"))
+    rng = np.random.default_rng(0)
+    picked = rng.choice(len(data.actions), min(args.samples, len(data.actions)), replace=False)
+    states = data.states[data.obs_index[picked]]
+    actions = rollout_policy(args.policy, data.actions.shape[1])(states, rng)
+    prediction = model.predict(states, actions, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        _, log_std = model(torch.as_tensor(states), torch.as_tensor(actions))
+    largest = log_std.exp().amax(dim=0).numpy()  # (B, ns + 1): the widest member, per output
+    outputs = [f"state[{i}]" for i in range(states.shape[1])] + ["reward"]
+    report = {
+        "dataset": args.dataset,
+        "policy": args.policy,
+        "samples": len(picked),
+        "penalty": penalty,
+        "dataset_reward": summary(data.rewards),
+        "raw_reward": summary(prediction.reward),
+        "lambda_u": {
+            kind: summary(penalty * prediction.uncertainty[kind]) for kind in UNCERTAINTY_TYPES
+        },
+        "widest_member_std": dict(zip(outputs, largest.mean(0).round(4).tolist(), strict=True)),
+    }
+    print(json.dumps(report, indent=2))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
