@@ -466,7 +466,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{prog}: error: {error}", file=sys.stderr)
         return 2
-    if command.report is not None:
+    from s2p_gym.training import distributed
+
+    # Under torchrun, rank 0 holds the run's figures and reports them.
+    if command.report is not None and distributed.is_main():
         command.report(result, config)
     return 0
 

@@ -46,6 +46,7 @@ from s2p_gym.offline.algorithms import (
 )
 from s2p_gym.offline.evaluation import evaluate_policy
 from s2p_gym.tasks import get_task
+from s2p_gym.training import distributed
 from s2p_gym.training.run import Run, RunConfig
 
 __all__ = [
@@ -341,11 +342,14 @@ def train(
             f"{run.out} holds a finished run without a checkpoint to continue from; choose "
             "another --out."
         )
+    distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
     metadata = metadata or {}
     about = {"task": spec.name, "seed": seed, "config": asdict(config), "metadata": metadata}
-    write_json(run.out / "config.json", {**about, "run": asdict(run_config)})
+    if run.is_main:
+        write_json(run.out / "config.json", {**about, "run": asdict(run_config)})
     rng = np.random.default_rng(seed)
     algorithm = _build_learner(config, batch_source, seed, run.device)
+    distributed.synchronise(algorithm.optimizers.values())
     if evaluator is None and algorithm.on_latents:
         raise ValueError(
             "A learner on latent features acts through its latent model: pass "
@@ -358,14 +362,17 @@ def train(
     step, update_seconds = 0, 0.0
     if run.checkpoint is not None:
         step, update_seconds = _restore_checkpoint(run.checkpoint, algorithm, rng)
-    for log in ("eval", "train"):
+    distributed.reseed_per_rank(seed, step)
+    for log in ("eval", "train") if run.is_main else ():
         _drop_rows_after(run.out / f"{log}.csv", step)
 
     losses: dict[str, float] = {}
     start = step
     for step in run.steps(config.steps, initial=start):
         tick = time.perf_counter()
-        losses = algorithm.update(batch_source.sample(config.batch_size, rng, config.frame_stack))
+        # Every rank draws the same global batch and trains on its own rows of it.
+        batch = batch_source.sample(config.batch_size, rng, config.frame_stack)
+        losses = algorithm.update(distributed.shard(batch))
         update_seconds += time.perf_counter() - tick
         if not all(math.isfinite(value) for value in losses.values()):
             raise FloatingPointError(f"Non-finite loss at step {step}: {losses}.")
@@ -373,11 +380,13 @@ def train(
             rate = step / max(update_seconds, 1e-9)
             run.postfix(sps=rate, **losses)
             run.log("train", {"step": step, "updates_per_s": rate, **losses})
-        if step % config.eval_every == 0 or run.final_step:
+        if (step % config.eval_every == 0 or run.final_step) and run.is_main:
             _log_evaluation(run, evaluate, algorithm, step)
         if step % checkpoint_every == 0 or run.final_step:
             run.save_checkpoint(step, _checkpoint_writer(algorithm, rng, step, update_seconds))
 
+    if not run.is_main:  # rank 0 evaluates, saves and summarises
+        return run.finish({**about, "algo": config.algo, "steps": step})
     rows = read_eval_log(run.out / "eval.csv")
     if not rows or rows[-1]["step"] != step:  # resumed at (or past) its last step
         _log_evaluation(run, evaluate, algorithm, step)

@@ -73,6 +73,7 @@ from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
 from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig
+from s2p_gym.training import distributed
 from s2p_gym.training.keypoints import body_geom_count, fit_keypoints
 from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 
@@ -417,13 +418,13 @@ class GeneratorTrainer:
 
     def step(self, state: torch.Tensor, real: torch.Tensor, first: torch.Tensor) -> dict:
         """One discriminator update (when there are discriminators), then one generator update,
-        on ``batch_size`` chains; returns the losses by name.
+        on the chains of ``first`` (``batch_size``, or this rank's share of it under torchrun);
+        returns the losses by name.
 
         ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
         ``first`` the ``batch_size`` real start frames (all on the models' device).
         """
-        config = self.config
-        chain_states = state.view(config.batch_size, config.unroll, -1)
+        chain_states = state.view(first.shape[0], self.config.unroll, -1)
         with autocast(first.device, self.precision):
             fake = unrolled_frames(self.generator, chain_states, first).flatten(0, 1)
         losses = {}
@@ -693,6 +694,7 @@ def _sample_chains(
     """The tensors of :func:`chain_batch` for ``batch_size`` random chains ending at ``ends``
     (with ``self_conditioning``, some start frames generated instead of real)."""
     chains = chain_indices(ends[rng.integers(0, len(ends), config.batch_size)], config.unroll)
+    chains = distributed.shard(chains)  # this rank's rows of the global batch
     state, real, first = chain_batch(data, chains, device)
     if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
         share = config.self_conditioning
@@ -752,7 +754,8 @@ def _fit_keypoints(
         steps=config.keypoint_steps,
     )
     trainer.generator.set_keypoints(fit.model)
-    write_json(run.out / "keypoints.json", fit.report)
+    if run.is_main:
+        write_json(run.out / "keypoints.json", fit.report)
     run.write(
         f"keypoints: held-out end points {fit.report['holdout_error_px_mean']:.2f} px off on "
         f"average (95th percentile {fit.report['holdout_error_px_p95']:.2f} px)"
@@ -773,7 +776,8 @@ def train(config: GeneratorTrainConfig) -> dict:
         norm = config.discriminator_norm if config.adversarial_weight > 0 else None
         check_compatible(*source[:2], model_config, norm, split.record, action=source[2])
     lineage = trained_on_lineage(source[0] if source else None, data, config.dataset)
-    write_json(run.out / "split.json", split.record | {"trained_on_requirements": lineage})
+    if run.is_main:
+        write_json(run.out / "split.json", split.record | {"trained_on_requirements": lineage})
     train_states = data.states[split.train_pairs]
     trainer = build_trainer(config, model_config, train_states, run.device, precision)
     initial = 0
@@ -783,11 +787,14 @@ def train(config: GeneratorTrainConfig) -> dict:
         trainer.load_checkpoint(source[1], optimizers=False)
     elif model_config.pose_maps:
         _fit_keypoints(run, config, trainer, data, split)
+    distributed.synchronise(trainer.optimizers)
+    distributed.reseed_per_rank(config.seed, initial)
 
     rng = np.random.default_rng([config.seed, initial])
     samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]
     eval_starts = split.holdout_starts[: config.holdout_eval_episodes]
-    frames_per_step = config.batch_size * config.unroll
+    distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
+    frames_per_step = config.batch_size * config.unroll  # over all ranks
     started = time.perf_counter()
     losses: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
@@ -797,6 +804,8 @@ def train(config: GeneratorTrainConfig) -> dict:
         images_per_s = (step - initial) * frames_per_step / (time.perf_counter() - started)
         if step % 10 == 0:
             run.postfix(img_s=f"{images_per_s:.0f}", **losses)
+        if not run.is_main:  # rank 0 alone draws, scores and checkpoints
+            continue
         if step % config.sample_every == 0 or run.final_step:
             path = run.out / "samples" / f"step_{step:07d}.png"
             _sample_grid(trainer.generator, data, samples, path, run.device)

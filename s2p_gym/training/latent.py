@@ -38,6 +38,7 @@ from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
 from s2p_gym.io import write_json
 from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
+from s2p_gym.training import distributed
 from s2p_gym.training.run import Run, RunConfig
 
 __all__ = ["LatentTrainConfig", "SequenceSampler", "train"]
@@ -122,8 +123,8 @@ class SequenceSampler:
         return images, actions
 
     def sample(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """``count`` windows drawn uniformly."""
-        return self.windows(self.ends[rng.integers(0, len(self.ends), count)])
+        """``count`` windows drawn uniformly (under torchrun: this rank's rows of them)."""
+        return self.windows(distributed.shard(self.ends[rng.integers(0, len(self.ends), count)]))
 
 
 def held_out_scores(
@@ -178,6 +179,7 @@ def train(config: LatentTrainConfig) -> dict:
     from dataclasses import asdict
 
     run = Run(config.run, "latent", f"{TRAINER}.json")
+    distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
     precision = resolve_precision(config.precision, run.device)
     torch.manual_seed(config.seed)
     data = load_offline_data(config.dataset)
@@ -204,10 +206,11 @@ def train(config: LatentTrainConfig) -> dict:
         model.load_state_dict(module_state_from_tensors(tensors, "model"))
         optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
         initial = saved["step"]
-    write_json(
-        run.out / "split.json",
-        {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()},
-    )
+    distributed.synchronise([optimizer])
+    distributed.reseed_per_rank(config.seed, initial)
+    if run.is_main:
+        split = {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()}
+        write_json(run.out / "split.json", split)
     holdout_images = holdout_images.to(run.device)
     holdout_actions = holdout_actions.to(run.device)
     rng = np.random.default_rng([config.seed, initial])
@@ -223,7 +226,7 @@ def train(config: LatentTrainConfig) -> dict:
         losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
         if step % 10 == 0:
             run.postfix(**losses)
-        if step % config.checkpoint_every == 0 or run.final_step:
+        if (step % config.checkpoint_every == 0 or run.final_step) and run.is_main:
             scores, (real, decoded) = held_out_scores(model, holdout_images, holdout_actions)
             run.save_checkpoint(
                 step,

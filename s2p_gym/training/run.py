@@ -102,11 +102,15 @@ class Run:
         legacy_checkpoints: Sequence[str] = (),
     ) -> None:
         from s2p_gym.devices import resolve_device
+        from s2p_gym.training import distributed
 
         self.config, self.name, self.marker = config, name, checkpoint_marker
         self.out = Path(config.out)
         self._legacy = tuple(legacy_checkpoints)
-        self.device = resolve_device(config.device)
+        self.device = distributed.init(resolve_device(config.device))
+        self.is_main = distributed.is_main()
+        """Whether this process writes the run's files: always, but under torchrun only rank 0
+        (:mod:`s2p_gym.training.distributed`); a trainer guards its own files with it."""
         if config.threads is not None:
             import torch
 
@@ -135,8 +139,11 @@ class Run:
 
     def save_checkpoint(self, step: int, write: Callable[[Path], None]) -> Path:
         """Calls ``write(folder)`` on an empty staging folder, then publishes it as the
-        checkpoint of ``step`` with one rename and deletes the older checkpoints."""
+        checkpoint of ``step`` with one rename and deletes the older checkpoints (rank 0
+        alone under torchrun: the ranks hold the same weights)."""
         root = self.out / CHECKPOINTS
+        if not self.is_main:
+            return root / _step_folder(step)
         root.mkdir(parents=True, exist_ok=True)
         staging = root / f"{STAGING_PREFIX}{os.getpid()}-{_step_folder(step)}"
         shutil.rmtree(staging, ignore_errors=True)
@@ -192,15 +199,20 @@ class Run:
 
         from tqdm import tqdm
 
+        from s2p_gym.training.distributed import agree
+
         self._first_step, self._last_step = initial, initial
         self._started = time.perf_counter()
         minutes = self.config.max_minutes
         deadline = None if minutes is None else self._started + 60 * minutes
-        self._bar = tqdm(total=total, initial=initial, desc=self.name, unit=unit)
+        self._bar = tqdm(
+            total=total, initial=initial, desc=self.name, unit=unit, disable=not self.is_main
+        )
         steps = itertools.count(initial + 1) if total is None else range(initial + 1, total + 1)
         try:
             for step in steps:
-                out_of_time = deadline is not None and time.perf_counter() >= deadline
+                # Ranks stop at the same step, or the others would wait for it forever.
+                out_of_time = deadline is not None and agree(time.perf_counter() >= deadline)
                 self.final_step = step == total or out_of_time
                 try:
                     yield step
@@ -223,7 +235,9 @@ class Run:
         )
 
     def write(self, message: str) -> None:
-        """Prints ``message`` above the progress bar."""
+        """Prints ``message`` above the progress bar (rank 0 alone under torchrun)."""
+        if not self.is_main:
+            return
         bar = getattr(self, "_bar", None)
         if bar is None:
             print(message)
@@ -237,15 +251,20 @@ class Run:
         return done / max(time.perf_counter() - self._started, 1e-9)
 
     def finish(self, summary: Mapping[str, Any]) -> dict:
-        """Writes ``summary.json`` (with the run's wall time, speed and device) and returns it."""
+        """Writes ``summary.json`` (with the run's wall time, speed and device; rank 0 alone
+        under torchrun) and returns it."""
+        from s2p_gym.training.distributed import world_size
+
         full = {
             "steps": self._last_step,
             "seconds": time.perf_counter() - self._started,
             "steps_per_s": self.steps_per_s,
             "device": str(self.device),
+            "ranks": world_size(),
             **summary,
         }
-        write_json(self.out / SUMMARY, full)
+        if self.is_main:
+            write_json(self.out / SUMMARY, full)
         return full
 
 

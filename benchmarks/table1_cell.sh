@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# One cell of the paper's Table 1 in the latent-space protocol (docs/results/offline_rl.md):
+# every input the cell needs, then the experiment, each step skipped when its output exists.
+#
+#   bash benchmarks/table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]
+#   bash benchmarks/table1_cell.sh s2p/reacher-easy-random iql runs/table1
+#
+# 1. eta (random datasets; the paper's Table 2): a state-based IQL on the dataset's own states;
+#    mixed and expert datasets roll out uniform random actions.
+# 2. The S2P dataset (the zoo's generator and dynamics of the task) and, for tasks whose state
+#    determines the physics (reacher, cartpole, ball-in-cup), the oracle's: the same imagined
+#    states rendered by MuJoCo. Uncertainty: ens_var on random datasets, max_var otherwise
+#    (the paper's appendix found max_var over-penalising on random datasets).
+# 3. A 100k-step real dataset, in a Minari root of its own under OUT.
+# 4. The latent model on the real frames (LATENT_STEPS, default 6000: what 38 minutes of one
+#    core train with bf16 on a CPU with AMX; the paper: 300k on a GPU).
+# 5. The experiment: variants real, real+s2p, real100k (and real+oracle), 3 seeds, 100k
+#    updates, 10 evaluation episodes, two processes (one per core) on disjoint variants, then
+#    one pass that gathers every run into results.json / results.md / curves.png.
+set -euo pipefail
+dataset=${1:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
+algo=${2:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
+out=${3:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
+latent_steps=${4:-6000}
+export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
+S2P="python -m s2p_gym"
+name=${dataset#s2p/}
+task=${name%-*}
+kind=${name##*-}
+mkdir -p "$out"
+
+python -c "import minari, s2p_gym; minari.load_dataset('$dataset', download=True)"
+if [ "$kind" = random ]; then
+  policy=$out/eta/$name uncertainty=ens_var
+  [ -f "$policy/summary.json" ] || $S2P train eta --dataset "$dataset" --out "$policy"
+else
+  policy=random uncertainty=max_var
+fi
+augment() {  # augment NAME FLAGS...: one augmented dataset, unless it exists
+  local id=$1
+  shift
+  python -c "import minari; minari.load_dataset('$id')" 2>/dev/null && return 0
+  $S2P augment --dataset "$dataset" --policy "$policy" --uncertainty "$uncertainty" \
+    --name "$id" --threads 1 "$@"
+}
+augment "s2p/$name-s2p" --precision bf16
+variants=(real real+s2p real100k)
+oracle=()
+case $task in reacher-easy | cartpole-swingup | ball-in-cup-catch)
+  augment "s2p/$name-oracle" --oracle
+  variants+=(real+oracle)
+  oracle=(--oracle-dataset "s2p/$name-oracle-v0")
+  ;;
+esac
+root100k=$out/datasets-100k
+[ -d "$root100k/s2p/$name-v0" ] ||
+  MINARI_DATASETS_PATH=$root100k $S2P datasets build "$name" --steps 100000
+latent=$out/latent/$name
+[ -f "$latent/summary.json" ] || $S2P train latent --dataset "$dataset" --out "$latent" \
+  --steps "$latent_steps" --precision bf16 --threads 1 --resume
+
+# Encode every dataset once, before the two processes that share the cache start.
+python - "$latent" "$dataset" "s2p/$name-s2p" "$root100k/s2p/$name-v0" \
+  "${oracle[@]:1}" <<'PY'
+import sys
+from s2p_gym.offline.latent_features import cached_features
+for dataset in sys.argv[2:]:
+    print(dataset, "->", cached_features(sys.argv[1], dataset).folder)
+PY
+
+experiment() {  # experiment VARIANTS...
+  $S2P experiment "$dataset" --algo "$algo" --latent-model "$latent" --variants "$@" \
+    --real100k-dataset "$root100k/s2p/$name-v0" "${oracle[@]}" --steps 100000 \
+    --eval-every 10000 --eval-episodes 10 --out "$out/$name-$algo" --resume
+}
+half=$(((${#variants[@]} + 1) / 2))
+experiment "${variants[@]:0:half}" &
+experiment "${variants[@]:half}" &
+wait
+experiment "${variants[@]}"

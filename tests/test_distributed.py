@@ -1,0 +1,127 @@
+"""Data-parallel training under torchrun: 2 CPU ranks (gloo) against one process."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from safetensors.numpy import load_file
+
+from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.training import distributed
+
+DATASET = "s2p/cartpole-swingup-random"
+# Tolerance of 2 ranks against 1 process with the same global batch: the gradients differ
+# only by the order of float sums (the shards' means averaged against one mean).
+ATOL = 1e-5
+
+
+def run_cli(args: list[str], env: dict, ranks: int = 1) -> subprocess.CompletedProcess:
+    launcher = [sys.executable, "-m", "s2p_gym"]
+    if ranks > 1:
+        launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+        launcher += ["--nproc_per_node", str(ranks), "-m", "s2p_gym"]
+    result = subprocess.run([*launcher, *args], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result
+
+
+@pytest.fixture
+def dataset_env(tmp_path):
+    from s2p_gym.data.build import BuildConfig, build_dataset
+
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"), "OMP_NUM_THREADS": "1"}
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]
+    try:
+        build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    finally:
+        if previous is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+    return env
+
+
+def eta_args(out, steps: int, *extra: str) -> list[str]:
+    args = ["train", "eta", "--dataset", DATASET, "--out", str(out), "--steps", str(steps)]
+    args += ["--batch-size", "16", "--eval-every", "100", "--eval-episodes", "1"]
+    return [*args, "--checkpoint-every", "5", "--iql.hidden", "16", "--threads", "1", *extra]
+
+
+def test_two_ranks_follow_one_process_with_the_same_global_batch_and_resume(tmp_path, dataset_env):
+    single, double, resumed = tmp_path / "single", tmp_path / "double", tmp_path / "resumed"
+    run_cli(eta_args(single, 10), dataset_env)
+    output = run_cli(eta_args(double, 10), dataset_env, ranks=2).stdout
+    assert output.count("eta: 10 steps") == 1  # rank 0 alone reports
+    run_cli(eta_args(resumed, 5), dataset_env, ranks=2)
+    run_cli(eta_args(resumed, 10, "--resume"), dataset_env, ranks=2)
+
+    expected = load_file(str(single / "policy.safetensors"))
+    for folder in (double, resumed):
+        weights = load_file(str(folder / "policy.safetensors"))
+        assert weights.keys() == expected.keys()
+        for name, value in expected.items():
+            np.testing.assert_allclose(weights[name], value, atol=ATOL, err_msg=name)
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["ranks"] == 2 and summary["steps"] == 10
+    # One writer: a single checkpoint and eval log, no staging left by another rank.
+    assert [p.name for p in (double / "checkpoints").iterdir()] == ["step_000000010"]
+    assert len((double / "eval.csv").read_text().splitlines()) == 2
+
+
+def test_a_batch_that_does_not_split_over_the_ranks_is_refused(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    assert distributed.shard_size(16) == 8
+    rows = distributed.shard({"a": np.arange(16), "b": np.arange(32).reshape(16, 2)})
+    np.testing.assert_array_equal(rows["a"], np.arange(8, 16))
+    assert rows["b"].shape == (8, 2) and not distributed.is_main()
+    with pytest.raises(ValueError, match="multiple of 2"):
+        distributed.shard_size(15)
+
+
+def test_one_process_is_untouched():
+    assert distributed.world_size() == 1 and distributed.is_main()
+    batch = {"a": np.arange(5)}
+    assert distributed.shard(batch) is batch
+    assert distributed.agree(True) and not distributed.agree(False)
+
+
+def test_the_generator_on_two_ranks_follows_one_process(tmp_path, dataset_env):
+    def generator_args(out) -> list[str]:
+        args = ["train", "generator", "--dataset", DATASET, "--out", str(out), "--steps", "3"]
+        args += ["--batch-size", "4", "--unroll", "2", "--w-dim", "8", "--base-channels", "4"]
+        args += ["--max-channels", "8", "--mat-hidden", "4", "--no-pose-maps"]
+        args += ["--no-image-encoder", "--no-image-skips", "--precision", "fp32"]
+        return [*args, "--holdout-fraction", "0.34", "--threads", "1"]
+
+    single, double = tmp_path / "single", tmp_path / "double"
+    run_cli(generator_args(single), dataset_env)
+    run_cli(generator_args(double), dataset_env, ranks=2)
+    # Compared by what they draw, not weight by weight: a bias in front of an instance norm
+    # has no gradient but rounding noise, which Adam's first steps scale to +-lr either way.
+    expected, trained = (S2PGenerator.load(folder) for folder in (single, double))
+    torch.manual_seed(0)
+    state = torch.randn(4, expected.config.state_dim)
+    previous = torch.rand(4, 3, 16, 16) * 2 - 1
+    with torch.no_grad():
+        np.testing.assert_allclose(trained(state, previous), expected(state, previous), atol=1e-4)
+    summary = json.loads((double / "summary.json").read_text())
+    assert summary["ranks"] == 2 and summary["steps"] == 3
+
+
+def test_the_latent_model_trains_and_resumes_on_two_ranks(tmp_path, dataset_env):
+    out = tmp_path / "latent"
+    args = ["train", "latent", "--dataset", DATASET, "--out", str(out), "--batch-size", "4"]
+    args += ["--sequence-length", "4", "--feature-dim", "16", "--z1-dim", "4", "--z2-dim", "8"]
+    args += ["--hidden", "16", "--checkpoint-every", "3", "--holdout-fraction", "0.34"]
+    run_cli([*args, "--steps", "3"], dataset_env, ranks=2)
+    run_cli([*args, "--steps", "6", "--resume"], dataset_env, ranks=2)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ranks"] == 2 and summary["steps"] == 6
+    rows = (out / "log.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[0] for row in rows] == ["3", "6"]
