@@ -1,5 +1,6 @@
 # The README's two set-up commands, spelled out. CI runs `make test` (see .ci/run); the tests
-# install the torchrl extra too, since the torchrl adapter is tested against torchrl itself.
+# install the torchrl and ray extras too: the torchrl adapter is tested against torchrl itself,
+# the Ray executors against a local Ray instance.
 PYTHON ?= python
 # The CPU build of torch comes first: a bare "torch" requirement may pull a multi-GB CUDA build.
 INSTALL = $(PYTHON) -m pip install torch==2.13.0 -e
@@ -10,7 +11,7 @@ demo:
 	$(INSTALL) . && s2p-gym demo --out runs/demo
 
 test:
-	$(INSTALL) ".[dev,torchrl]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
+	$(INSTALL) ".[dev,torchrl,ray]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
 
 # A wheel, installed in a fresh environment outside the checkout, builds and loads a dataset
 # (CI runs it after `make test`).

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One cell of the paper's Table 1 in the latent-space protocol (docs/results/offline_rl.md):
+# One cell of the paper's Table 1 in the latent-space protocol (docs/results/offline-rl.md):
 # every input the cell needs, then the experiment, each step skipped when its output exists.
 #
 #   bash benchmarks/table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]
@@ -12,16 +12,18 @@
 #    states rendered by MuJoCo. Uncertainty: ens_var on random datasets, max_var otherwise
 #    (the paper's appendix found max_var over-penalising on random datasets).
 # 3. A 100k-step real dataset, in a Minari root of its own under OUT.
-# 4. The latent model on the real frames (LATENT_STEPS, default 6000: what 38 minutes of one
-#    core train with bf16 on a CPU with AMX; the paper: 300k on a GPU).
+# 4. The latent model on the real frames (LATENT_STEPS, default 4000: about 25 minutes of one
+#    core with bf16 on a CPU with AMX; the paper: 300k on a GPU), at lr 1e-3 and decoder std
+#    0.1: at SLAC's 1e-4 / sqrt(0.1) its posterior collapsed within such a budget
+#    (docs/results/offline-rl.md).
 # 5. The experiment: variants real, real+s2p, real100k (and real+oracle), 3 seeds, 100k
-#    updates, 10 evaluation episodes, two processes (one per core) on disjoint variants, then
-#    one pass that gathers every run into results.json / results.md / curves.png.
+#    updates, 10 evaluation episodes, two runs at a time (one per core); results.json,
+#    results.md and curves.png gather every run.
 set -euo pipefail
 dataset=${1:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
 algo=${2:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
 out=${3:?usage: table1_cell.sh DATASET ALGO OUT [LATENT_STEPS]}
-latent_steps=${4:-6000}
+latent_steps=${4:-4000}
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 S2P="python -m s2p_gym"
 name=${dataset#s2p/}
@@ -56,10 +58,15 @@ root100k=$out/datasets-100k
 [ -d "$root100k/s2p/$name-v0" ] ||
   MINARI_DATASETS_PATH=$root100k $S2P datasets build "$name" --steps 100000
 latent=$out/latent/$name
-[ -f "$latent/summary.json" ] || $S2P train latent --dataset "$dataset" --out "$latent" \
-  --steps "$latent_steps" --precision bf16 --threads 1 --resume
+latent_done() {  # a run stopped by --max-minutes has a summary too: compare its steps
+  python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['steps'] < $latent_steps)" \
+    "$latent/summary.json" 2>/dev/null
+}
+latent_done || $S2P train latent --dataset "$dataset" --out "$latent" \
+  --steps "$latent_steps" --lr 1e-3 --decoder-std 0.1 --checkpoint-every 250 \
+  --precision bf16 --threads 1 --resume
 
-# Encode every dataset once, before the two processes that share the cache start.
+# Encode every dataset once, before the workers that share the cache start.
 python - "$latent" "$dataset" "s2p/$name-s2p" "$root100k/s2p/$name-v0" \
   "${oracle[@]:1}" <<'PY'
 import sys
@@ -68,13 +75,6 @@ for dataset in sys.argv[2:]:
     print(dataset, "->", cached_features(sys.argv[1], dataset).folder)
 PY
 
-experiment() {  # experiment VARIANTS...
-  $S2P experiment "$dataset" --algo "$algo" --latent-model "$latent" --variants "$@" \
-    --real100k-dataset "$root100k/s2p/$name-v0" "${oracle[@]}" --steps 100000 \
-    --eval-every 10000 --eval-episodes 10 --out "$out/$name-$algo" --resume
-}
-half=$(((${#variants[@]} + 1) / 2))
-experiment "${variants[@]:0:half}" &
-experiment "${variants[@]:half}" &
-wait
-experiment "${variants[@]}"
+$S2P experiment "$dataset" --algo "$algo" --latent-model "$latent" --variants "${variants[@]}" \
+  --real100k-dataset "$root100k/s2p/$name-v0" "${oracle[@]}" --steps 100000 \
+  --eval-every 10000 --eval-episodes 10 --workers 2 --out "$out/$name-$algo" --resume

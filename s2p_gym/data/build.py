@@ -20,21 +20,20 @@ import contextlib
 import dataclasses
 import json
 import math
-import multiprocessing
 import os
 import shutil
 import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.config import Positional, shown_as
+from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.behaviour import (
     actor_policy,
     mixed_components,
@@ -42,6 +41,7 @@ from s2p_gym.data.behaviour import (
     uniform_random_policy,
 )
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
+from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import process_alive, write_json, writer_pid
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
@@ -73,7 +73,10 @@ class BuildConfig:
     seed: int = 0
     """Build seed: with the same seed, the same bytes."""
     workers: int = 1
-    """Processes collecting episodes in parallel (one per core is the most useful)."""
+    """Processes (or Ray actors) collecting episodes in parallel (one per core is the most
+    useful)."""
+    parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
+    """Where the workers run: this machine's processes or a Ray cluster (same bytes)."""
     states_only: bool = False
     """Store state observations only (no pixels): id ``s2p/<task>-<kind>-states-v0``."""
     policies: str | None = None
@@ -296,16 +299,15 @@ def build_dataset(config: BuildConfig) -> dict:
     env_spec = _env_spec(spec, config.image_size, obs_type)
 
     start = time.perf_counter()
-    context = multiprocessing.get_context("forkserver")
     initargs = (env_spec, str(folder) if folder else None)
     returns: list[float] = []
-    with (
-        context.Pool(config.workers, _init_worker, initargs) as pool,
-        tqdm(total=len(plan) * spec.episode_steps, desc=dataset_id, unit="step") as bar,
-    ):
+    with tqdm(total=len(plan) * spec.episode_steps, desc=dataset_id, unit="step") as bar:
 
         def episodes():
-            for episode in pool.imap(collect_episode, plan):
+            collected = ordered_map(
+                collect_episode, plan, config.workers, config.parallel, _init_worker, initargs
+            )
+            for episode in collected:
                 returns.append(float(episode["rewards"].sum()))
                 bar.update(len(episode["rewards"]))
                 bar.set_postfix(ret=f"{np.mean(returns):.1f}")

@@ -38,8 +38,10 @@ import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
+from s2p_gym.training import distributed
 from s2p_gym.training.run import RunConfig
 
 __all__ = [
@@ -112,6 +114,12 @@ class ExperimentConfig:
     """Run folder of a pretrained latent model (``s2p-gym train latent``): the learners train
     in its latent space, on every dataset's frames encoded once and cached, and act through
     it (the paper's protocol, appendix B). Unset: end to end on frame-stacked pixels."""
+    workers: int = 1
+    """Runs trained at once, each in a process of its own (or a Ray actor), with the run's
+    ``threads``; 1 trains them one after another in this process."""
+    parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
+    """Where the workers run: this machine's processes, or a Ray cluster (each run a job,
+    its datasets loaded once per worker)."""
     train: Inline[OfflineTrainConfig] = field(default_factory=OfflineTrainConfig)
     """The learner, its settings and the schedule, the same for every run."""
     run: Inline[RunConfig] = field(default_factory=lambda: RunConfig(out=OUT_TEMPLATE, threads=1))
@@ -127,6 +135,8 @@ class ExperimentConfig:
             )
         if self.seeds < 1:
             raise ValueError(f"seeds must be >= 1, got {self.seeds}.")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}.")
         if not 0.0 <= self.ratio <= 1.0:
             raise ValueError(f"ratio is a share of each batch, in [0, 1]; got {self.ratio}.")
         parse_dataset(self.dataset)  # a dataset the runner cannot name fails here
@@ -404,7 +414,8 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{config.train.algo} on {config.dataset}; choose another --out."
             )
     out.mkdir(parents=True, exist_ok=True)
-    write_json(record, asdict(config))
+    if distributed.is_main():
+        write_json(record, asdict(config))
     return out
 
 
@@ -430,14 +441,28 @@ def run_experiment(
     if make_batch_source is None and "real+oracle" in config.variants:
         config.oracle_id()
     out = _start_experiment(config)
-    make_batch_source = make_batch_source or DatasetBatchSources(latent_model=config.latent_model)
-    results = {}
-    for variant in config.variants:
+    jobs = [(variant, seed) for variant in config.variants for seed in range(config.seeds)]
+    if config.workers == 1 and config.parallel.executor == "local":
+        make_batch_source = make_batch_source or DatasetBatchSources(
+            latent_model=config.latent_model
+        )
         summaries = [
             _train_or_reuse(config, variant, seed, make_batch_source, evaluator)
-            for seed in range(config.seeds)
+            for variant, seed in jobs
         ]
-        results[variant] = _variant_results(config, variant, summaries)
+    else:
+        if make_batch_source is not None or evaluator is not None:
+            raise ValueError(
+                "Batch sources and evaluators of your own run in this process: pass workers=1 "
+                "with them (the workers build the default ones)."
+            )
+        summaries = _train_in_workers(config, jobs)
+    if not distributed.is_main():  # under torchrun, rank 0 holds the scores and writes them
+        return {}
+    results = {}
+    for variant in config.variants:
+        of_variant = [s for (v, _), s in zip(jobs, summaries, strict=True) if v == variant]
+        results[variant] = _variant_results(config, variant, of_variant)
 
     payload = {"config": asdict(config), "dataset": config.dataset_name, "variants": results}
     write_json(out / "results.json", payload)
@@ -445,6 +470,41 @@ def run_experiment(
         temp.write_text(_results_markdown(config, results))
     _plot_curves(out / "curves.png", config, results)
     return payload
+
+
+_WORKER: dict[str, Any] = {}
+"""A worker's batch sources, built once and reused by the runs it trains."""
+
+
+def _init_worker(latent_model: str | None) -> None:
+    _WORKER["sources"] = DatasetBatchSources(progress=False, latent_model=latent_model)
+
+
+def _train_job(job: tuple[ExperimentConfig, Variant, int]) -> dict[str, Any]:
+    config, variant, seed = job
+    return _train_or_reuse(config, variant, seed, _WORKER["sources"], None)
+
+
+def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]]) -> list[dict]:
+    """Every run's summary, the unfinished runs trained by ``config.workers`` workers (finished
+    ones read here, not sent)."""
+    summaries: dict[tuple[Variant, int], dict] = {}
+    pending = []
+    for variant, seed in jobs:
+        path = Path(config.run_config(variant, seed).out) / "summary.json"
+        if path.is_file() and config.run.resume:
+            print(f"{variant} seed {seed}: finished earlier, skipped")
+            summaries[variant, seed] = json.loads(path.read_text())
+        else:
+            pending.append((config, variant, seed))
+    trained = ordered_map(
+        _train_job, pending, config.workers, config.parallel, _init_worker, (config.latent_model,)
+    )
+    for (_, variant, seed), summary in zip(pending, trained, strict=True):
+        score = summary.get("final_normalized_score")
+        print(f"{variant} seed {seed}: trained, final score {score}")
+        summaries[variant, seed] = summary
+    return [summaries[job] for job in jobs]
 
 
 def _plot_curves(path: Path, config: ExperimentConfig, results: dict[str, dict]) -> None:

@@ -17,6 +17,7 @@ reads stale features.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -75,7 +76,9 @@ class LatentData:
                 f"{len(features)} features for {len(data.episode_start)} frames: encode this "
                 "very dataset (cached_features)."
             )
-        self.data, self.features = data, np.asarray(features, np.float32)
+        # The frames are not read again: dropping them frees an augmented dataset's gigabytes.
+        self.data = dataclasses.replace(data, frames_chw=None)
+        self.features = np.asarray(features, np.float32)
 
     def __len__(self) -> int:
         return len(self.data)

@@ -1,0 +1,79 @@
+"""The executors of the embarrassingly parallel commands: local processes against Ray."""
+
+import json
+
+import minari
+import numpy as np
+import pytest
+
+from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.executors import ExecutorConfig, ordered_map
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray instance of 2 CPUs for the module's tests, shut down after them."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ExecutorConfig(executor="ray")
+    ray.shutdown()
+
+
+def test_jobs_come_back_in_order(local_ray):
+    # Functions travel by reference: the workers import them (a builtin here; the build test
+    # below runs the package's own, after each actor's initializer made its env).
+    for executor in (ExecutorConfig(), local_ray):
+        assert list(ordered_map(str, range(9), 2, executor)) == [str(job) for job in range(9)]
+
+
+def test_a_build_through_ray_gives_the_local_builds_bytes(tmp_path, monkeypatch, local_ray):
+    episodes = {}
+    for name, executor in (("local", ExecutorConfig()), ("ray", local_ray)):
+        monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / name))
+        config = BuildConfig(name="cartpole-swingup-random", steps=250, workers=2)
+        card = build_dataset(BuildConfig(**{**config.__dict__, "parallel": executor}))
+        assert card["config"]["parallel"]["executor"] == name
+        episodes[name] = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
+    assert len(episodes["ray"]) == len(episodes["local"]) == 2
+    for episode, reference in zip(episodes["ray"], episodes["local"], strict=True):
+        pixels, expected = episode.observations["pixels"], reference.observations["pixels"]
+        assert pixels.tobytes() == expected.tobytes()
+        np.testing.assert_array_equal(episode.actions, reference.actions)
+        np.testing.assert_array_equal(episode.infos["physics"], reference.infos["physics"])
+
+
+def test_bad_executor_settings_name_the_fix():
+    with pytest.raises(ValueError, match="executor must be one of"):
+        ExecutorConfig(executor="dask")
+    with pytest.raises(ValueError, match="--executor ray"):
+        ExecutorConfig(ray_address="auto")
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        list(ordered_map(str, [1], 0))
+
+
+def test_an_experiment_sweep_gives_the_same_runs_in_parallel_and_through_ray(
+    tmp_path, monkeypatch, local_ray
+):
+    from s2p_gym.cli import main
+    from s2p_gym.models.latent import LatentModel, LatentModelConfig
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
+    LatentModel(LatentModelConfig(action_dim=1, image_size=16, **sizes)).save(tmp_path / "latent")
+    args = ["experiment", "s2p/cartpole-swingup-random", "--latent-model", str(tmp_path / "latent")]
+    args += ["--variants", "real", "--seeds", "2", "--steps", "4", "--eval-every", "4"]
+    args += ["--eval-episodes", "1", "--iql.hidden", "8"]
+    finals = {}
+    for name, extra in (
+        ("sequential", []),
+        ("processes", ["--workers", "2"]),
+        ("ray", ["--workers", "2", "--executor", "ray"]),
+    ):
+        assert main([*args, "--out", str(tmp_path / name), *extra]) == 0
+        results = json.loads((tmp_path / name / "results.json").read_text())
+        runs = results["variants"]["real"]["runs"]
+        finals[name] = [(run["seed"], run["final_return_mean"]) for run in runs]
+    assert finals["processes"] == finals["ray"] == finals["sequential"]
+    assert [seed for seed, _ in finals["sequential"]] == [0, 1]
