@@ -136,6 +136,17 @@ def test_learner_losses_are_finite_and_fall(algo, loss_key, overrides):
     assert learner.act(data.batch(np.arange(3))["pixels"]).shape == (3, 2)
 
 
+def test_the_critics_per_state_query_is_the_plain_query_on_repeated_states():
+    from s2p_gym.policies.sac import TwinCritic
+
+    torch.manual_seed(0)
+    critic = TwinCritic(5, 2, 16)
+    states, actions = torch.randn(4, 5), torch.rand(4, 7, 2) * 2 - 1
+    repeated = critic(states.repeat_interleave(7, dim=0), actions.reshape(28, 2))
+    for fast, plain in zip(critic.per_state(states, actions), repeated, strict=True):
+        torch.testing.assert_close(fast, plain.view(4, 7))
+
+
 def test_learner_save_and_load_act_the_same(tmp_path):
     data = tiny_data()
     for algo in ("bc", "iql", "cql"):

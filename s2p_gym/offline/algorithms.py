@@ -575,14 +575,14 @@ class CQL(OfflineAlgorithm):
     ) -> torch.Tensor:
         """``sum_i P_i`` of :class:`CQLConfig`, importance-sampled from the proposals."""
         batch_size, samples = len(z), self.config.sampled_actions
-        # All 3N proposals at the current observation, in one critic call (gradient to z).
-        z_repeated = z.repeat_interleave(samples, dim=0).repeat(3, 1)
-        proposal_q = self.networks["critic"](z_repeated, proposals)
+        # (3 B N, |A|) proposal-major -> (B, 3N, |A|) in the order of log_density; all 3N
+        # actions at the current observation in one critic call (gradient to z).
+        per_state = proposals.view(3, batch_size, samples, -1).transpose(0, 1)
+        proposal_q = self.networks["critic"].per_state(
+            z, per_state.reshape(batch_size, 3 * samples, -1)
+        )
         penalty = torch.zeros((), device=self.device)
         for q_data, q_proposal in zip(data_q, proposal_q, strict=True):
-            # (3, B, N) -> (B, 3N) in the order of log_density.
-            q_proposal = q_proposal.view(3, batch_size, samples).permute(1, 0, 2)
-            q_proposal = q_proposal.reshape(batch_size, 3 * samples)
             log_integral = torch.logsumexp(q_proposal - log_density, dim=1) - math.log(3 * samples)
             penalty = penalty + (log_integral - q_data).mean()
         return penalty

@@ -171,6 +171,19 @@ class TwinCritic(nn.Module):
         joint = torch.cat([state, action], dim=-1)
         return self.q1(joint).squeeze(-1), self.q2(joint).squeeze(-1)
 
+    def per_state(self, state: torch.Tensor, actions: torch.Tensor):
+        """Both Q-values of ``K`` actions per state: ``state (B, S)``, ``actions (B, K, A)`` ->
+        two ``(B, K)``, equal to :meth:`forward` on each state repeated ``K`` times. The
+        state's share of the first layer is computed once per state, not once per action:
+        CQL's penalty queries 30 actions per state."""
+        values = []
+        for q in (self.q1, self.q2):
+            first = q[0]
+            state_part = F.linear(state, first.weight[:, : state.shape[-1]], first.bias)
+            action_part = F.linear(actions, first.weight[:, state.shape[-1] :])
+            values.append(q[1:](state_part.unsqueeze(1) + action_part).squeeze(-1))
+        return values[0], values[1]
+
 
 def save_actor(actor: Actor, path_stem: Path, extra: dict | None = None) -> None:
     """Writes an actor as ``<stem>.safetensors`` + ``<stem>.json``."""
