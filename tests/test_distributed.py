@@ -125,3 +125,22 @@ def test_the_latent_model_trains_and_resumes_on_two_ranks(tmp_path, dataset_env)
     assert summary["ranks"] == 2 and summary["steps"] == 6
     rows = (out / "log.csv").read_text().splitlines()[1:]
     assert [row.split(",")[0] for row in rows] == ["3", "6"]
+
+
+def test_an_experiment_cell_trains_each_run_on_two_ranks(tmp_path, dataset_env):
+    from s2p_gym.models.latent import LatentModel, LatentModelConfig
+
+    sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
+    LatentModel(LatentModelConfig(action_dim=1, image_size=16, **sizes)).save(tmp_path / "latent")
+    env = {**dataset_env, "S2P_GYM_FEATURE_CACHE": str(tmp_path / "cache")}
+    out = tmp_path / "cell"
+    args = ["experiment", DATASET, "--latent-model", str(tmp_path / "latent"), "--seeds", "2"]
+    args += ["--variants", "real", "--steps", "4", "--eval-every", "4", "--eval-episodes", "1"]
+    args += ["--iql.hidden", "8", "--batch-size", "16", "--out", str(out)]
+    output = run_cli(args, env, ranks=2).stdout
+    assert output.count("# Offline RL on") == 1  # rank 0 alone reports the table
+    results = json.loads((out / "results.json").read_text())
+    assert [run["seed"] for run in results["variants"]["real"]["runs"]] == [0, 1]
+    for seed in (0, 1):
+        summary = json.loads((out / "real" / f"seed{seed}" / "summary.json").read_text())
+        assert summary["ranks"] == 2 and np.isfinite(summary["final_return_mean"])

@@ -400,6 +400,9 @@ def _start_experiment(config: ExperimentConfig) -> Path:
     """The experiment folder, made or, with ``--resume``, checked to hold this experiment."""
     out = config.out_dir()
     record = out / "experiment.json"
+    if not distributed.is_main():  # rank 0 checks and writes the record
+        distributed.barrier()
+        return out
     if record.is_file():
         if not config.run.resume:
             raise FileExistsError(
@@ -414,8 +417,8 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{config.train.algo} on {config.dataset}; choose another --out."
             )
     out.mkdir(parents=True, exist_ok=True)
-    if distributed.is_main():
-        write_json(record, asdict(config))
+    write_json(record, asdict(config))
+    distributed.barrier()
     return out
 
 

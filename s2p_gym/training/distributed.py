@@ -37,6 +37,7 @@ import torch
 
 __all__ = [
     "agree",
+    "barrier",
     "init",
     "is_main",
     "rank",
@@ -147,6 +148,13 @@ def reseed_per_rank(seed: int, step: int = 0) -> None:
     if world_size() > 1:
         entropy = np.random.SeedSequence([seed, step, rank()]).generate_state(1)[0]
         torch.manual_seed(int(entropy))
+
+
+def barrier() -> None:
+    """Waits until every rank got here (nothing on one process): after rank 0 wrote what the
+    others read."""
+    if _active():
+        torch.distributed.barrier()
 
 
 def agree(flag: bool) -> bool:
