@@ -41,7 +41,7 @@ fi
 augment() {  # augment NAME FLAGS...: one augmented dataset, unless it exists
   local id=$1
   shift
-  python -c "import minari; minari.load_dataset('$id')" 2>/dev/null && return 0
+  python -c "import minari, s2p_gym; minari.load_dataset('$id')" 2>/dev/null && return 0
   $S2P augment --dataset "$dataset" --policy "$policy" --uncertainty "$uncertainty" \
     --name "$id" --threads 1 "$@"
 }

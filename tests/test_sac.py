@@ -101,6 +101,13 @@ def test_replay_buffer_save_load(tmp_path):
 def test_snapshot_schedule_is_even():
     config = SACConfig(total_steps=10_000, learning_starts=1000, snapshots=3)
     assert snapshot_schedule(config) == [1000, 4000, 7000]
+    # A run stopped at 8k of a 13k schedule: that schedule's snapshots up to where it stopped.
+    stopped = SACConfig(
+        total_steps=8_000, learning_starts=1000, snapshots=3, snapshot_schedule_steps=13_000
+    )
+    assert snapshot_schedule(stopped) == [1000, 5000]
+    with pytest.raises(ValueError, match="snapshot_schedule_steps"):
+        SACConfig(total_steps=8_000, learning_starts=1000, snapshot_schedule_steps=500)
 
 
 def test_config_parses_with_the_flags_of_the_cli():

@@ -71,6 +71,9 @@ class SACConfig:
     """Initial entropy temperature (tuned towards entropy -|A|)."""
     snapshots: int = 10
     """Actor snapshots kept along training, for the mixed datasets."""
+    snapshot_schedule_steps: int | None = None
+    """Steps the snapshots are spread over; unset: ``total_steps``. A run that stops short of
+    a longer schedule keeps that schedule's snapshots (how a run stopped early is redone)."""
     checkpoint_every: int = 10_000
     """Steps between resumable checkpoints."""
     eval_every: int = 10_000
@@ -94,6 +97,13 @@ class SACConfig:
         for name in ("batch_size", "hidden_size", "checkpoint_every", "eval_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
+        if self.snapshot_schedule_steps is not None and not (
+            self.learning_starts < self.snapshot_schedule_steps
+        ):
+            raise ValueError(
+                f"snapshot_schedule_steps must exceed learning_starts ({self.learning_starts}), "
+                f"got {self.snapshot_schedule_steps}."
+            )
         if self.eval_episodes < 1 or self.snapshots < 0:
             raise ValueError(
                 f"Expected eval_episodes >= 1 and snapshots >= 0, got {self.eval_episodes} "
@@ -367,11 +377,13 @@ class _Learner:
 
 
 def snapshot_schedule(config: SACConfig) -> list[int]:
-    """Steps at which actor snapshots are taken: evenly from ``learning_starts`` to the end."""
+    """Steps at which actor snapshots are taken: evenly from ``learning_starts`` to the end of
+    the schedule (``snapshot_schedule_steps``, else ``total_steps``), up to ``total_steps``."""
     if config.snapshots < 1:
         return []
-    points = np.linspace(config.learning_starts, config.total_steps, config.snapshots + 1)
-    return sorted({int(round(p)) for p in points[:-1]})
+    end = config.snapshot_schedule_steps or config.total_steps
+    points = np.linspace(config.learning_starts, end, config.snapshots + 1)
+    return sorted({int(round(p)) for p in points[:-1] if round(p) <= config.total_steps})
 
 
 def train(config: SACConfig) -> dict:
