@@ -30,7 +30,7 @@ def test_a_build_through_ray_gives_the_local_builds_bytes(tmp_path, monkeypatch,
     episodes = {}
     for name, executor in (("local", ExecutorConfig()), ("ray", local_ray)):
         monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / name))
-        config = BuildConfig(name="cartpole-swingup-random", steps=250, workers=2)
+        config = BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16, workers=2)
         card = build_dataset(BuildConfig(**{**config.__dict__, "parallel": executor}))
         assert card["config"]["parallel"]["executor"] == name
         episodes[name] = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
@@ -51,9 +51,7 @@ def test_bad_executor_settings_name_the_fix():
         list(ordered_map(str, [1], 0))
 
 
-def test_an_experiment_sweep_gives_the_same_runs_in_parallel_and_through_ray(
-    tmp_path, monkeypatch, local_ray
-):
+def test_an_experiment_sweep_gives_the_same_runs_through_ray(tmp_path, monkeypatch, local_ray):
     from s2p_gym.cli import main
     from s2p_gym.models.latent import LatentModel, LatentModelConfig
 
@@ -66,14 +64,11 @@ def test_an_experiment_sweep_gives_the_same_runs_in_parallel_and_through_ray(
     args += ["--variants", "real", "--seeds", "2", "--steps", "4", "--eval-every", "4"]
     args += ["--eval-episodes", "1", "--iql.hidden", "8"]
     finals = {}
-    for name, extra in (
-        ("sequential", []),
-        ("processes", ["--workers", "2"]),
-        ("ray", ["--workers", "2", "--executor", "ray"]),
-    ):
+    # (--workers 2 alone runs the same jobs on a local pool: the build above tests that path.)
+    for name, extra in (("sequential", []), ("ray", ["--workers", "2", "--executor", "ray"])):
         assert main([*args, "--out", str(tmp_path / name), *extra]) == 0
         results = json.loads((tmp_path / name / "results.json").read_text())
         runs = results["variants"]["real"]["runs"]
         finals[name] = [(run["seed"], run["final_return_mean"]) for run in runs]
-    assert finals["processes"] == finals["ray"] == finals["sequential"]
+    assert finals["ray"] == finals["sequential"]
     assert [seed for seed, _ in finals["sequential"]] == [0, 1]
