@@ -55,25 +55,32 @@ class LatentTrainConfig:
 
     dataset: str = "s2p/reacher-easy-random"
     """Minari dataset id (pixels + state observations; only pixels and actions are used)."""
-    steps: int = 5000
-    """Gradient steps (the paper: 300k, on a GPU)."""
+    steps: int = 4000
+    """Gradient steps (the paper: 300k, on a GPU; 4000 take about 25 minutes of one CPU core
+    with bf16)."""
     batch_size: int = 16
     """Sequences per step (SLAC: 32)."""
     sequence_length: int = 8
     """Frames per sequence (the paper's tau: 8)."""
-    lr: float = 1e-4
-    """Adam learning rate (SLAC: 1e-4)."""
+    lr: float = 1e-3
+    """Adam learning rate (SLAC: 1e-4, at which the posterior collapses within a CPU budget:
+    docs/results/offline-rl.md)."""
     holdout_fraction: float = 0.1
     """Share of whole episodes held out for the checkpoints' scores (at least one)."""
-    checkpoint_every: int = 500
+    checkpoint_every: int = 250
     """Steps between checkpoints (each scores the held-out sequences)."""
     seed: int = 0
     """Seed of the split, the initialisation and the batches."""
     precision: TrainingPrecision = "fp32"
     """``fp32``, ``bf16`` (autocast of the convolutions and matmuls; the likelihood, the KL and
     the weights stay float32) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
-    model: Inline[LatentArchitecture] = field(default_factory=LatentArchitecture)
-    """The latent model (its action size and image side come from the dataset)."""
+    model: Inline[LatentArchitecture] = field(
+        default_factory=lambda: LatentArchitecture(decoder_std=0.1)
+    )
+    """The latent model (its action size and image side come from the dataset); the decoder's
+    std is 0.1, not SLAC's sqrt(0.1): the reconstruction term then outweighs the KL enough
+    for the posterior to carry the scene within thousands of steps, not hundreds of
+    thousands."""
     run: Inline[RunConfig] = field(
         default_factory=lambda: RunConfig(out="runs/latent/reacher-easy-random")
     )
