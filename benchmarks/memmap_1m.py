@@ -26,11 +26,17 @@ from s2p_gym.io import write_json
 STEPS, SIZE = 1000, 64
 
 
-def resident_mb() -> float:
-    """Current resident set size of this process, MB (Linux)."""
-    with open("/proc/self/statm") as handle:
-        pages = int(handle.read().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+def resident_mb() -> dict[str, float]:
+    """This process's resident memory, MB (Linux): ``anonymous`` (its own allocations, what
+    it costs the machine) and ``file`` (pages of the mapped frames in the page cache, which
+    the kernel reclaims under memory pressure and counts in the RSS)."""
+    fields = {}
+    with open("/proc/self/status") as handle:
+        for line in handle:
+            name, _, value = line.partition(":")
+            if name in ("RssAnon", "RssFile"):
+                fields[name] = int(value.split()[0]) / 1e3  # kB -> MB
+    return {"anonymous": round(fields["RssAnon"], 1), "file": round(fields["RssFile"], 1)}
 
 
 def write_frames(path: Path, episodes: int) -> float:
@@ -75,15 +81,26 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=1000)
     parser.add_argument("--keep", action="store_true", help="keep the 12 GB file afterwards")
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="drop the page cache after writing (root), so batches read the disk as a dataset "
+        "larger than RAM would",
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     path = Path(args.frames_file)
     report: dict = {"episodes": args.episodes, "steps": args.episodes * STEPS, "image_size": SIZE}
     report["write_seconds"] = round(write_frames(path, args.episodes), 1)
+    report["page_cache"] = "warm (just written)"
+    if args.cold:
+        os.sync()
+        Path("/proc/sys/vm/drop_caches").write_text("1\n")
+        report["page_cache"] = "cold (dropped after writing)"
     frames = np.load(path, mmap_mode="r")
     report["frames_gb"] = round(frames.nbytes / 1e9, 2)
     data = offline_data(frames, args.episodes)
-    report["resident_mb_before_sampling"] = round(resident_mb(), 1)
+    report["resident_mb_before_sampling"] = resident_mb()
     rng = np.random.default_rng(0)
     batch = data.sample(args.batch_size, rng, 3)
     assert batch["pixels"].shape == (args.batch_size, 9, SIZE, SIZE), batch["pixels"].shape
@@ -93,7 +110,7 @@ def main() -> None:
     report["batches_per_s"] = round(args.repeats / (time.perf_counter() - start), 1)
     report["batches"] = args.repeats + 1
     report["batch_size"] = args.batch_size
-    report["resident_mb_after_sampling"] = round(resident_mb(), 1)
+    report["resident_mb_after_sampling"] = resident_mb()
     print(report)
     if args.json:
         write_json(args.json, report)
