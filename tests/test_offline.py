@@ -377,6 +377,16 @@ def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="choose another --out"):
         run_experiment(other, make_source, fake_evaluator)
 
+    # A sweep cut short: the finished runs report alone, nothing trains.
+    (out / "real+s2p" / "seed1" / "summary.json").unlink()
+    partial = run_experiment(dataclasses.replace(config, report_only=True), make_source)
+    assert len(calls) == 4
+    assert partial["variants"]["real"]["finished"] == 2
+    assert [run["seed"] for run in partial["variants"]["real+s2p"]["runs"]] == [0]
+    assert "| real+s2p | " in (out / "results.md").read_text()
+    with pytest.raises(FileNotFoundError, match="no experiment"):
+        run_experiment(tiny_experiment(tmp_path / "none", report_only=True))
+
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):
     """Each field of each learner's config is a ``--<algo>.<field>`` flag of the command."""

@@ -114,6 +114,9 @@ class ExperimentConfig:
     """Run folder of a pretrained latent model (``s2p-gym train latent``): the learners train
     in its latent space, on every dataset's frames encoded once and cached, and act through
     it (the paper's protocol, appendix B). Unset: end to end on frame-stacked pixels."""
+    report_only: bool = False
+    """Train nothing: write results.json, results.md and curves.png from the runs finished so
+    far (a sweep still running, or cut short), each variant over the seeds it has."""
     workers: int = 1
     """Runs trained at once, each in a process of its own (or a Ray actor), with the run's
     ``threads``; 1 trains them one after another in this process."""
@@ -439,12 +442,20 @@ def run_experiment(
     Raises:
         FileExistsError: The experiment folder holds an experiment and ``resume`` is off.
     """
+    jobs = [(variant, seed) for variant in config.variants for seed in range(config.seeds)]
+    if config.report_only:
+        out = config.out_dir()
+        if not (out / "experiment.json").is_file():
+            raise FileNotFoundError(f"{out} holds no experiment to report on.")
+        finished = {job: _finished_summary(config, *job) for job in jobs}
+        jobs = [job for job, summary in finished.items() if summary is not None]
+        summaries = [finished[job] for job in jobs]
+        return _write_results(config, out, jobs, summaries)
     if make_batch_source is None and "real100k" in config.variants:
         config.real100k_id()  # fail before training anything, naming the build command
     if make_batch_source is None and "real+oracle" in config.variants:
         config.oracle_id()
     out = _start_experiment(config)
-    jobs = [(variant, seed) for variant in config.variants for seed in range(config.seeds)]
     if config.workers == 1 and config.parallel.executor == "local":
         make_batch_source = make_batch_source or DatasetBatchSources(
             latent_model=config.latent_model
@@ -462,10 +473,23 @@ def run_experiment(
         summaries = _train_in_workers(config, jobs)
     if not distributed.is_main():  # under torchrun, rank 0 holds the scores and writes them
         return {}
+    return _write_results(config, out, jobs, summaries)
+
+
+def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
+    path = Path(config.run_config(variant, seed).out) / "summary.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _write_results(
+    config: ExperimentConfig, out: Path, jobs: list[tuple[Variant, int]], summaries: list[dict]
+) -> dict[str, Any]:
+    """results.json, results.md and curves.png of the runs' summaries; returns the payload."""
     results = {}
     for variant in config.variants:
         of_variant = [s for (v, _), s in zip(jobs, summaries, strict=True) if v == variant]
-        results[variant] = _variant_results(config, variant, of_variant)
+        if of_variant:
+            results[variant] = _variant_results(config, variant, of_variant)
 
     payload = {"config": asdict(config), "dataset": config.dataset_name, "variants": results}
     write_json(out / "results.json", payload)
