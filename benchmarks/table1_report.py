@@ -18,6 +18,8 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 
 def verdict(entry: dict, reference: dict) -> str:
     difference = entry["mean"] - reference["mean"]
@@ -28,13 +30,25 @@ def verdict(entry: dict, reference: dict) -> str:
     return f"{difference:+.1f} against real, within the seeds' spread ({spread:.1f})"
 
 
+def late_mean(entry: dict, start: int) -> tuple[float, float]:
+    """Mean and std over seeds of each seed's score averaged over its evaluations from
+    ``start`` on: a steadier read of where a learner ends than its last evaluation alone."""
+    per_seed = []
+    for run in entry["runs"]:
+        summary = json.loads((Path(run["dir"]) / "summary.json").read_text())
+        scores = [row["normalized_score"] for row in summary["evaluations"] if row["step"] >= start]
+        per_seed.append(float(np.mean(scores)))
+    return float(np.mean(per_seed)), float(np.std(per_seed))
+
+
 def cell_table(results: dict) -> list[str]:
     config = results["config"]
-    algo = config["train"]["algo"].upper()
+    start = config["train"]["steps"] // 2
     lines = [
-        f"| {results['dataset']}, {algo} | variant | ours: mean +- std (per seed) | paper "
-        "| against real |",
-        "|---|---|---|---|---|",
+        f"| {results['dataset']}, {config['train']['algo'].upper()} | seeds | final score: mean "
+        f"+- std (per seed) | mean of the evaluations from {start // 1000}k on | paper | final, "
+        "against real |",
+        "|---|---|---|---|---|---|",
     ]
     variants = results["variants"]
     for name, entry in variants.items():
@@ -43,9 +57,10 @@ def cell_table(results: dict) -> list[str]:
         against = (
             "" if name == "real" or "real" not in variants else verdict(entry, variants["real"])
         )
+        late, late_std = late_mean(entry, start)
         lines.append(
-            f"| | {name} | {entry['mean']:.2f} +- {entry['std']:.2f} ({seeds}) | {paper} "
-            f"| {against} |"
+            f"| {name} | {entry['finished']} | {entry['mean']:.2f} +- {entry['std']:.2f} "
+            f"({seeds}) | {late:.2f} +- {late_std:.2f} | {paper} | {against} |"
         )
     return lines
 
