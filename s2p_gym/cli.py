@@ -458,16 +458,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"\n{PROG}: {' '.join(argv)!r} is not a command.", file=sys.stderr)
         return 2
     prog = f"{PROG} {' '.join(command.words)}"
+    from s2p_gym.training import distributed  # imports torch: not before a command runs
+
     try:
         config = tyro.cli(_load(command.config), args=flags, prog=prog, description=command.help)
         result = _load(command.run)(config)
+        distributed.shutdown()  # under torchrun: every rank waits for rank 0's last writes
     except USER_ERRORS as error:
         if os.environ.get(TRACEBACK_VARIABLE):
             raise
         print(f"{prog}: error: {error}", file=sys.stderr)
         return 2
-    from s2p_gym.training import distributed
-
     # Under torchrun, rank 0 holds the run's figures and reports them.
     if command.report is not None and distributed.is_main():
         command.report(result, config)

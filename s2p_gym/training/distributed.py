@@ -44,6 +44,7 @@ __all__ = [
     "reseed_per_rank",
     "shard",
     "shard_size",
+    "shutdown",
     "synchronise",
     "world_size",
 ]
@@ -155,6 +156,15 @@ def barrier() -> None:
     others read."""
     if _active():
         torch.distributed.barrier()
+
+
+def shutdown() -> None:
+    """Leaves the process group once every rank is done (nothing on one process). Rank 0
+    evaluates and saves after the last step while the others are idle; a rank that exited
+    first would take the group's threads down mid-collective."""
+    if _active():
+        torch.distributed.barrier()
+        torch.distributed.destroy_process_group()
 
 
 def agree(flag: bool) -> bool:
