@@ -346,11 +346,10 @@ def _train_or_reuse(
     evaluator: Evaluator | None,
 ) -> dict[str, Any]:
     """The summary of one run: trained (or resumed) now, or read if it finished earlier."""
+    earlier = _earlier_summary(config, variant, seed)
+    if earlier is not None:
+        return earlier
     run_config = config.run_config(variant, seed)
-    summary_path = Path(run_config.out) / "summary.json"
-    if summary_path.is_file() and config.run.resume:
-        print(f"{variant} seed {seed}: finished earlier, skipped")
-        return json.loads(summary_path.read_text())
     source = make_batch_source(variant, config)
     metadata = {
         "variant": variant,
@@ -481,6 +480,14 @@ def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> 
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def _earlier_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
+    """A run's summary when ``--resume`` skips it, having finished earlier."""
+    summary = _finished_summary(config, variant, seed) if config.run.resume else None
+    if summary is not None:
+        print(f"{variant} seed {seed}: finished earlier, skipped")
+    return summary
+
+
 def _write_results(
     config: ExperimentConfig, out: Path, jobs: list[tuple[Variant, int]], summaries: list[dict]
 ) -> dict[str, Any]:
@@ -518,10 +525,9 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
     summaries: dict[tuple[Variant, int], dict] = {}
     pending = []
     for variant, seed in jobs:
-        path = Path(config.run_config(variant, seed).out) / "summary.json"
-        if path.is_file() and config.run.resume:
-            print(f"{variant} seed {seed}: finished earlier, skipped")
-            summaries[variant, seed] = json.loads(path.read_text())
+        earlier = _earlier_summary(config, variant, seed)
+        if earlier is not None:
+            summaries[variant, seed] = earlier
         else:
             pending.append((config, variant, seed))
     trained = ordered_map(

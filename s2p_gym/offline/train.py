@@ -349,7 +349,6 @@ def train(
         write_json(run.out / "config.json", {**about, "run": asdict(run_config)})
     rng = np.random.default_rng(seed)
     algorithm = _build_learner(config, batch_source, seed, run.device)
-    distributed.synchronise(algorithm.optimizers.values())
     if evaluator is None and algorithm.on_latents:
         raise ValueError(
             "A learner on latent features acts through its latent model: pass "
@@ -362,7 +361,7 @@ def train(
     step, update_seconds = 0, 0.0
     if run.checkpoint is not None:
         step, update_seconds = _restore_checkpoint(run.checkpoint, algorithm, rng)
-    distributed.reseed_per_rank(seed, step)
+    run.distribute(algorithm.optimizers.values(), seed, step)
     for log in ("eval", "train") if run.is_main else ():
         _drop_rows_after(run.out / f"{log}.csv", step)
 

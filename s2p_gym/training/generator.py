@@ -787,8 +787,7 @@ def train(config: GeneratorTrainConfig) -> dict:
         trainer.load_checkpoint(source[1], optimizers=False)
     elif model_config.pose_maps:
         _fit_keypoints(run, config, trainer, data, split)
-    distributed.synchronise(trainer.optimizers)
-    distributed.reseed_per_rank(config.seed, initial)
+    run.distribute(trainer.optimizers, config.seed, initial)
 
     rng = np.random.default_rng([config.seed, initial])
     samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]

@@ -213,8 +213,7 @@ def train(config: LatentTrainConfig) -> dict:
         model.load_state_dict(module_state_from_tensors(tensors, "model"))
         optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
         initial = saved["step"]
-    distributed.synchronise([optimizer])
-    distributed.reseed_per_rank(config.seed, initial)
+    run.distribute([optimizer], config.seed, initial)
     if run.is_main:
         split = {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()}
         write_json(run.out / "split.json", split)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -130,6 +130,16 @@ class Run:
         self._last_step = 0
         self.final_step = False
         """Whether the step :meth:`steps` just yielded is the run's last: checkpoint it."""
+
+    def distribute(self, optimizers: Iterable, seed: int, step: int) -> None:
+        """Joins a trainer's optimisers to torchrun's ranks (nothing on one process): their
+        gradients are averaged over the ranks before every step, and each rank draws the
+        noise inside updates from its own torch RNG stream of ``seed`` and ``step``. Call it
+        after the weights are built or restored (:mod:`s2p_gym.training.distributed`)."""
+        from s2p_gym.training import distributed
+
+        distributed.synchronise(optimizers)
+        distributed.reseed_per_rank(seed, step)
 
     # Checkpoints -------------------------------------------------------------------------
 
