@@ -18,15 +18,17 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.config import Inline
 from s2p_gym.data.build import DATASET_VERSION, write_minari_dataset
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.executors import ExecutorConfig, ordered_map
 
 __all__ = ["AugmentConfig", "augment", "rollout_policy", "augmented_dataset_name"]
 
@@ -81,9 +83,22 @@ class AugmentConfig:
     device: str = "auto"
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
     threads: int | None = None
-    """Torch CPU threads; unset leaves torch's default."""
+    """Torch CPU threads; unset leaves torch's default (1 per worker when ``workers`` > 1)."""
+    workers: int = 1
+    """Processes (or Ray actors) generating batches of rollouts at once, each with the models
+    and the dataset loaded once. Split work draws every batch from a random stream of its own,
+    seeded by (``seed``, batch), so the bytes depend on the seed and ``batch_size`` but not on
+    the number of workers or on the executor; they differ from one process's single stream
+    (``workers`` 1, local), which earlier datasets were built with."""
+    parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
+    """Where the workers run: this machine's processes or a Ray cluster (same bytes)."""
     force: bool = False
     """Replace an existing output dataset."""
+
+    @property
+    def split(self) -> bool:
+        """Whether the batches run as independent jobs (see ``workers``)."""
+        return self.workers > 1 or self.parallel.executor != "local"
 
 
 def augmented_dataset_name(dataset_id: str) -> str:
@@ -136,46 +151,47 @@ def _imagined_values(steps, key: str, row: int, offset: int, fill, dtype) -> np.
     return values
 
 
-def _rollouts(imagination, data, config: AugmentConfig, policy, count: int, rng, bar):
-    """Yields one Minari episode buffer per imagined rollout, ``config.batch_size`` at once."""
-    from minari.data_collector import EpisodeBuffer
-
+def _transition_of_frame(data) -> np.ndarray:
+    """For every stored frame, the transition that leaves it (-1 for an episode's last)."""
     transition_of_frame = np.full(len(data.states), -1, np.int64)
     transition_of_frame[data.obs_index] = np.arange(len(data))
-    episode_id = 0
-    for chunk_start in range(0, count, config.batch_size):
-        size = min(config.batch_size, count - chunk_start)
-        frames, states, initial, previous, _ = imagination.start(rng, size)
-        steps = []
-        for _ in range(config.horizon):
-            actions = np.clip(np.asarray(policy(states, rng), np.float32), -1.0, 1.0)
-            result = imagination.step(states, initial, previous, actions, rng)
-            steps.append((actions, result))
-            states, previous = result["state"], result["frame"]
-            bar.update(size)
-        for row in range(size):
-            context = _context(data, int(frames[row]), config.context_frames)
-            real_steps = transition_of_frame[context[:-1]]
-            pixels = np.concatenate(
-                [data.frames[context], np.stack([r["pixels"][row] for _, r in steps])]
-            )
-            observed_states = np.concatenate(
-                [data.states[context], np.stack([r["state"][row] for _, r in steps])]
-            )
-            actions = np.concatenate(
-                [data.actions[real_steps], np.stack([a[row] for a, _ in steps])]
-            )
-            rewards = np.concatenate(
-                [data.rewards[real_steps], [r["reward"][row] for _, r in steps]]
-            ).astype(np.float64)
-            length = len(rewards)
-            synthetic = np.zeros(length + 1, bool)
-            synthetic[len(context) :] = True
+    return transition_of_frame
 
-            truncations = np.zeros(length, bool)
-            truncations[-1] = True
-            yield EpisodeBuffer(
-                id=episode_id,
+
+def _rollout_batch(imagination, data, transition_of_frame, config, policy, size, rng) -> list:
+    """``size`` imagined rollouts at once, as Minari episode buffers numbered from 0."""
+    from minari.data_collector import EpisodeBuffer
+
+    frames, states, initial, previous, _ = imagination.start(rng, size)
+    steps = []
+    for _ in range(config.horizon):
+        actions = np.clip(np.asarray(policy(states, rng), np.float32), -1.0, 1.0)
+        result = imagination.step(states, initial, previous, actions, rng)
+        steps.append((actions, result))
+        states, previous = result["state"], result["frame"]
+    episodes = []
+    for row in range(size):
+        context = _context(data, int(frames[row]), config.context_frames)
+        real_steps = transition_of_frame[context[:-1]]
+        pixels = np.concatenate(
+            [data.frames[context], np.stack([r["pixels"][row] for _, r in steps])]
+        )
+        observed_states = np.concatenate(
+            [data.states[context], np.stack([r["state"][row] for _, r in steps])]
+        )
+        actions = np.concatenate([data.actions[real_steps], np.stack([a[row] for a, _ in steps])])
+        rewards = np.concatenate(
+            [data.rewards[real_steps], [r["reward"][row] for _, r in steps]]
+        ).astype(np.float64)
+        length = len(rewards)
+        synthetic = np.zeros(length + 1, bool)
+        synthetic[len(context) :] = True
+
+        truncations = np.zeros(length, bool)
+        truncations[-1] = True
+        episodes.append(
+            EpisodeBuffer(
+                id=row,
                 observations={"pixels": pixels, "state": observed_states},
                 actions=actions,
                 rewards=rewards,
@@ -193,13 +209,86 @@ def _rollouts(imagination, data, config: AugmentConfig, policy, count: int, rng,
                     "source_frame": np.full(length + 1, int(frames[row]), np.int64),
                 },
             )
+        )
+    return episodes
+
+
+def _batch_sizes(count: int, batch_size: int) -> list[int]:
+    return [min(batch_size, count - start) for start in range(0, count, batch_size)]
+
+
+def _batch_rng(seed: int, batch: int | None) -> np.random.Generator:
+    """The stream of one job (``batch``), or the single stream of unsplit work (``None``)."""
+    return np.random.default_rng([seed, 0x52A9] if batch is None else [seed, 0x52A9, batch])
+
+
+# -- split work: each worker loads the models and the dataset once --------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(config: AugmentConfig) -> None:
+    # A failing initializer makes multiprocessing respawn the worker forever: keep the error
+    # and raise it from the first job instead.
+    try:
+        import torch
+
+        torch.set_num_threads(config.threads or 1)
+        _WORKER.update(config=config, error=None, **_prepare(config, progress=False))
+    except Exception as error:  # noqa: BLE001  (re-raised in _generate_batch)
+        _WORKER["error"] = error
+
+
+def _generate_batch(job: tuple[int, int]) -> list:
+    batch, size = job
+    worker = _WORKER
+    if worker["error"] is not None:
+        raise RuntimeError("an augmentation worker failed to start") from worker["error"]
+    return _rollout_batch(
+        worker["imagination"],
+        worker["data"],
+        worker["transition_of_frame"],
+        worker["config"],
+        worker["policy"],
+        size,
+        _batch_rng(worker["config"].seed, batch),
+    )
+
+
+def _rollouts(config: AugmentConfig, prepared: dict, count: int, bar) -> Iterator:
+    """Yields the ``count`` imagined rollouts as numbered episode buffers, in batch order."""
+    sizes = _batch_sizes(count, config.batch_size)
+    if config.split:
+        batches = ordered_map(
+            _generate_batch, list(enumerate(sizes)), config.workers, config.parallel,
+            _init_worker, (config,),
+        )  # fmt: skip
+    else:
+        rng = _batch_rng(config.seed, None)
+        batches = (
+            _rollout_batch(
+                prepared["imagination"],
+                prepared["data"],
+                prepared["transition_of_frame"],
+                config,
+                prepared["policy"],
+                size,
+                rng,
+            )
+            for size in sizes
+        )
+    episode_id = 0
+    for episodes in batches:
+        for episode in episodes:
+            yield replace(episode, id=episode_id)
             episode_id += 1
+        bar.update(len(episodes) * config.horizon)
 
 
 def _check(config: AugmentConfig) -> None:
-    for field in ("horizon", "context_frames", "batch_size"):
-        if getattr(config, field) < 1:
-            raise ValueError(f"{field} must be >= 1, got {getattr(config, field)}.")
+    for name in ("horizon", "context_frames", "batch_size", "workers"):
+        if getattr(config, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}.")
     if config.transitions is not None and config.transitions < 1:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
 
@@ -268,6 +357,61 @@ class _RolloutStats:
         }
 
 
+def _prepare(
+    config: AugmentConfig,
+    data=None,
+    policy: BatchPolicy | None = None,
+    start_frames: np.ndarray | None = None,
+    reward_fn=None,
+    task: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """The source dataset, its data, the imagination and the rollout policy of ``config``
+    (what the main process and every worker build once)."""
+    import minari
+    import torch
+
+    from s2p_gym.data.build import task_of_dataset
+    from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.envs.synthetic_env import Imagination
+    from s2p_gym.tasks import get_task
+
+    spec = get_task(task) if task else task_of_dataset(config.dataset)
+    generator, dynamics = resolve_models(config, spec.name)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    source = minari.load_dataset(config.dataset)
+    data = load_offline_data(source, progress=progress) if data is None else data
+    renderer = generator
+    if config.oracle:
+        from s2p_gym.envs.state_physics import OracleRenderer
+
+        renderer = OracleRenderer(spec.name, data.frames_chw.shape[-1])
+    imagination = Imagination(
+        dynamics,
+        renderer,
+        data,
+        task=spec.name,
+        penalty=config.penalty,
+        uncertainty=config.uncertainty,
+        start_frames=start_frames,
+        reward_fn=reward_fn,
+        precision=config.precision,
+        compile=config.compile,
+        device=config.device,
+    )
+    return {
+        "spec": spec,
+        "source": source,
+        "data": data,
+        "generator": generator,
+        "dynamics": dynamics,
+        "imagination": imagination,
+        "policy": policy or rollout_policy(config.policy, imagination.action_dim),
+        "transition_of_frame": _transition_of_frame(data),
+    }
+
+
 def augment(
     config: AugmentConfig,
     data=None,
@@ -280,22 +424,17 @@ def augment(
 
     ``data`` (an OfflineData of ``config.dataset``), ``policy``, ``start_frames`` and
     ``reward_fn`` (see :class:`~s2p_gym.envs.synthetic_env.Imagination`) override what the
-    config names; the zero-shot commands use them.
+    config names; the zero-shot commands use them, in one process.
     """
-    import minari
-    import torch
-
-    from s2p_gym.data.build import refuse_overwrite, task_of_dataset
-    from s2p_gym.data.loader import load_offline_data
-    from s2p_gym.envs.synthetic_env import Imagination
-    from s2p_gym.tasks import get_task
+    from s2p_gym.data.build import refuse_overwrite
 
     _check(config)
-    spec = get_task(task) if task else task_of_dataset(config.dataset)
-    generator, dynamics = resolve_models(config, spec.name)
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    source = minari.load_dataset(config.dataset)
+    overrides = (data, policy, start_frames, reward_fn)
+    if config.split and any(value is not None for value in overrides):
+        raise ValueError(
+            "Overridden data, policies, start frames or rewards (the zero-shot commands) run "
+            "in one process: workers 1, executor local."
+        )
     if config.oracle and not config.name:
         raise ValueError(
             "An oracle dataset is not the S2P one: name it, e.g. --name "
@@ -303,32 +442,15 @@ def augment(
         )
     output = (config.name or augmented_dataset_name(config.dataset)) + f"-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)  # before minutes of generation, not after
-    data = load_offline_data(source) if data is None else data
-    if config.oracle:
-        from s2p_gym.envs.state_physics import OracleRenderer
-
-        generator = OracleRenderer(spec.name, data.frames_chw.shape[-1])
-    imagination = Imagination(
-        dynamics,
-        generator,
-        data,
-        task=spec.name,
-        penalty=config.penalty,
-        uncertainty=config.uncertainty,
-        start_frames=start_frames,
-        reward_fn=reward_fn,
-        precision=config.precision,
-        compile=config.compile,
-        device=config.device,
-    )
-    policy = policy or rollout_policy(config.policy, imagination.action_dim)
-    rollouts = math.ceil((config.transitions or len(data)) / config.horizon)
-    rng = np.random.default_rng([config.seed, 0x52A9])
+    prepared = _prepare(config, data, policy, start_frames, reward_fn, task)
+    spec, source, imagination = prepared["spec"], prepared["source"], prepared["imagination"]
+    generator, dynamics = prepared["generator"], prepared["dynamics"]
+    rollouts = math.ceil((config.transitions or len(prepared["data"])) / config.horizon)
     stats, start = _RolloutStats(), time.perf_counter()
 
     def episodes() -> Iterator:
         with tqdm(total=rollouts * config.horizon, desc=output, unit="transition") as bar:
-            for episode in _rollouts(imagination, data, config, policy, rollouts, rng, bar):
+            for episode in _rollouts(config, prepared, rollouts, bar):
                 stats.add(episode)
                 yield episode
 

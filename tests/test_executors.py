@@ -5,7 +5,9 @@ import json
 import minari
 import numpy as np
 import pytest
+from tiny_models import tiny_dynamics, tiny_generator
 
+from s2p_gym.augment import AugmentConfig, augment
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.executors import ExecutorConfig, ordered_map
 
@@ -40,6 +42,43 @@ def test_a_build_through_ray_gives_the_local_builds_bytes(tmp_path, monkeypatch,
         assert pixels.tobytes() == expected.tobytes()
         np.testing.assert_array_equal(episode.actions, reference.actions)
         np.testing.assert_array_equal(episode.infos["physics"], reference.infos["physics"])
+
+
+def test_split_augmentation_gives_the_same_bytes_on_any_workers_and_executor(
+    tmp_path, monkeypatch, local_ray
+):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="reacher-easy-random", steps=20, image_size=16))
+    tiny_dynamics(6, 2, members=3).save(tmp_path / "dynamics")
+    tiny_generator(6, 16).save(tmp_path / "generator")
+    base = {"generator": str(tmp_path / "generator"), "dynamics": str(tmp_path / "dynamics")}
+    base.update(dataset="s2p/reacher-easy-random", transitions=10, batch_size=3, threads=1)
+    episodes = {}
+    for name, workers, executor in (
+        ("one", 1, ExecutorConfig()),
+        ("local", 2, ExecutorConfig()),
+        ("ray", 2, local_ray),
+    ):
+        card = augment(
+            AugmentConfig(**base, name=f"s2p/{name}", workers=workers, parallel=executor)
+        )
+        assert card["rollouts"] == 10
+        episodes[name] = list(minari.load_dataset(f"s2p/{name}-v0").iterate_episodes())
+    # Split work: the same bytes whoever ran which batch.
+    for episode, reference in zip(episodes["ray"], episodes["local"], strict=True):
+        assert episode.id == reference.id
+        assert (
+            episode.observations["pixels"].tobytes() == reference.observations["pixels"].tobytes()
+        )
+        np.testing.assert_array_equal(episode.actions, reference.actions)
+        np.testing.assert_array_equal(
+            episode.infos["source_frame"], reference.infos["source_frame"]
+        )
+    # One process keeps its single stream, the bytes of datasets augmented before splitting.
+    starts = {name: [int(e.infos["source_frame"][0]) for e in episodes[name]] for name in episodes}
+    assert starts["one"] != starts["local"]
+    with pytest.raises(ValueError, match="one process"):
+        augment(AugmentConfig(**base, name="s2p/zero-shot", workers=2), policy=lambda s, rng: s)
 
 
 def test_bad_executor_settings_name_the_fix():
