@@ -15,7 +15,8 @@
 # 4. The latent model on the real frames (LATENT_STEPS, default 4000: about 25 minutes of one
 #    core with bf16 on a CPU with AMX; the paper: 300k on a GPU), at lr 1e-3 and decoder std
 #    0.1: at SLAC's 1e-4 / sqrt(0.1) its posterior collapsed within such a budget
-#    (docs/results/offline-rl.md).
+#    (docs/results/offline-rl.md). Precision auto: bf16 where the hardware has it (AMX,
+#    AVX-512 BF16, GPUs), fp32 elsewhere, where emulated bf16 is tens of times slower.
 # 5. The experiment: variants real, real+s2p, real100k (and real+oracle), 3 seeds, 100k
 #    updates, 10 evaluation episodes, two runs at a time (one per core); results.json,
 #    results.md and curves.png gather every run.
@@ -45,7 +46,7 @@ augment() {  # augment NAME FLAGS...: one augmented dataset, unless it exists
   $S2P augment --dataset "$dataset" --policy "$policy" --uncertainty "$uncertainty" \
     --name "$id" --threads 1 "$@"
 }
-augment "s2p/$name-s2p" --precision bf16
+augment "s2p/$name-s2p" --precision auto
 variants=(real real+s2p real100k)
 oracle=()
 case $task in reacher-easy | cartpole-swingup | ball-in-cup-catch)
@@ -64,7 +65,7 @@ latent_done() {  # a run stopped by --max-minutes has a summary too: compare its
 }
 latent_done || $S2P train latent --dataset "$dataset" --out "$latent" \
   --steps "$latent_steps" --lr 1e-3 --decoder-std 0.1 --checkpoint-every 250 \
-  --precision bf16 --threads 1 --resume
+  --precision auto --threads 1 --resume
 
 # Encode every dataset once, before the workers that share the cache start.
 python - "$latent" "$dataset" "s2p/$name-s2p" "$root100k/s2p/$name-v0" \

@@ -72,8 +72,10 @@ class AugmentConfig:
     learners will use."""
     batch_size: int = 256
     """Rollouts generated in parallel."""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware."""
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
+    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware
+    (AVX-512 BF16 or AMX; Ampere and later) and is emulated, slower, elsewhere; ``auto`` picks
+    bf16 where it pays."""
     compile: bool = False
     """``torch.compile`` the generator: a one-off compile time for faster steps after it."""
     name: str | None = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import warnings
 from typing import Literal, get_args
 
 import torch
@@ -55,11 +56,20 @@ def bf16_is_fast(device: torch.device) -> bool:
 
 
 def resolve_precision(name: str, device: torch.device) -> str:
-    """``"auto"``: ``bf16`` where :func:`bf16_is_fast`, else ``fp32``; others as given."""
+    """``"auto"``: ``bf16`` where :func:`bf16_is_fast`, else ``fp32``; others as given, with a
+    warning for ``bf16`` where it is emulated (tens of times slower than float32 on a CPU
+    without AVX-512 BF16 or AMX)."""
     if name == "auto":
         return "bf16" if bf16_is_fast(device) else "fp32"
     if name not in PRECISIONS:
         raise ValueError(f"precision must be 'auto' or one of {PRECISIONS}, got {name!r}.")
+    if name == "bf16" and not bf16_is_fast(device):
+        warnings.warn(
+            f"bf16 has no hardware support on this {device.type} and is emulated, slower than "
+            "fp32; pass --precision auto (or fp32).",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return name
 
 

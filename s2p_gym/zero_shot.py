@@ -183,8 +183,10 @@ class WalkerRunConfig:
     """Episodes to render; unset: all."""
     batch_size: int = 64
     """Episodes generated in parallel."""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """Generator arithmetic: ``bf16`` autocast pays on hardware with bfloat16 units."""
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
+    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware
+    (AVX-512 BF16 or AMX; Ampere and later) and is emulated, slower, elsewhere; ``auto`` picks
+    bf16 where it pays."""
     device: str = "auto"
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
     threads: int | None = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -347,7 +348,8 @@ def test_generator_config_is_its_architecture_on_the_data():
         GeneratorArchitecture(base_channels=64, max_channels=32)
 
 
-def test_precision_helpers():
+def test_precision_helpers(monkeypatch):
+    from s2p_gym import devices
     from s2p_gym.devices import autocast, bf16_is_fast, resolve_precision
 
     cpu = torch.device("cpu")
@@ -356,6 +358,13 @@ def test_precision_helpers():
     with pytest.raises(ValueError, match="precision"):
         resolve_precision("fp16", cpu)
     a = torch.randn(4, 4)
+    for fast in (False, True):  # bf16 as asked, with a warning where it is emulated
+        monkeypatch.setattr(devices, "bf16_is_fast", lambda device, fast=fast: fast)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert resolve_precision("bf16", cpu) == "bf16"
+        assert any("emulated" in str(w.message) for w in caught) == (not fast)
+        assert resolve_precision("auto", cpu) == ("bf16" if fast else "fp32")
     with autocast(cpu, "bf16"):
         assert (a @ a).dtype == torch.bfloat16
     with autocast(cpu, "fp32"):

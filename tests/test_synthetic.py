@@ -207,3 +207,13 @@ def test_augmented_dataset_name_of_real_pixel_datasets_only():
     for not_real_pixels in ("s2p/cheetah-run-mixed-s2p", "s2p/walker-run-mixed-states"):
         with pytest.raises(ValueError, match="--name"):
             augmented_dataset_name(not_real_pixels)
+
+
+def test_the_generator_precision_auto_picks_what_the_hardware_runs_fast():
+    from s2p_gym.devices import resolve_precision
+
+    dynamics, generator = tiny_models()
+    chosen = Imagination(dynamics, generator, tiny_data(), task=TASK, precision="auto")
+    assert chosen.renderer.precision == resolve_precision("auto", torch.device("cpu"))
+    with pytest.raises(ValueError, match="precision must be"):
+        Imagination(dynamics, generator, tiny_data(), task=TASK, precision="fp16")

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from s2p_gym.devices import PRECISIONS, autocast
+from s2p_gym.devices import PRECISIONS, autocast, resolve_precision
 from s2p_gym.models.generator import S2PGenerator
 
 __all__ = ["PRECISIONS", "FrameRenderer"]
@@ -30,18 +30,18 @@ class FrameRenderer:
 
     Args:
         generator: a trained :class:`S2PGenerator` (moved to eval mode).
-        precision: ``"fp32"`` (exact) or ``"bf16"`` (autocast; see the module docstring).
+        precision: ``"fp32"`` (exact), ``"bf16"`` (autocast; see the module docstring) or
+            ``"auto"`` (bf16 where the hardware supports it, see
+            :func:`~s2p_gym.devices.resolve_precision`).
         compile: wrap the generator in ``torch.compile`` (slow first call, faster after).
     """
 
     def __init__(
         self, generator: S2PGenerator, precision: str = "fp32", compile: bool = False
     ) -> None:
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}.")
         self.generator = generator.eval()
-        self.precision = precision
         self.device = generator.device
+        self.precision = resolve_precision(precision, self.device)
         # channels-last lets oneDNN pick its blocked convolution kernels on CPU; it changes
         # the memory layout only, never the values.
         self._memory_format = (
