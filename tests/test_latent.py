@@ -228,6 +228,8 @@ def test_an_experiment_cell_runs_in_a_latent_models_space(tmp_path, monkeypatch)
     assert set(results["variants"]) == {"real", "real+s2p"}
     summary = json.loads((out / "real" / "seed0" / "summary.json").read_text())
     assert summary["obs_shape"] == [12] and summary["metadata"]["latent_model"]
-    assert "latent space of the pretrained model" in (out / "results.md").read_text()
+    markdown = (out / "results.md").read_text()
+    assert "latent space of the pretrained model" in markdown and "hidden 8" in markdown
+    assert "feature_dim" not in markdown  # the pixel encoder's settings are not this run's
     # Encoded once: one cache entry for the dataset, shared by both variants.
     assert len(list((tmp_path / "cache").glob("*/*/features.json"))) == 1

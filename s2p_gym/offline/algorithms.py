@@ -69,12 +69,17 @@ Algo = Literal["bc", "iql", "cql"]
 """The learners' names."""
 
 
+PIXEL_ENCODER_SETTINGS = ("feature_dim", "encoder_channels", "augment")
+"""The :class:`LearnerConfig` fields of the pixel encoder, unused by learners on latents."""
+
+
 @dataclass
 class LearnerConfig:
     """What every learner shares: the pixel encoder, the MLP width and the augmentation.
 
-    The paper's learners use MLPs of 1024x1024 on a pretrained latent; here a small DrQ-style
-    encoder is trained end to end by the learner's own loss.
+    The paper's learners use MLPs of 1024x1024 on a pretrained latent model's features; here
+    they run on such features (``experiment --latent-model``, where the encoder settings are
+    unused) or on pixels through a small DrQ-style encoder trained by the learner's own loss.
     """
 
     hidden: int = 256

@@ -40,6 +40,7 @@ from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
+from s2p_gym.offline.algorithms import PIXEL_ENCODER_SETTINGS
 from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
 from s2p_gym.training import distributed
 from s2p_gym.training.run import RunConfig
@@ -319,9 +320,11 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
             f"{_format_score(entry['mean'], entry['std'])} | "
             f"{'-' if paper is None else f'{paper:.2f}'} |"
         )
+    learner = asdict(train_config.learner())
+    if config.latent_model is not None:  # no pixel encoder to describe
+        learner = {k: v for k, v in learner.items() if k not in PIXEL_ENCODER_SETTINGS}
     settings = ", ".join(
-        f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
-        for k, v in asdict(train_config.learner()).items()
+        f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in learner.items()
     )
     if config.latent_model is None:
         protocol = (
