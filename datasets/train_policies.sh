@@ -15,7 +15,7 @@ declare -A STEPS=(
   [cartpole-swingup]=50000
   [ball-in-cup-catch]=60000
   [walker-walk]=410000
-  [walker-run]=40000
+  [walker-run]=100000
   [cheetah-run]=120000
   [finger-spin]=60000
 )

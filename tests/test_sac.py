@@ -73,6 +73,12 @@ def test_train_writes_policies_and_resumes(tmp_path):
     assert (shipped / "card.json").read_text() == (out / "policy" / "card.json").read_text()
     with pytest.raises(FileExistsError, match="--force"):
         export_policy(out, shipped)
+    (shipped / "snapshot_0000001.safetensors").write_bytes(b"of an older run")
+    export_policy(out, shipped, overwrite=True)  # replaced whole: nothing of the old export
+    assert sorted(p.name for p in shipped.iterdir()) == sorted(
+        p.name for p in (out / "policy").iterdir()
+    )
+    assert [p.name for p in shipped.parent.iterdir()] == ["cartpole-swingup"]
 
 
 def test_actor_round_trip_and_bounds(tmp_path):

@@ -18,6 +18,8 @@ their single checkpoint in ``<out>/checkpoint/`` resume the same way.
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -224,11 +226,25 @@ def export_policy(run_dir: str | Path, destination: str | Path, overwrite: bool 
         raise FileNotFoundError(f"{source} has no card.json: is {run_dir} a finished SAC run?")
     if destination.exists() and not overwrite:
         raise FileExistsError(f"{destination} exists; pass --force to replace it.")
-    destination.mkdir(parents=True, exist_ok=True)
-    for weights in sorted(source.glob("*.safetensors")):
-        tensors, config = load_tensors(source, weights.stem)
-        save_tensors(destination, weights.stem, {k: v.half() for k, v in tensors.items()}, config)
-    (destination / "card.json").write_text((source / "card.json").read_text())
+    # Written beside, then swapped in whole: a replaced folder keeps no file of the old run
+    # (a stale snapshot beside the new card), and a failed export leaves the old one intact.
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{destination.name}.", dir=destination.parent))
+    try:
+        for weights in sorted(source.glob("*.safetensors")):
+            tensors, config = load_tensors(source, weights.stem)
+            half = {k: v.half() for k, v in tensors.items()}
+            save_tensors(staging, weights.stem, half, config)
+        (staging / "card.json").write_text((source / "card.json").read_text())
+        if destination.exists():
+            replaced = staging.with_name(staging.name + ".replaced")
+            destination.rename(replaced)
+            staging.rename(destination)
+            shutil.rmtree(replaced)
+        else:
+            staging.rename(destination)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return destination
 
 
