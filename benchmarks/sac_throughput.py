@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from s2p_gym.devices import cpu_description
+
 BATCH = 256
 
 
@@ -106,22 +108,12 @@ def main() -> None:
         for label, runs in rows.items()
     }
     record = {"task": args.task, "batch_size": BATCH, "best_of": args.repeats}
-    record |= {"summary": summary, "runs": rows, "cpu": _cpu_name()}
+    record |= {"summary": summary, "runs": rows, "cpu": cpu_description()}
     print(json.dumps(record["summary"], indent=2))
     if args.json:
         from s2p_gym.io import write_json
 
         write_json(args.json, record)
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from s2p_gym.devices import cpu_description
 from s2p_gym.io import write_json
 
 TASK_KIND = "cartpole-swingup-random"
@@ -124,7 +125,8 @@ def main() -> None:
     args.workdir.mkdir(parents=True, exist_ok=False)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     env["S2P_GYM_FEATURE_CACHE"] = str(args.workdir / "feature-cache")
-    record = {"machine": f"{os.cpu_count()} CPU cores", "dataset": DATASET}
+    record = {"machine": f"{os.cpu_count()} CPU cores", "cpu": cpu_description()}
+    record["dataset"] = DATASET
     record["build"] = {
         "steps": args.build_steps,
         "rows": builds(args.workdir, env, args.build_steps),

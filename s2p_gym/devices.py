@@ -10,6 +10,7 @@ import torch
 
 __all__ = [
     "PRECISIONS",
+    "cpu_description",
     "TRAINING_PRECISIONS",
     "TrainingPrecision",
     "autocast",
@@ -53,6 +54,22 @@ def bf16_is_fast(device: torch.device) -> bool:
         # Not oneDNN's own check: it says yes for any AVX-512 CPU, where bf16 is emulated.
         return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
     return False
+
+
+def cpu_description() -> dict:
+    """The CPU that timings were taken on: its model name (Linux; else the platform's) and
+    whether bf16 runs natively on it, since both change every recorded rate."""
+    import platform
+    from pathlib import Path
+
+    name = platform.processor() or "unknown"
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    return {"model": name, "bf16_is_fast": bf16_is_fast(torch.device("cpu"))}
 
 
 def resolve_precision(name: str, device: torch.device) -> str:

@@ -369,6 +369,8 @@ def test_precision_helpers(monkeypatch):
         assert (a @ a).dtype == torch.bfloat16
     with autocast(cpu, "fp32"):
         assert (a @ a).dtype == torch.float32
+    described = devices.cpu_description()  # what benchmarks record beside their rates
+    assert described["model"] and described["bf16_is_fast"] is True  # the patched answer
 
 
 def test_losses_reduce_in_float32_under_bf16_outputs():
