@@ -422,6 +422,12 @@ def train(config: SACConfig) -> dict:
         resumed_step, episodes = _load_checkpoint(run.checkpoint, config, learner, buffer, rng)
     policy = run.out / "policy"
     policy.mkdir(exist_ok=True)
+    # Snapshots past the checkpoint were taken by a continuation that was cut short: the
+    # resumed run takes its own again (or, finished earlier, none).
+    for weights in policy.glob("snapshot_*.safetensors"):
+        if int(weights.stem.split("_")[1]) > resumed_step:
+            weights.unlink()
+            weights.with_suffix(".json").unlink(missing_ok=True)
     schedule = snapshot_schedule(config)
 
     state, _ = env.reset(seed=config.seed + episodes)  # a resumed run starts a fresh episode
