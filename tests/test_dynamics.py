@@ -374,6 +374,17 @@ def legacy_config(out: Path, **overrides) -> DynamicsTrainConfig:
     return DynamicsTrainConfig(**(values | overrides))
 
 
+def flattened(tree: dict, prefix: str = "") -> dict:
+    """A nested dict as one dict of ``a/b/c`` keys (what ``pytest.approx`` compares)."""
+    flat = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat |= flattened(value, f"{prefix}{key}/")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
 def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, monkeypatch):
     data = linear_data(episodes=6, steps=30)
     monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
@@ -382,20 +393,22 @@ def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, mo
     report = evaluate_checkpoint(
         DynamicsEvaluateConfig(checkpoint=str(out), dataset="synthetic/linear", json=None)
     )
-    expected = json.loads((LEGACY / "evaluation.json").read_text())
-    assert report == expected | {"checkpoint": str(out)}
+    expected = json.loads((LEGACY / "evaluation.json").read_text()) | {"checkpoint": str(out)}
+    # Written on another CPU, whose float kernels round differently: equal to rounding.
+    assert flattened(report) == pytest.approx(flattened(expected), rel=1e-6)
     loaded = DynamicsEnsemble.load(out)  # what the synthetic env and augment load
     assert (
         loaded.elites.tolist() == json.loads((LEGACY / "train_summary.json").read_text())["elites"]
     )
-    # The same config fits the same ensemble: the fit's numerics are those of the old run.
+    # The same config fits the same ensemble: the fit's numerics are those of the old run (to
+    # float rounding across CPUs).
     split = json.loads((LEGACY / "split.json").read_text())
     rows = episode_transitions(
         data, np.setdiff1d(data.episode_start, split["holdout_episode_starts"])
     )
     refit = train_on_data(data, legacy_config(out), transitions=rows)
     for key, value in loaded.state_dict().items():
-        torch.testing.assert_close(refit.state_dict()[key], value, rtol=0, atol=0, msg=key)
+        torch.testing.assert_close(refit.state_dict()[key], value, rtol=0, atol=1e-6, msg=key)
     before = (out / "dynamics.safetensors").read_bytes()
     with pytest.raises(FileExistsError, match="--resume"):
         train(legacy_config(out))
