@@ -33,6 +33,10 @@ LPIPS_PACKAGE_DISTANCES = {
     "alex": [0.1693953275680542, 0.0982331857085228],
     "vgg": [0.10968410223722458, 0.11830033361911774],
 }
+# Relative tolerance against them: float32 sums round differently on other CPUs' kernels,
+# and VGG's 13 convolutions compound it (2.2e-4 between the AVX-512 CPU that printed the
+# reference and an AVX2 one; AlexNet's 5 stay within 1e-5).
+LPIPS_RTOL = {"alex": 1e-5, "vgg": 1e-3}
 
 
 def frames(seed: int, shape=(3, 32, 32, 3)) -> np.ndarray:
@@ -60,7 +64,9 @@ def test_backbones_follow_torchvisions_layout():
 @pytest.mark.parametrize("net", ["alex", "vgg"])
 def test_lpips_matches_the_lpips_package(net):
     model, x, y = deterministic_lpips(net)
-    np.testing.assert_allclose(model(x, y).numpy(), LPIPS_PACKAGE_DISTANCES[net], rtol=1e-5)
+    np.testing.assert_allclose(
+        model(x, y).numpy(), LPIPS_PACKAGE_DISTANCES[net], rtol=LPIPS_RTOL[net]
+    )
 
 
 def test_lpips_input_scaling_is_v0_1s():
