@@ -160,10 +160,13 @@ def _transition_of_frame(data) -> np.ndarray:
     return transition_of_frame
 
 
-def _rollout_batch(imagination, data, transition_of_frame, config, policy, size, rng) -> list:
-    """``size`` imagined rollouts at once, as Minari episode buffers numbered from 0."""
+def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> list:
+    """``size`` imagined rollouts at once, as Minari episode buffers numbered from 0, with
+    the models and data of :func:`_prepare`."""
     from minari.data_collector import EpisodeBuffer
 
+    imagination, data, policy = prepared["imagination"], prepared["data"], prepared["policy"]
+    transition_of_frame = prepared["transition_of_frame"]
     frames, states, initial, previous, _ = imagination.start(rng, size)
     steps = []
     for _ in range(config.horizon):
@@ -246,15 +249,8 @@ def _generate_batch(job: tuple[int, int]) -> list:
     worker = _WORKER
     if worker["error"] is not None:
         raise RuntimeError("an augmentation worker failed to start") from worker["error"]
-    return _rollout_batch(
-        worker["imagination"],
-        worker["data"],
-        worker["transition_of_frame"],
-        worker["config"],
-        worker["policy"],
-        size,
-        _batch_rng(worker["config"].seed, batch),
-    )
+    config = worker["config"]
+    return _rollout_batch(worker, config, size, _batch_rng(config.seed, batch))
 
 
 def _rollouts(config: AugmentConfig, prepared: dict, count: int, bar) -> Iterator:
@@ -267,18 +263,7 @@ def _rollouts(config: AugmentConfig, prepared: dict, count: int, bar) -> Iterato
         )  # fmt: skip
     else:
         rng = _batch_rng(config.seed, None)
-        batches = (
-            _rollout_batch(
-                prepared["imagination"],
-                prepared["data"],
-                prepared["transition_of_frame"],
-                config,
-                prepared["policy"],
-                size,
-                rng,
-            )
-            for size in sizes
-        )
+        batches = (_rollout_batch(prepared, config, size, rng) for size in sizes)
     episode_id = 0
     for episodes in batches:
         for episode in episodes:
