@@ -12,11 +12,11 @@ cd "$(dirname "$0")/.."
 
 declare -A STEPS=(
   [reacher-easy]=100000
-  [cartpole-swingup]=50000
+  [cartpole-swingup]=100000
   [ball-in-cup-catch]=60000
   [walker-walk]=410000
   [walker-run]=100000
-  [cheetah-run]=120000
+  [cheetah-run]=500000
   [finger-spin]=60000
 )
 

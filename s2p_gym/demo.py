@@ -55,6 +55,9 @@ class DemoConfig:
     """Gradient steps of the generator (the README's generators train 1000s)."""
     generator_batch_size: int = 2
     """Chains per generator step (each of the trainer's default 6 recurrent frames)."""
+    keypoint_steps: int = 4000
+    """Adam steps of the body maps' keypoint fit before the generator trains (the trainer's
+    default; a generator trained for a handful of steps needs far fewer)."""
     models: Literal["zoo", "train"] = "zoo"
     """``zoo``: the task's pretrained generator and dynamics ensemble (``s2p-gym zoo list``);
     ``train``: train both here, briefly. A task the zoo lacks is trained."""
@@ -168,7 +171,13 @@ def _prepare(config: DemoConfig) -> Path:
     models of an unfinished one are its own, half-trained, and are removed."""
     if config.episodes < 2:
         raise ValueError(f"episodes must be >= 2 (one is held out), got {config.episodes}.")
-    for name in ("generator_steps", "dynamics_steps", "augment_transitions", "rollout_steps"):
+    for name in (
+        "generator_steps",
+        "keypoint_steps",
+        "dynamics_steps",
+        "augment_transitions",
+        "rollout_steps",
+    ):
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}.")
     out = Path(config.out)
@@ -262,6 +271,7 @@ def _train_generator(config: DemoConfig, dataset_id: str, out: Path) -> dict:
             dataset=dataset_id,
             steps=config.generator_steps,
             batch_size=config.generator_batch_size,
+            keypoint_steps=config.keypoint_steps,
             holdout_fraction=1 / config.episodes,
             checkpoint_every=config.generator_steps,
             sample_every=config.generator_steps,

@@ -53,24 +53,27 @@ def eta_args(out, steps: int, *extra: str) -> list[str]:
 
 
 def test_two_ranks_follow_one_process_with_the_same_global_batch_and_resume(tmp_path, dataset_env):
-    single, double, resumed = tmp_path / "single", tmp_path / "double", tmp_path / "resumed"
+    # The 2-rank run stops half-way and resumes: one launch fewer than a straight run beside a
+    # resumed one, and the same two checks (ranks follow one process, resume continues).
+    single, double = tmp_path / "single", tmp_path / "double"
     run_cli(eta_args(single, 10), dataset_env)
-    output = run_cli(eta_args(double, 10), dataset_env, ranks=2).stdout
+    run_cli(eta_args(double, 5), dataset_env, ranks=2)
+    output = run_cli(eta_args(double, 10, "--resume"), dataset_env, ranks=2).stdout
     assert output.count("eta: 10 steps") == 1  # rank 0 alone reports
-    run_cli(eta_args(resumed, 5), dataset_env, ranks=2)
-    run_cli(eta_args(resumed, 10, "--resume"), dataset_env, ranks=2)
 
     expected = load_file(str(single / "policy.safetensors"))
-    for folder in (double, resumed):
-        weights = load_file(str(folder / "policy.safetensors"))
-        assert weights.keys() == expected.keys()
-        for name, value in expected.items():
-            np.testing.assert_allclose(weights[name], value, atol=ATOL, err_msg=name)
-        summary = json.loads((folder / "summary.json").read_text())
-        assert summary["ranks"] == 2 and summary["steps"] == 10
-    # One writer: a single checkpoint and eval log, no staging left by another rank.
-    assert [p.name for p in (double / "checkpoints").iterdir()] == ["step_000000010"]
-    assert len((double / "eval.csv").read_text().splitlines()) == 2
+    weights = load_file(str(double / "policy.safetensors"))
+    assert weights.keys() == expected.keys()
+    for name, value in expected.items():
+        np.testing.assert_allclose(weights[name], value, atol=ATOL, err_msg=name)
+    summary = json.loads((double / "summary.json").read_text())
+    assert summary["ranks"] == 2 and summary["steps"] == 10
+    # One writer: the checkpoints and eval log of one run, no staging left by another rank.
+    assert [p.name for p in (single / "checkpoints").iterdir()] == sorted(
+        p.name for p in (double / "checkpoints").iterdir()
+    )
+    rows = (double / "eval.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[0] for row in rows] == ["5", "10"]  # each sitting's end, once
 
 
 def test_a_batch_that_does_not_split_over_the_ranks_is_refused(monkeypatch):

@@ -50,7 +50,8 @@ def test_gif_and_strip(tmp_path):
 
 TINY_DEMO = [
     "--episodes", "2", "--image-size", "16", "--generator-steps", "3",
-    "--generator-batch-size", "4", "--dynamics-steps", "5", "--augment-transitions", "8",
+    "--generator-batch-size", "4", "--keypoint-steps", "20", "--dynamics-steps", "5",
+    "--augment-transitions", "8",
     "--rollout-steps", "3", "--vector-envs", "4", "--throughput-steps", "4",
 ]  # fmt: skip
 
