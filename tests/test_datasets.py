@@ -205,6 +205,16 @@ def test_mixed_and_expert_builds(policies):
     expert = build_dataset(tiny("cartpole-swingup-expert", policies=str(policies)))
     assert expert["behaviour_episodes"] == {"expert": 2}
     assert minari.load_dataset("s2p/cartpole-swingup-expert").total_steps == 250
+    # The cards tell which policies sampled them: retrained weights, another identity.
+    assert mixed["policy"] == expert["policy"] and expert["policy"]["total_steps"] == 400
+    torch.manual_seed(1)
+    stem = policies / "cartpole-swingup" / "snapshot_0000100"
+    save_actor(Actor(get_task("cartpole-swingup").state_dim, 1, 16), stem, {"step": 100})
+    retrained = build_dataset(
+        tiny("cartpole-swingup-expert", policies=str(policies), steps=1, force=True)
+    )
+    assert retrained["policy"]["weights_sha256"] != expert["policy"]["weights_sha256"]
+    assert build_dataset(tiny("cartpole-swingup-random", steps=1))["policy"] is None
 
 
 def test_missing_policies_say_how_to_train(tmp_path):

@@ -7,6 +7,7 @@ package data, in ``s2p_gym/policies/shipped/<task>``): ``expert.*``, ``snapshot_
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -76,3 +77,19 @@ def mixed_components(folder: Path) -> tuple[list[str | None], np.ndarray]:
     names: list[str | None] = [None] + [f"snapshot_{step:07d}" for step in steps]
     weights = np.concatenate([[random_share], shares])
     return names, weights / weights.sum()
+
+
+def policy_identity(folder: Path) -> dict:
+    """What a dataset card records of the policies it was sampled from: the training run's
+    steps and expert return (from the folder's ``card.json``) and one SHA-256 over the weight
+    files, so that two builds of one id can be told apart when the shipped policies change."""
+    card = json.loads((folder / "card.json").read_text())
+    digest = hashlib.sha256()
+    for path in sorted(folder.glob("*.safetensors")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return {
+        "total_steps": card.get("total_steps"),
+        "expert_return_mean": card.get("expert_return_mean"),
+        "weights_sha256": digest.hexdigest(),
+    }

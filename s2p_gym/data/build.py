@@ -38,6 +38,7 @@ from s2p_gym.data.behaviour import (
     actor_policy,
     mixed_components,
     policy_folder,
+    policy_identity,
     uniform_random_policy,
 )
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
@@ -430,6 +431,7 @@ def _card(spec, kind, config, dataset_id, plan, returns, seconds, folder) -> dic
         "episode_returns": returns,
         "behaviour_episodes": behaviour,
         "policy_folder": str(folder) if folder else None,
+        "policy": policy_identity(folder) if folder else None,
         "build_seconds": seconds,
         "simulator_versions": simulator_versions(),
         "config": asdict(config),
