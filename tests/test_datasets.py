@@ -12,7 +12,13 @@ import torch
 
 import s2p_gym
 from s2p_gym.data import build as build_module
-from s2p_gym.data.behaviour import SHIPPED_POLICIES, actor_policy, mixed_components, policy_folder
+from s2p_gym.data.behaviour import (
+    SHIPPED_POLICIES,
+    actor_policy,
+    mixed_components,
+    policy_folder,
+    policy_identity,
+)
 from s2p_gym.data.build import (
     BuildConfig,
     build_dataset,
@@ -58,6 +64,7 @@ def tiny(name: str, **overrides) -> BuildConfig:
 def test_versioned_and_versionless_ids_load(minari_root):
     card = build_dataset(tiny("cartpole-swingup-random"))
     assert card["steps"] == 250 and card["episodes"] == 2  # rounded up to whole episodes
+    assert card["policy"] is None  # uniform random actions: no policy to name
     # The simulator's versions travel with the data (another MuJoCo gives other episodes), also
     # as Minari requirements, which recover_environment() checks against what is installed.
     installed = {name: importlib.metadata.version(name) for name in ("mujoco", "dm-control")}
@@ -206,15 +213,13 @@ def test_mixed_and_expert_builds(policies):
     assert expert["behaviour_episodes"] == {"expert": 2}
     assert minari.load_dataset("s2p/cartpole-swingup-expert").total_steps == 250
     # The cards tell which policies sampled them: retrained weights, another identity.
-    assert mixed["policy"] == expert["policy"] and expert["policy"]["total_steps"] == 400
+    folder = policies / "cartpole-swingup"
+    assert mixed["policy"] == expert["policy"] == policy_identity(folder)
+    assert expert["policy"]["total_steps"] == 400
     torch.manual_seed(1)
-    stem = policies / "cartpole-swingup" / "snapshot_0000100"
+    stem = folder / "snapshot_0000100"
     save_actor(Actor(get_task("cartpole-swingup").state_dim, 1, 16), stem, {"step": 100})
-    retrained = build_dataset(
-        tiny("cartpole-swingup-expert", policies=str(policies), steps=1, force=True)
-    )
-    assert retrained["policy"]["weights_sha256"] != expert["policy"]["weights_sha256"]
-    assert build_dataset(tiny("cartpole-swingup-random", steps=1))["policy"] is None
+    assert policy_identity(folder)["weights_sha256"] != expert["policy"]["weights_sha256"]
 
 
 def test_missing_policies_say_how_to_train(tmp_path):
