@@ -7,8 +7,12 @@ flicks it back and forth earns only while each flick is fast. For each policy fo
 return, how often the hinge is past the threshold, the velocity's spread and how often it
 crosses the threshold, and plots the first steps of each.
 
-python benchmarks/finger_spin_diagnosis.py s2p_gym/policies/shipped/finger-spin \
-    datasets/candidates/finger-spin --json benchmarks/results/finger_spin_diagnosis.json \
+The recorded figures compare the 60k policy shipped before and the 200k candidate (both in
+git history, ``s2p_gym/policies/shipped/finger-spin`` and ``datasets/candidates/finger-spin``
+of commit cef2f5d, checked out as ``before_60k`` and ``before_200k``) with the 500k one:
+
+python benchmarks/finger_spin_diagnosis.py before_60k before_200k \
+    s2p_gym/policies/shipped/finger-spin --json benchmarks/results/finger_spin_diagnosis.json \
     --plot docs/images/finger_spin_hinge_velocity.png
 """
 

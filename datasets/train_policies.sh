@@ -17,7 +17,7 @@ declare -A STEPS=(
   [walker-walk]=410000
   [walker-run]=100000
   [cheetah-run]=500000
-  [finger-spin]=60000
+  [finger-spin]=500000
 )
 
 declare -A SCHEDULE=(
