@@ -44,7 +44,7 @@ def rollout(folder: Path, episodes: int) -> dict:
         while not done:
             state, reward, terminated, truncated, _ = env.step(actor.act(state, True))
             episode_return += reward
-            velocity.append(float(env.unwrapped._physics.hinge_velocity()))
+            velocity.append(float(env.unwrapped.physics.hinge_velocity()))
             done = terminated or truncated
         returns.append(episode_return)
         velocities.append(velocity)

@@ -33,10 +33,15 @@ def updates_per_s(algo: str, hidden: int, latent: int, batch: int, seconds: floa
         "reward": rng.normal(size=batch).astype(np.float32),
         "terminal": np.zeros(batch, bool),
     }
-    learner.update(data)  # warm-up
+    return calls_per_s(lambda: learner.update(data), seconds)
+
+
+def calls_per_s(step, seconds: float) -> float:
+    """How often ``step()`` runs per second over ``seconds``, after one warm-up call."""
+    step()
     count, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        learner.update(data)
+        step()
         count += 1
     return count / (time.perf_counter() - start)
 

@@ -17,10 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import time
 
 import torch
-from latent_learner_throughput import updates_per_s
+from latent_learner_throughput import calls_per_s, updates_per_s
 from torch import nn
 
 from s2p_gym.devices import cpu_description
@@ -107,12 +106,7 @@ def stacked_steps_per_s(members: int, latent: int, hidden: int, batch: int, seco
         torch.randn(*shape),
         torch.randn(*shape, latent),
     )
-    learner.update(*data)  # warm-up
-    count, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        learner.update(*data)
-        count += 1
-    return count / (time.perf_counter() - start)
+    return calls_per_s(lambda: learner.update(*data), seconds)
 
 
 def main() -> None:
