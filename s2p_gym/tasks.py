@@ -9,6 +9,7 @@ Importing this module is cheap: it imports neither dm_control nor torch.
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 
 __all__ = ["TaskSpec", "TASKS", "get_task", "task_for_env_id", "normalized_score"]
@@ -38,6 +39,12 @@ class TaskSpec:
         zero_shot: True for the tasks that have no dataset of their own in the paper.
         uncertainty_penalty: lambda of the penalised synthetic reward ``r - lambda * u``
             (paper, appendix B: 2, finger-spin 1).
+        models_from: The task whose pretrained models serve this one, for a task with the same
+            physics and observation but another reward (cheetah-jump: cheetah-run's); ``None``:
+            its own.
+        state_reward: ``"module:function"`` computing the reward from imagined states,
+            ``f(next_states, initial_states) -> rewards``, where the models were trained on
+            another task's rewards (``models_from``); ``None``: the dynamics model predicts it.
     """
 
     name: str
@@ -54,6 +61,8 @@ class TaskSpec:
     loader: str | None = None
     zero_shot: bool = False
     uncertainty_penalty: float = 2.0
+    models_from: str | None = None
+    state_reward: str | None = None
 
     @property
     def state_dim(self) -> int:
@@ -66,6 +75,18 @@ class TaskSpec:
         for the task): ``S2P/CheetahRun-v0`` -> ``S2P/CheetahRun-Synthetic-v0``."""
         name, _, version = self.env_id.rpartition("-")
         return f"{name}-Synthetic-{version}"
+
+    @property
+    def model_task(self) -> str:
+        """The task whose pretrained models (zoo entry) this task's synthetic env runs."""
+        return self.models_from or self.name
+
+    def state_reward_function(self):
+        """The function of ``state_reward``, imported (``None`` when the task has none)."""
+        if self.state_reward is None:
+            return None
+        module_name, function_name = self.state_reward.split(":")
+        return getattr(importlib.import_module(module_name), function_name)
 
     @property
     def has_reference_scores(self) -> bool:
@@ -173,6 +194,8 @@ TASKS: dict[str, TaskSpec] = {
             state_layout=_CHEETAH_STATE,
             loader="s2p_gym.envs.cheetah_jump:load",
             zero_shot=True,
+            models_from="cheetah-run",
+            state_reward="s2p_gym.envs.cheetah_jump:jump_reward_from_states",
         ),
     )
 }

@@ -101,6 +101,29 @@ def test_synthetic_env_by_id_needs_no_arguments_and_batches(own_zoo):
     assert vector.step(vector.action_space.sample())[0]["state"].shape == (8, SPEC.state_dim)
 
 
+def test_cheetah_jump_by_id_runs_cheetah_runs_models_with_the_jump_reward(tmp_path, monkeypatch):
+    from s2p_gym.envs.cheetah_jump import jump_reward_from_states
+
+    run = get_task("cheetah-run")
+    tiny_generator(run.state_dim, SIZE).save(tmp_path / "generator")
+    tiny_dynamics(run.state_dim, 6).save(tmp_path / "dynamics")
+    root = tmp_path / "zoo"
+    zoo.export_entry(run.name, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    register_envs()
+    jump = get_task("cheetah-jump")
+    env = gym.make(jump.synthetic_env_id, reset_starts=2)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    initial = obs["state"]
+    for _ in range(3):
+        obs, reward, _, _, info = env.step(env.action_space.sample())
+        expected = jump_reward_from_states(obs["state"][None], initial[None])[0]
+        assert info["raw_reward"] == pytest.approx(float(expected))
+        penalty = jump.uncertainty_penalty * info["uncertainty"]
+        assert reward == pytest.approx(info["raw_reward"] - penalty, abs=1e-5)
+
+
 def test_zoo_list_prints_each_entry(own_zoo, capsys):
     assert main(["zoo", "list"]) == 0
     line = [row for row in capsys.readouterr().out.splitlines() if row.startswith(TASK)][0]

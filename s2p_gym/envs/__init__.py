@@ -23,8 +23,8 @@ SYNTHETIC_VECTOR_ENTRY_POINT = "s2p_gym.envs.synthetic_env:SyntheticVectorEnv"
 
 def register_envs() -> None:
     """Registers every task of :data:`s2p_gym.tasks.TASKS`, the synthetic env, and the
-    synthetic env of each task the zoo has models for (idempotent: a call after adding to
-    ``S2P_GYM_ZOO_PATH`` registers the new ones).
+    synthetic env of each task the zoo has models for, its own or those of its ``models_from``
+    task (idempotent: a call after adding to ``S2P_GYM_ZOO_PATH`` registers the new ones).
 
     The synthetic env truncates its own episodes (``horizon``), so it has no TimeLimit.
     """
@@ -45,7 +45,7 @@ def register_envs() -> None:
                 kwargs={"task": spec.name},
                 max_episode_steps=spec.episode_steps,
             )
-        if spec.synthetic_env_id not in registry and has_entry(spec.name):
+        if spec.synthetic_env_id not in registry and has_entry(spec.model_task):
             register(
                 id=spec.synthetic_env_id,
                 entry_point=SYNTHETIC_ENTRY_POINT,

@@ -15,8 +15,12 @@ import numpy as np
 from dm_control.rl import control
 from dm_control.suite import cheetah
 
+from s2p_gym.tasks import get_task
+
 # Height gain (metres) above the reset height that counts as a jump (paper, appendix).
 JUMP_HEIGHT = 0.3
+# Index of the torso height (the rootz joint) in the cheetah's flat state vector.
+TORSO_HEIGHT_INDEX = 0
 
 
 def torso_height(physics: cheetah.Physics) -> float:
@@ -37,6 +41,16 @@ class Jump(cheetah.Cheetah):
 
     def get_reward(self, physics: cheetah.Physics) -> float:
         return float(self.jump_height(physics) >= JUMP_HEIGHT)
+
+
+def jump_reward_from_states(next_states: np.ndarray, initial_states: np.ndarray) -> np.ndarray:
+    """The reward of the policy steps that end in ``next_states``, from states alone: the
+    imagined rollouts of cheetah-run's models carry run rewards, and the jump reward is a
+    function of the torso height. A policy step repeats its action, so it earns the
+    per-control-step reward once per repeat."""
+    gain = next_states[..., TORSO_HEIGHT_INDEX] - initial_states[..., TORSO_HEIGHT_INDEX]
+    repeat = get_task("cheetah-jump").action_repeat
+    return (repeat * (gain >= JUMP_HEIGHT)).astype(np.float32)
 
 
 def load(

@@ -40,7 +40,8 @@ class Imagination:
 
     Args:
         dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder;
-            None: the zoo's ensemble of ``task`` (:mod:`s2p_gym.zoo`).
+            None: the zoo's ensemble of ``task`` (:mod:`s2p_gym.zoo`), or of the task it
+            takes its models from (cheetah-jump: cheetah-run's; ``TaskSpec.models_from``).
         generator: an :class:`~s2p_gym.models.generator.S2PGenerator` or its checkpoint folder;
             None: the zoo's generator of ``task``; an
             :class:`~s2p_gym.envs.state_physics.OracleRenderer` renders the imagined states
@@ -53,7 +54,8 @@ class Imagination:
         uncertainty: ``max_var``, ``ens_var`` or ``average``.
         start_frames: indices of the dataset frames episodes may start from (default: all).
         reward_fn: recomputes rewards from states (zero-shot tasks) instead of the ensemble's
-            reward head; the penalty still applies.
+            reward head; the penalty still applies. None: the task's ``state_reward`` if it
+            has one (cheetah-jump's jump reward), else the ensemble's.
         precision, compile: generator speed-ups, see :mod:`s2p_gym.models.inference`.
         device: torch device of both models (``"auto"``: CUDA when present).
         reset_starts: real resets rendered as the start distribution when ``dataset`` is None.
@@ -99,7 +101,7 @@ class Imagination:
         self.penalty = self.task.uncertainty_penalty if penalty is None else float(penalty)
         if not np.isfinite(self.penalty) or self.penalty < 0:
             raise ValueError(f"penalty must be a finite number >= 0, got {penalty!r}.")
-        self.reward_fn = reward_fn
+        self.reward_fn = self.task.state_reward_function() if reward_fn is None else reward_fn
         if start_frames is None:
             start_frames = np.arange(len(dataset.states))
         start_frames = np.asarray(start_frames, dtype=np.int64)
@@ -117,7 +119,7 @@ class Imagination:
         if dynamics is None or generator is None:
             from s2p_gym import zoo
 
-            entry = zoo.entry(self.task.name)
+            entry = zoo.entry(self.task.model_task)
             dynamics = entry.load_dynamics(self.device) if dynamics is None else dynamics
             generator = entry.load_generator(self.device) if generator is None else generator
         if isinstance(dynamics, str | os.PathLike):
