@@ -135,7 +135,8 @@ def list_datasets(config: ListDatasetsConfig) -> None:
 
 def list_zoo(_: ZooListConfig) -> None:
     """One line per zoo entry: recipe size and held-out PSNR / SSIM beside copying the
-    previous real frame, over whole episodes."""
+    previous real frame, over whole episodes; below it, a line for each model whose training
+    data differs from what ``datasets build`` makes today (:meth:`ZooEntry.data_drift`)."""
     from s2p_gym import zoo
 
     entries = zoo.entries()
@@ -161,6 +162,8 @@ def list_zoo(_: ZooListConfig) -> None:
             f"{task:<20}{card['dataset']:<28}{card['generator']['steps']:>7}"
             f"{entry.size_bytes / 1e6:>6.1f}  {figures['']} ({figures['copy_prev_']})"
         )
+        for problem in entry.data_drift():
+            print(f"{'':<20}data drift: {problem}")
 
 
 def export_zoo_entry(config: ZooExportConfig) -> None:

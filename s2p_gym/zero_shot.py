@@ -38,6 +38,7 @@ __all__ = [
     "walker_run",
 ]
 
+
 @dataclass
 class CheetahJumpConfig:
     """Arguments of ``s2p-gym zero-shot cheetah-jump``: the augmentation's, on a cheetah-run

@@ -130,6 +130,52 @@ def test_zoo_list_prints_each_entry(own_zoo, capsys):
     assert "20.00 / 0.500 [15.00 / 0.400]" in line and "25.00 / 0.900 [12.00 / 0.300]" in line
 
 
+def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, monkeypatch, capsys):
+    from s2p_gym.data.build import default_build_identity
+
+    today = default_build_identity("reacher-easy-mixed")
+    assert today["dataset_id"] == "s2p/reacher-easy-mixed-v0" and today["policy_sha256"]
+    stale = today | {"policy_sha256": "0" * 64}
+    card = CARD | {"dataset": "s2p/reacher-easy-mixed", "dataset_build": today}
+    card["dynamics"] = {"dataset": "s2p/reacher-easy-mixed", "dataset_build": stale}
+    tiny_generator(SPEC.state_dim, SIZE).save(tmp_path / "generator")
+    tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")
+    root = tmp_path / "zoo"
+    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root)
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    assert entry.data_drift() == [
+        "dynamics: s2p/reacher-easy-mixed-v0 builds today with other policy_sha256"
+    ]
+    assert main(["zoo", "list"]) == 0
+    assert "data drift: dynamics: s2p/reacher-easy-mixed-v0" in capsys.readouterr().out
+    card["dynamics"]["dataset_build"] = today
+    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True)
+    assert entry.data_drift() == []
+    del card["dataset_build"]
+    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True)
+    assert entry.data_drift() == ["generator: the build of s2p/reacher-easy-mixed is unrecorded"]
+
+
+def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkeypatch):
+    from s2p_gym.data.build import (
+        BuildConfig,
+        build_dataset,
+        build_identity,
+        default_build_identity,
+        local_card,
+    )
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    assert zoo.local_build_identity("s2p/reacher-easy-random") is None  # not built here
+    build_dataset(BuildConfig(name="reacher-easy-random", steps=250, image_size=SIZE, seed=3))
+    recorded = zoo.local_build_identity("s2p/reacher-easy-random")
+    assert recorded == build_identity(local_card("s2p/reacher-easy-random-v0"))
+    assert recorded["seed"] == 3 and recorded["steps"] == 250 and recorded["image_size"] == SIZE
+    today = default_build_identity("reacher-easy-random")
+    assert today["policy_sha256"] is None and today["steps"] == 50_000
+    assert {key for key in today if today[key] != recorded[key]} == {"seed", "steps", "image_size"}
+
+
 def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
     """The fixtures are run folders written before the run scaffold."""
     from pathlib import Path

@@ -505,6 +505,45 @@ def list_datasets(root: Path | None = None) -> list[dict]:
     return cards
 
 
+def build_identity(card: dict) -> dict:
+    """What tells two builds of one dataset id apart, read from its card: the versioned id,
+    the behaviour policies' weight hash (``None`` for random actions), the build seed, the
+    step count, the frame size and the simulator versions."""
+    return {
+        "dataset_id": card["dataset_id"],
+        "policy_sha256": (card.get("policy") or {}).get("weights_sha256"),
+        "seed": card["config"]["seed"],
+        "steps": card["steps"],
+        "image_size": card["image_size"],
+        "simulator_versions": card["simulator_versions"],
+    }
+
+
+def default_build_identity(name: str, states_only: bool = False) -> dict:
+    """The :func:`build_identity` that ``s2p-gym datasets build <name>`` would give today with
+    its defaults and the shipped policies, computed without building anything."""
+    config = BuildConfig(name=strip_version(name), states_only=states_only)
+    target = build_target(config)
+    spec = get_task(target.task)
+    policy = None
+    if target.kind != "random":
+        policy = policy_identity(policy_folder(target.task))["weights_sha256"]
+    return {
+        "dataset_id": str(target),
+        "policy_sha256": policy,
+        "seed": config.seed,
+        "steps": math.ceil(config.steps / spec.episode_steps) * spec.episode_steps,
+        "image_size": None if states_only else config.image_size,
+        "simulator_versions": simulator_versions(),
+    }
+
+
+def local_card(dataset_id: str, root: Path | None = None) -> dict | None:
+    """The card of the local build of ``dataset_id`` (versioned; ``None`` if not built)."""
+    path = (root or datasets_root()) / dataset_id / CARD_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def dataset_cards_markdown(cards: list[dict]) -> str:
     """The dataset table of the README: returns, normalised scores, size, build time."""
     lines = [

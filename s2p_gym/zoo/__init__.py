@@ -81,6 +81,32 @@ class ZooEntry:
     def size_bytes(self) -> int:
         return sum((self.folder / name).stat().st_size for name in _FILES)
 
+    def data_drift(self) -> list[str]:
+        """How the datasets the models were trained on differ from what ``s2p-gym datasets
+        build`` makes today (another policy, seed, step count, size or simulator): one line per
+        model whose recorded build differs or was not recorded; empty when both match."""
+        from s2p_gym.data.build import default_build_identity
+
+        card, problems = self.card, []
+        recorded = {
+            "generator": (card.get("dataset"), card.get("dataset_build")),
+            "dynamics": (
+                card.get("dynamics", {}).get("dataset"),
+                card.get("dynamics", {}).get("dataset_build"),
+            ),
+        }
+        for model, (dataset, build) in recorded.items():
+            if build is None:
+                problems.append(f"{model}: the build of {dataset or 'its dataset'} is unrecorded")
+                continue
+            today = default_build_identity(build["dataset_id"])
+            differ = [key for key, value in today.items() if build.get(key) != value]
+            if differ:
+                problems.append(
+                    f"{model}: {build['dataset_id']} builds today with other {', '.join(differ)}"
+                )
+        return problems
+
 
 def _is_entry(folder: Path) -> bool:
     return all((folder / name).is_file() for name in _FILES)
@@ -222,8 +248,10 @@ def card_from_runs(
         if group == "episode" or group.startswith("horizon_")
     }
     keypoints = generator_run / "keypoints.json"
+    dynamics_split = json.loads((dynamics_run / "split.json").read_text())
     return {
         "dataset": split["dataset"],
+        "dataset_build": local_build_identity(split["dataset"]),
         "simulator_versions": split.get("trained_on_requirements", []),
         "generator": {
             "training_config": trainer["config"],
@@ -234,10 +262,26 @@ def card_from_runs(
             "keypoints": json.loads(keypoints.read_text()) if keypoints.is_file() else None,
         },
         "dynamics": {
+            "dataset": dynamics_split["dataset"],
+            "dataset_build": local_build_identity(dynamics_split["dataset"]),
             "training_config": _dynamics_config(dynamics_run),
             "held_out": dynamics_evaluation,
         },
     }
+
+
+def local_build_identity(dataset: str) -> dict[str, Any] | None:
+    """The build identity (:func:`~s2p_gym.data.build.build_identity`) of the local build of
+    ``dataset``, which an export reads right after training; ``None`` if it is not built here
+    or not an s2p dataset."""
+    from s2p_gym.data.build import build_identity, datasets_root, local_card
+    from s2p_gym.data.minari_ids import resolve_dataset_id
+
+    try:
+        card = local_card(resolve_dataset_id(dataset, datasets_root()))
+    except (FileNotFoundError, ValueError):
+        return None
+    return build_identity(card) if card is not None else None
 
 
 def _dynamics_config(run: Path) -> dict[str, Any]:
