@@ -91,6 +91,12 @@ class ZooExportConfig:
     """The dynamics ensemble's run folder (``s2p-gym train dynamics --out``)."""
     evaluation: str
     """The JSON of ``s2p-gym evaluate generator`` on that generator (its held-out scores)."""
+    unseen: tuple[str, ...] = ()
+    """More such JSONs, on episodes no model saw in training or selection (random-action and
+    expert episodes built with another ``--seed``), recorded on the card by dataset."""
+    share_generator: bool = False
+    """``--generator`` is another entry of the same zoo whose generator this task draws with
+    (same body and camera), recorded by name instead of copied."""
     strip: str | None = None
     """The real | generated | error picture of the entry in ``docs/``, recorded on its card."""
     why: str | None = None
@@ -172,16 +178,24 @@ def export_zoo_entry(config: ZooExportConfig) -> None:
 
     from s2p_gym import zoo
 
-    card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation)
+    card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation, config.unseen)
     card["strip"] = config.strip
     card["why"] = config.why
     flags = [config.task, "--generator", config.generator, "--dynamics", config.dynamics]
     flags += ["--evaluation", config.evaluation]
+    flags += ["--unseen", *config.unseen] if config.unseen else []
+    flags += ["--share-generator"] if config.share_generator else []
     flags += ["--strip", config.strip] if config.strip else []
     flags += ["--why", config.why] if config.why else []
     card["exported_with"] = shlex.join([PROG, "zoo", "export", *flags])
     entry = zoo.export_entry(
-        config.task, config.generator, config.dynamics, card, config.destination, config.force
+        config.task,
+        config.generator,
+        config.dynamics,
+        card,
+        config.destination,
+        config.force,
+        config.share_generator,
     )
     print(f"wrote {entry.folder} ({entry.size_bytes / 1e6:.1f} MB)")
 

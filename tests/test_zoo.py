@@ -176,6 +176,43 @@ def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkey
     assert {key for key in today if today[key] != recorded[key]} == {"seed", "steps", "image_size"}
 
 
+def test_an_entry_can_draw_with_a_sibling_entrys_generator(tmp_path, monkeypatch):
+    walk, run = get_task("walker-walk"), get_task("walker-run")
+    tiny_generator(walk.state_dim, SIZE).save(tmp_path / "generator")
+    tiny_dynamics(walk.state_dim, 6).save(tmp_path / "dynamics")
+    (tmp_path / "dynamics" / "split.json").write_text(
+        json.dumps({"dataset": "s2p/walker-run-mixed"})
+    )
+    (tmp_path / "dynamics" / "evaluation.json").write_text(json.dumps({"horizons": {}}))
+    root = tmp_path / "zoo"
+    card = CARD | {"dataset": "s2p/walker-walk-random"}
+    shared = zoo.export_entry(walk.name, tmp_path / "generator", tmp_path / "dynamics", card, root)
+    evaluation = tmp_path / "evaluation.json"
+    figures = {"psnr": 21.0, "ssim": 0.8, "copy_prev_psnr": 20.0, "copy_prev_ssim": 0.7}
+    evaluation.write_text(json.dumps({"episode": figures, "dataset": "s2p/walker-run-mixed"}))
+    unseen = tmp_path / "unseen.json"
+    unseen.write_text(json.dumps({"episode": figures, "dataset": "s2p/walker-run-expert"}))
+    run_card = zoo.card_from_runs(shared.folder, tmp_path / "dynamics", evaluation, (unseen,))
+    assert run_card["dataset"] == "s2p/walker-walk-random"  # the generator's training data
+    assert run_card["generator"]["steps"] == 3 and run_card["generator"]["held_out"]["episode"]
+    assert run_card["generator"]["unseen"]["s2p/walker-run-expert"]["episode"] == figures
+    assert run_card["dynamics"]["dataset"] == "s2p/walker-run-mixed"
+    entry = zoo.export_entry(
+        run.name, shared.folder, tmp_path / "dynamics", run_card, root, share_generator=True
+    )
+    assert not (entry.folder / "generator.safetensors").exists()
+    assert entry.generator_folder == shared.folder and entry.size_bytes < shared.size_bytes
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    register_envs()
+    env = gym.make(run.synthetic_env_id, reset_starts=2)
+    env.reset(seed=0)
+    assert env.step(env.action_space.sample())[0]["pixels"].shape == (SIZE, SIZE, 3)
+    with pytest.raises(ValueError, match="same zoo"):
+        zoo.export_entry(
+            run.name, shared.folder, tmp_path / "dynamics", run_card, tmp_path, True, True
+        )
+
+
 def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
     """The fixtures are run folders written before the run scaffold."""
     from pathlib import Path

@@ -40,7 +40,11 @@ __all__ = [
 SHIPPED = Path(__file__).resolve().parent
 ZOO_PATH_VARIABLE = "S2P_GYM_ZOO_PATH"
 CARD = "card.json"
-_FILES = ("generator.safetensors", "generator.json", "dynamics.safetensors", "dynamics.json", CARD)
+_GENERATOR_FILES = ("generator.safetensors", "generator.json")
+_FILES = (*_GENERATOR_FILES, "dynamics.safetensors", "dynamics.json", CARD)
+# A card key naming the sibling entry whose generator this entry uses (same body and camera,
+# another task: walker-run draws with walker-walk's), so that a wheel carries it once.
+SHARED_GENERATOR = "generator_of"
 
 
 def _roots() -> list[Path]:
@@ -60,11 +64,17 @@ class ZooEntry:
     def card(self) -> dict[str, Any]:
         return json.loads((self.folder / CARD).read_text())
 
+    @property
+    def generator_folder(self) -> Path:
+        """The folder holding the generator's files: this entry's, or the sibling entry's it
+        shares (``card["generator_of"]``)."""
+        return _generator_folder(self.folder)
+
     def load_generator(self, device: str = "cpu"):
         """The :class:`~s2p_gym.models.generator.S2PGenerator`, float32, in eval mode."""
         from s2p_gym.models.generator import S2PGenerator
 
-        return S2PGenerator.load(self.folder, device=device)
+        return S2PGenerator.load(self.generator_folder, device=device)
 
     def load_dynamics(self, device: str = "cpu"):
         """The :class:`~s2p_gym.models.dynamics.DynamicsEnsemble`, float32, in eval mode."""
@@ -75,11 +85,13 @@ class ZooEntry:
     @property
     def image_size(self) -> int:
         """Side of the frames the entry's generator draws."""
-        return json.loads((self.folder / "generator.json").read_text())["config"]["image_size"]
+        generator = self.generator_folder / "generator.json"
+        return json.loads(generator.read_text())["config"]["image_size"]
 
     @property
     def size_bytes(self) -> int:
-        return sum((self.folder / name).stat().st_size for name in _FILES)
+        """Bytes of this entry's own files (a shared generator counts in its own entry)."""
+        return sum(path.stat().st_size for name in _FILES if (path := self.folder / name).is_file())
 
     def data_drift(self) -> list[str]:
         """How the datasets the models were trained on differ from what ``s2p-gym datasets
@@ -108,8 +120,19 @@ class ZooEntry:
         return problems
 
 
+def _generator_folder(folder: Path) -> Path:
+    if (folder / _GENERATOR_FILES[0]).is_file():
+        return folder
+    shared = json.loads((folder / CARD).read_text()).get(SHARED_GENERATOR)
+    return folder.parent / shared if shared else folder
+
+
 def _is_entry(folder: Path) -> bool:
-    return all((folder / name).is_file() for name in _FILES)
+    own = [name for name in _FILES if name not in _GENERATOR_FILES]
+    if not all((folder / name).is_file() for name in own):
+        return False
+    generator = _generator_folder(folder)
+    return all((generator / name).is_file() for name in _GENERATOR_FILES)
 
 
 def entries() -> dict[str, ZooEntry]:
@@ -181,11 +204,14 @@ def export_entry(
     card: dict[str, Any],
     destination: str | os.PathLike | None = None,
     force: bool = False,
+    share_generator: bool = False,
 ) -> ZooEntry:
     """Writes the zoo entry of ``task`` from a generator and a dynamics run folder, with
     ``card`` (scores, commands) as its card; atomically (a staging folder renamed into place).
 
     ``destination`` is the zoo root (default: the shipped zoo of this checkout).
+    ``share_generator``: ``generator_run`` is another entry of the same zoo root, whose
+    generator this entry uses without a copy (the card names it).
     """
     from s2p_gym.checkpoint import save_tensors
     from s2p_gym.models.dynamics import DynamicsEnsemble
@@ -198,15 +224,23 @@ def export_entry(
     if generator.config.state_dim != spec.state_dim or dynamics.config.state_dim != spec.state_dim:
         raise ValueError(f"The models' state sizes do not match {task}'s ({spec.state_dim}).")
     root = Path(destination) if destination is not None else SHIPPED
+    if share_generator and Path(generator_run).resolve().parent != root.resolve():
+        raise ValueError(
+            f"A shared generator must be an entry of the same zoo ({root}); got {generator_run}."
+        )
     final = root / task
     if final.exists() and not force:
         raise FileExistsError(f"{final} exists; pass force=True (--force) to replace it.")
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{task}.staging-", dir=root))
     try:
-        generator_meta = json.loads((Path(generator_run) / "generator.json").read_text())
-        generator_meta["config"] = GeneratorConfig.from_dict(generator_meta["config"]).to_dict()
-        save_tensors(staging, "generator", _half_precision(generator), generator_meta)
+        if share_generator:
+            card = card | {SHARED_GENERATOR: Path(generator_run).name}
+        else:
+            generator_meta = json.loads((Path(generator_run) / "generator.json").read_text())
+            config = GeneratorConfig.from_dict(generator_meta["config"])
+            generator_meta["config"] = config.to_dict()
+            save_tensors(staging, "generator", _half_precision(generator), generator_meta)
         dynamics_meta = json.loads((Path(dynamics_run) / "dynamics.json").read_text())
         save_tensors(staging, "dynamics", _half_precision(dynamics), dynamics_meta)
         (staging / CARD).write_text(json.dumps({"task": task, **card}, indent=2) + "\n")
@@ -219,36 +253,40 @@ def export_entry(
     return ZooEntry(task, final)
 
 
-def card_from_runs(
-    generator_run: str | os.PathLike,
-    dynamics_run: str | os.PathLike,
-    generator_evaluation: str | os.PathLike,
-) -> dict[str, Any]:
-    """What an entry's card records, read from the runs: the dataset and its simulator
-    versions, both models' training configs and held-out scores (the generator's from the
-    JSON of ``s2p-gym evaluate generator``, full-frame and over the body region where it was
-    scored, beside copying the previous real frame; a ``pose_maps`` generator's keypoint
-    fit too)."""
-    from s2p_gym.training.generator import CHECKPOINT_MARKER, run_checkpoint
+_SCORE_KEYS = tuple(
+    f"{who}{region}{metric}"
+    for who in ("", "copy_prev_")
+    for region in ("", "body_")
+    for metric in ("psnr", "ssim")
+)
 
-    generator_run, dynamics_run = Path(generator_run), Path(dynamics_run)
-    trainer = json.loads((run_checkpoint(generator_run) / CHECKPOINT_MARKER).read_text())
-    split = json.loads((generator_run / "split.json").read_text())
-    evaluation = json.loads(Path(generator_evaluation).read_text())
-    dynamics_evaluation = json.loads((dynamics_run / "evaluation.json").read_text())
-    keys = [
-        f"{who}{region}{metric}"
-        for who in ("", "copy_prev_")
-        for region in ("", "body_")
-        for metric in ("psnr", "ssim")
-    ]
-    scores = {
-        group: {key: figures[key] for key in keys if key in figures}
+
+def _scores(evaluation: dict[str, Any]) -> dict[str, Any]:
+    """The per-horizon and whole-episode figures of an ``evaluate generator`` JSON."""
+    return {
+        group: {key: figures[key] for key in _SCORE_KEYS if key in figures}
         for group, figures in evaluation.items()
         if group == "episode" or group.startswith("horizon_")
     }
+
+
+def _generator_record(generator_run: Path) -> dict[str, Any]:
+    """How the generator was trained: from its run folder, or from the card of the zoo entry
+    it is (a generator shared with another task keeps its own training record)."""
+    if (generator_run / CARD).is_file():
+        source = json.loads((generator_run / CARD).read_text())
+        kept = ("training_config", "steps", "keypoints")
+        return {
+            "dataset": source["dataset"],
+            "dataset_build": source.get("dataset_build"),
+            "simulator_versions": source.get("simulator_versions", []),
+            "generator": {key: source["generator"].get(key) for key in kept},
+        }
+    from s2p_gym.training.generator import CHECKPOINT_MARKER, run_checkpoint
+
+    trainer = json.loads((run_checkpoint(generator_run) / CHECKPOINT_MARKER).read_text())
+    split = json.loads((generator_run / "split.json").read_text())
     keypoints = generator_run / "keypoints.json"
-    dynamics_split = json.loads((dynamics_run / "split.json").read_text())
     return {
         "dataset": split["dataset"],
         "dataset_build": local_build_identity(split["dataset"]),
@@ -256,16 +294,45 @@ def card_from_runs(
         "generator": {
             "training_config": trainer["config"],
             "steps": trainer["step"],
-            "held_out": scores,
-            "held_out_episodes": evaluation.get("episodes"),
-            "body_region": evaluation.get("body_region"),
             "keypoints": json.loads(keypoints.read_text()) if keypoints.is_file() else None,
         },
+    }
+
+
+def card_from_runs(
+    generator_run: str | os.PathLike,
+    dynamics_run: str | os.PathLike,
+    generator_evaluation: str | os.PathLike,
+    unseen_evaluations: tuple[str | os.PathLike, ...] = (),
+) -> dict[str, Any]:
+    """What an entry's card records, read from the runs: the dataset and its build identity,
+    its simulator versions, both models' training configs and held-out scores (the
+    generator's from the JSON of ``s2p-gym evaluate generator``, full-frame and over the body
+    region where it was scored, beside copying the previous real frame; a ``pose_maps``
+    generator's keypoint fit too). ``unseen_evaluations``: more such JSONs, on episodes the
+    models never saw (e.g. random-action and expert episodes built with another seed), kept
+    by dataset. ``generator_run`` may be a zoo entry (a generator shared by two tasks)."""
+    generator_run, dynamics_run = Path(generator_run), Path(dynamics_run)
+    record = _generator_record(generator_run)
+    evaluation = json.loads(Path(generator_evaluation).read_text())
+    dynamics_split = json.loads((dynamics_run / "split.json").read_text())
+    unseen = {}
+    for path in unseen_evaluations:
+        figures = json.loads(Path(path).read_text())
+        unseen[figures["dataset"]] = _scores(figures) | {"episodes": figures.get("episodes")}
+    record["generator"] |= {
+        "held_out": _scores(evaluation),
+        "held_out_dataset": evaluation.get("dataset"),
+        "held_out_episodes": evaluation.get("episodes"),
+        "body_region": evaluation.get("body_region"),
+        "unseen": unseen,
+    }
+    return record | {
         "dynamics": {
             "dataset": dynamics_split["dataset"],
             "dataset_build": local_build_identity(dynamics_split["dataset"]),
             "training_config": _dynamics_config(dynamics_run),
-            "held_out": dynamics_evaluation,
+            "held_out": json.loads((dynamics_run / "evaluation.json").read_text()),
         },
     }
 
