@@ -78,6 +78,9 @@ class ExportPolicyConfig:
 class ZooListConfig:
     """List the pretrained models shipped with the package (and those of S2P_GYM_ZOO_PATH)."""
 
+    markdown: bool = False
+    """Print the entries as a Markdown table, with every scored set of episodes."""
+
 
 @dataclass
 class ZooExportConfig:
@@ -139,7 +142,7 @@ def list_datasets(config: ListDatasetsConfig) -> None:
             )
 
 
-def list_zoo(_: ZooListConfig) -> None:
+def list_zoo(config: ZooListConfig) -> None:
     """One line per zoo entry: recipe size and held-out PSNR / SSIM beside copying the
     previous real frame, over whole episodes; below it, a line for each model whose training
     data differs from what ``datasets build`` makes today (:meth:`ZooEntry.data_drift`)."""
@@ -148,6 +151,9 @@ def list_zoo(_: ZooListConfig) -> None:
     entries = zoo.entries()
     if not entries:
         print(f"The zoo is empty (see {zoo.ZOO_PATH_VARIABLE} to add one's own).")
+    if config.markdown:
+        print(zoo.markdown_table(entries))
+        return
     print(
         f"{'task':<20}{'dataset':<28}{'steps':>7}{'MB':>6}  whole episodes, PSNR / SSIM: "
         "full frame [body region] (copying the previous real frame)"

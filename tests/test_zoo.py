@@ -128,6 +128,9 @@ def test_zoo_list_prints_each_entry(own_zoo, capsys):
     assert main(["zoo", "list"]) == 0
     line = [row for row in capsys.readouterr().out.splitlines() if row.startswith(TASK)][0]
     assert "20.00 / 0.500 [15.00 / 0.400]" in line and "25.00 / 0.900 [12.00 / 0.300]" in line
+    assert main(["zoo", "list", "--markdown"]) == 0
+    row = [row for row in capsys.readouterr().out.splitlines() if row.startswith(f"| {TASK}")][0]
+    assert "| 20.00 / 0.500 [15.00 / 0.400] | 25.00 / 0.900 [12.00 / 0.300] |" in row
 
 
 def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, monkeypatch, capsys):

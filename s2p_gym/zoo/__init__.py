@@ -31,6 +31,7 @@ __all__ = [
     "ZooEntry",
     "card_from_runs",
     "entries",
+    "markdown_table",
     "entry",
     "export_entry",
     "folder_or_entry",
@@ -118,6 +119,59 @@ class ZooEntry:
                     f"{model}: {build['dataset_id']} builds today with other {', '.join(differ)}"
                 )
         return problems
+
+
+def _pair(figures: dict[str, float], who: str = "") -> str:
+    """``PSNR / SSIM [body PSNR / body SSIM]`` of one model (``who=""``) or of copying the
+    previous real frame (``who="copy_prev_"``)."""
+    text = f"{figures[f'{who}psnr']:.2f} / {figures[f'{who}ssim']:.3f}"
+    if f"{who}body_psnr" in figures:
+        text += f" [{figures[f'{who}body_psnr']:.2f} / {figures[f'{who}body_ssim']:.3f}]"
+    return text
+
+
+def markdown_table(found: dict[str, ZooEntry]) -> str:
+    """The zoo as a Markdown table: each entry's data, recipe, size, whole-episode PSNR / SSIM
+    (full frame [body region]) on the held-out split and on every unseen set its card holds,
+    each beside copying the previous real frame, and the dynamics' 1 / 5-step state errors in
+    training-state stds beside "no change"."""
+    lines = [
+        "| task | generator data | steps | MB | episodes scored on | generator | copy previous "
+        "real frame | dynamics 1 / 5 steps (no change) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task, entry in found.items():
+        card = entry.card
+        generator = card["generator"]
+        horizons = card["dynamics"]["held_out"].get("horizons", {})
+        rmse = {
+            who: " / ".join(
+                f"{horizons[h][who]['state_rmse_standardised']:.3f}" for h in ("1", "5")
+            )
+            for who in ("model", "no_change")
+            if all(h in horizons for h in ("1", "5"))
+        }
+        dynamics = f"{rmse['model']} ({rmse['no_change']})" if rmse else "-"
+        scored = {f"{generator.get('held_out_dataset') or card['dataset']} (held out)": generator}
+        scored |= {
+            f"{name} (unseen)": figures for name, figures in generator.get("unseen", {}).items()
+        }
+        shared = f" (draws with {card[SHARED_GENERATOR]}'s)" if SHARED_GENERATOR in card else ""
+        for row, (name, figures) in enumerate(scored.items()):
+            episode = (
+                figures["held_out"]["episode"] if "held_out" in figures else figures["episode"]
+            )
+            first = (
+                f"{task} | {card['dataset']}{shared} | {generator['steps']} | "
+                f"{entry.size_bytes / 1e6:.1f}"
+                if row == 0
+                else " | | |"
+            )
+            lines.append(
+                f"| {first} | {name} | {_pair(episode)} | {_pair(episode, 'copy_prev_')} | "
+                f"{dynamics if row == 0 else ''} |"
+            )
+    return "\n".join(lines)
 
 
 def _generator_folder(folder: Path) -> Path:
