@@ -143,7 +143,7 @@ def markdown_table(found: dict[str, ZooEntry]) -> str:
     for task, entry in found.items():
         card = entry.card
         generator = card["generator"]
-        horizons = card["dynamics"]["held_out"].get("horizons", {})
+        horizons = card.get("dynamics", {}).get("held_out", {}).get("horizons", {})
         rmse = {
             who: " / ".join(
                 f"{horizons[h][who]['state_rmse_standardised']:.3f}" for h in ("1", "5")
