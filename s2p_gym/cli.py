@@ -83,6 +83,17 @@ class ZooListConfig:
 
 
 @dataclass
+class ZooScoreConfig:
+    """Record scores on unseen episodes on an entry's card (its held-out scores stay)."""
+
+    task: Annotated[Positional[str], shown_as("TASK")]
+    """The task of the entry."""
+    unseen: tuple[str, ...]
+    """JSONs of ``s2p-gym evaluate generator`` on episodes no model saw in training or
+    selection (built with another ``--seed``)."""
+
+
+@dataclass
 class ZooExportConfig:
     """Make a zoo entry of a task from a trained generator and dynamics ensemble."""
 
@@ -176,6 +187,14 @@ def list_zoo(config: ZooListConfig) -> None:
         )
         for problem in entry.data_drift():
             print(f"{'':<20}data drift: {problem}")
+
+
+def record_zoo_scores(config: ZooScoreConfig) -> None:
+    """Runs :func:`s2p_gym.zoo.record_unseen_scores`."""
+    from s2p_gym import zoo
+
+    entry = zoo.record_unseen_scores(config.task, config.unseen)
+    print(f"recorded {len(config.unseen)} unseen evaluations on {entry.folder / zoo.CARD}")
 
 
 def export_zoo_entry(config: ZooExportConfig) -> None:
@@ -340,6 +359,12 @@ COMMANDS: tuple[Command, ...] = (
     ),
     Command(
         ("zoo", "list"), ZooListConfig.__doc__, "s2p_gym.cli:ZooListConfig", "s2p_gym.cli:list_zoo"
+    ),
+    Command(
+        ("zoo", "score"),
+        ZooScoreConfig.__doc__,
+        "s2p_gym.cli:ZooScoreConfig",
+        "s2p_gym.cli:record_zoo_scores",
     ),
     Command(
         ("zoo", "export"),

@@ -216,6 +216,21 @@ def test_an_entry_can_draw_with_a_sibling_entrys_generator(tmp_path, monkeypatch
         )
 
 
+def test_zoo_score_records_unseen_episodes_on_the_card(own_zoo, tmp_path):
+    entry, *_ = own_zoo
+    figures = {"psnr": 30.0, "ssim": 0.9, "copy_prev_psnr": 25.0, "copy_prev_ssim": 0.8}
+    paths = []
+    for kind in ("random", "expert"):
+        paths.append(tmp_path / f"{kind}.json")
+        paths[-1].write_text(
+            json.dumps({"episode": figures, "dataset": f"s2p/x-{kind}", "episodes": 5})
+        )
+    assert main(["zoo", "score", TASK, "--unseen", *map(str, paths)]) == 0
+    unseen = entry.card["generator"]["unseen"]
+    assert unseen["s2p/x-expert"] == {"episode": figures, "episodes": 5} and len(unseen) == 2
+    assert entry.card["generator"]["held_out"] == CARD["generator"]["held_out"]
+
+
 def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
     """The fixtures are run folders written before the run scaffold."""
     from pathlib import Path

@@ -353,6 +353,27 @@ def _generator_record(generator_run: Path) -> dict[str, Any]:
     }
 
 
+def unseen_scores(evaluations: tuple[str | os.PathLike, ...]) -> dict[str, Any]:
+    """``evaluate generator`` JSONs on episodes no model saw, as a card keeps them: by dataset."""
+    unseen = {}
+    for path in evaluations:
+        figures = json.loads(Path(path).read_text())
+        unseen[figures["dataset"]] = _scores(figures) | {"episodes": figures.get("episodes")}
+    return unseen
+
+
+def record_unseen_scores(task: str, evaluations: tuple[str | os.PathLike, ...]) -> ZooEntry:
+    """Adds scores on unseen episodes (:func:`unseen_scores`) to the card of ``task``'s entry,
+    atomically; scores on the same dataset are replaced."""
+    from s2p_gym.io import write_json
+
+    found = entry(task)
+    card = found.card
+    card["generator"]["unseen"] = card["generator"].get("unseen", {}) | unseen_scores(evaluations)
+    write_json(found.folder / CARD, card)
+    return found
+
+
 def card_from_runs(
     generator_run: str | os.PathLike,
     dynamics_run: str | os.PathLike,
@@ -370,16 +391,12 @@ def card_from_runs(
     record = _generator_record(generator_run)
     evaluation = json.loads(Path(generator_evaluation).read_text())
     dynamics_split = json.loads((dynamics_run / "split.json").read_text())
-    unseen = {}
-    for path in unseen_evaluations:
-        figures = json.loads(Path(path).read_text())
-        unseen[figures["dataset"]] = _scores(figures) | {"episodes": figures.get("episodes")}
     record["generator"] |= {
         "held_out": _scores(evaluation),
         "held_out_dataset": evaluation.get("dataset"),
         "held_out_episodes": evaluation.get("episodes"),
         "body_region": evaluation.get("body_region"),
-        "unseen": unseen,
+        "unseen": unseen_scores(unseen_evaluations),
     }
     return record | {
         "dynamics": {
