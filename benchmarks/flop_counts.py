@@ -34,7 +34,7 @@ GENERATORS = {
     "paper-wide": dict(w_dim=512, base_channels=32, max_channels=256, mat_hidden=64),
     "cpu-default": dict(w_dim=128, base_channels=16, max_channels=128, mat_hidden=32),
 }
-PAPER_RECIPE = dict(batch_size=16, unroll=1, precision="fp32", l1_weight=10.0, l2_weight=0.0)
+PAPER_RECIPE = dict(batch_size=16, unroll=1, l1_weight=10.0, l2_weight=0.0)
 
 
 def counted(function) -> int:
@@ -50,7 +50,7 @@ def generator_flops_per_image(name: str, size: int) -> int:
     )
     config = GeneratorTrainConfig(**PAPER_RECIPE, adversarial_weight=1.0)
     discriminator = MultiScaleDiscriminator(STATE_DIM, base_channels=32)
-    trainer = GeneratorTrainer(config, generator, discriminator, None, config.precision)
+    trainer = GeneratorTrainer(config, generator, discriminator, None, "fp32")
     state = torch.randn(config.batch_size, STATE_DIM)
     real = torch.rand(config.batch_size, 3, size, size) * 2 - 1
     first = torch.rand(config.batch_size, 3, size, size) * 2 - 1

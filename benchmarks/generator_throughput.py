@@ -53,9 +53,11 @@ def timed(function, repeats: int) -> float:
 
 def training_images_per_s(generator, recipe: str, size: int, repeats: int) -> float:
     """Frames per second that ``GeneratorTrainer.step`` trains with ``recipe`` on random data."""
-    config = GeneratorTrainConfig(**RECIPES[recipe])
+    settings = dict(RECIPES[recipe])
+    precision = settings.pop("precision")
+    config = GeneratorTrainConfig(**settings)
     discriminator = MultiScaleDiscriminator(STATE_DIM, base_channels=32)
-    trainer = GeneratorTrainer(config, generator, discriminator, None, config.precision)
+    trainer = GeneratorTrainer(config, generator, discriminator, None, precision)
     frames = config.batch_size * config.unroll
     state = torch.randn(frames, STATE_DIM)
     real = torch.rand(frames, 3, size, size) * 2 - 1

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.config import Inline
+from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.build import DATASET_VERSION, write_minari_dataset
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.executors import ExecutorConfig, ordered_map
@@ -72,20 +72,12 @@ class AugmentConfig:
     learners will use."""
     batch_size: int = 256
     """Rollouts generated in parallel."""
-    precision: Literal["fp32", "bf16", "auto"] = "fp32"
-    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware
-    (AVX-512 BF16 or AMX; Ampere and later) and is emulated, slower, elsewhere; ``auto`` picks
-    bf16 where it pays."""
     compile: bool = False
     """``torch.compile`` the generator: a one-off compile time for faster steps after it."""
     name: str | None = None
     """Output dataset id without version; unset: ``s2p/<task>-<kind>-s2p``."""
     seed: int = 0
     """Seed of the start frames, the members, the policy and the dataset's bytes."""
-    device: str = "auto"
-    """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int | None = None
-    """Torch CPU threads; unset leaves torch's default (1 per worker when ``workers`` > 1)."""
     workers: int = 1
     """Processes (or Ray actors) generating batches of rollouts at once, each with the models
     and the dataset loaded once. Split work draws every batch from a random stream of its own,
@@ -93,7 +85,11 @@ class AugmentConfig:
     the number of workers or on the executor; they differ from one process's single stream
     (``workers`` 1, local), which earlier datasets were built with."""
     parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
-    """Where the workers run: this machine's processes or a Ray cluster (same bytes)."""
+    """Where the workers run: this machine's processes or a Ray cluster (same bytes); on
+    CUDA each worker takes a share of the GPUs."""
+    compute: Inline[ComputeConfig] = field(default_factory=ComputeConfig)
+    """Device, CPU threads (unset: torch's default, 1 per worker when ``workers`` > 1) and
+    the generator's precision (``bf16`` autocast pays on bfloat16 hardware)."""
     force: bool = False
     """Replace an existing output dataset."""
 
@@ -238,7 +234,7 @@ def _init_worker(config: AugmentConfig) -> None:
     try:
         import torch
 
-        torch.set_num_threads(config.threads or 1)
+        torch.set_num_threads(config.compute.threads or 1)
         _WORKER.update(config=config, error=None, **_prepare(config, progress=False))
     except Exception as error:  # noqa: BLE001  (re-raised in _generate_batch)
         _WORKER["error"] = error
@@ -356,17 +352,16 @@ def _prepare(
     """The source dataset, its data, the imagination and the rollout policy of ``config``
     (what the main process and every worker build once)."""
     import minari
-    import torch
 
     from s2p_gym.data.build import task_of_dataset
     from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.devices import resolve_compute
     from s2p_gym.envs.synthetic_env import Imagination
     from s2p_gym.tasks import get_task
 
     spec = get_task(task) if task else task_of_dataset(config.dataset)
     generator, dynamics = resolve_models(config, spec.name)
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    compute = resolve_compute(config.compute)
     source = minari.load_dataset(config.dataset)
     data = load_offline_data(source, progress=progress) if data is None else data
     renderer = generator
@@ -383,11 +378,12 @@ def _prepare(
         uncertainty=config.uncertainty,
         start_frames=start_frames,
         reward_fn=reward_fn,
-        precision=config.precision,
+        precision=compute.precision,
         compile=config.compile,
-        device=config.device,
+        device=compute.device,
     )
     return {
+        "compute": compute,
         "spec": spec,
         "source": source,
         "data": data,
@@ -443,7 +439,8 @@ def augment(
 
     def card() -> dict:
         seconds = time.perf_counter() - start
-        return stats.card(config, output, spec.name, imagination, rollouts, seconds)
+        card = stats.card(config, output, spec.name, imagination, rollouts, seconds)
+        return card | {"compute": prepared["compute"].describe()}
 
     return write_minari_dataset(
         output,

@@ -20,7 +20,7 @@ import contextlib
 import json
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.io import save_gif, save_strip, write_json
 from s2p_gym.tasks import get_task
 
@@ -75,9 +76,10 @@ class DemoConfig:
     """Imagined envs stepped at once for the synthetic throughput."""
     throughput_steps: int = 100
     """Real env steps timed for the real throughput."""
-    threads: int | None = 1
-    """Torch CPU threads (unset: torch's default, all cores). One is the safe default: small
-    batches gain little from more threads, and lose much when other jobs share the cores."""
+    compute: Inline[ComputeConfig] = field(default_factory=lambda: ComputeConfig(threads=1))
+    """Device, CPU threads and precision of every stage. One thread is the safe default:
+    small batches gain little from more threads, and lose much when other jobs share the
+    cores."""
     seed: int = 0
     """Seed of every stage."""
     force: bool = False
@@ -256,7 +258,7 @@ def _train_dynamics(config: DemoConfig, dataset_id: str, out: Path) -> dict:
             max_steps=config.dynamics_steps,
             evaluation_fraction=1 / config.episodes,
             seed=config.seed,
-            run=RunConfig(out=str(out / "dynamics"), threads=config.threads),
+            run=RunConfig(out=str(out / "dynamics"), **asdict(config.compute)),
         )
     )
 
@@ -276,7 +278,7 @@ def _train_generator(config: DemoConfig, dataset_id: str, out: Path) -> dict:
             checkpoint_every=config.generator_steps,
             sample_every=config.generator_steps,
             seed=config.seed,
-            run=RunConfig(out=str(out / "generator"), threads=config.threads),
+            run=RunConfig(out=str(out / "generator"), **asdict(config.compute)),
         )
     )
 
@@ -295,6 +297,7 @@ def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, s
                 max_episodes=2,
                 json=str(out / "generator_evaluation.json"),
                 gif=str(out / "generator_evaluation.gif"),
+                compute=config.compute,
             )
         )
     with _timed(stages, "augmentation"):
@@ -305,7 +308,7 @@ def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, s
                 dynamics=str(models.dynamics),
                 transitions=config.augment_transitions,
                 seed=config.seed,
-                threads=config.threads,
+                compute=config.compute,
                 force=True,
             )
         )
@@ -314,17 +317,15 @@ def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, s
 
 def run_demo(config: DemoConfig) -> dict:
     """Runs the pipeline of the module docstring; returns the report (also in report.json)."""
-    import torch
-
     import s2p_gym  # noqa: F401  (registers the ids)
     from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
     from s2p_gym.data.loader import load_offline_data
+    from s2p_gym.devices import resolve_compute
     from s2p_gym.envs.synthetic_env import Imagination
 
     spec = get_task(config.task)
     out = _prepare(config)
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    compute = resolve_compute(config.compute)
     stages: dict[str, float] = {}
     total_start = time.perf_counter()
     dataset_id = f"s2p/{spec.name}-random"
@@ -350,21 +351,34 @@ def run_demo(config: DemoConfig) -> dict:
             spec.env_id, config.image_size, config.throughput_steps, config.seed
         )
         synthetic_rates = {}
-        for precision in _fast_precisions():
+        for precision in _fast_precisions(compute.device):
             imagination = Imagination(
-                models.dynamics, models.generator, data, task=spec.name, precision=precision
+                models.dynamics,
+                models.generator,
+                data,
+                task=spec.name,
+                precision=precision,
+                device=compute.device,
             )
             rates = _synthetic_throughput(
                 imagination, config.vector_envs, config.throughput_steps, config.seed
             )
             synthetic_rates |= {f"{precision}_{mode}": rate for mode, rate in rates.items()}
     with _timed(stages, "real vs imagined rollout"):
-        imagination = Imagination(models.dynamics, models.generator, data, task=spec.name)
+        imagination = Imagination(
+            models.dynamics,
+            models.generator,
+            data,
+            task=spec.name,
+            precision=compute.precision,
+            device=compute.device,
+        )
         held_out = _held_out_episode(models.generator, data)
         strip = _real_vs_imagined(imagination, data, held_out, config.rollout_steps, config.seed)
         save_gif(out / "real_vs_imagined.gif", strip, fps=fps, scale=2)
         save_strip(out / "real_vs_imagined.png", strip, max_frames=8)
     report = _report(config, quality, models, augmented, real_rate, synthetic_rates)
+    report["compute"] = compute.describe()
     report["stage_seconds"] = stages
     report["total_seconds"] = round(time.perf_counter() - total_start, 2)
     write_json(out / REPORT_FILE, report)
@@ -377,14 +391,13 @@ def run_demo(config: DemoConfig) -> dict:
     return report
 
 
-def _fast_precisions() -> list[str]:
-    """fp32, and bf16 where the hardware has it (emulated bf16 is slower than fp32). Compiling
-    the generator would cost more minutes than the demo's short rollouts win back."""
-    import torch
-
+def _fast_precisions(device) -> list[str]:
+    """fp32, and bf16 where ``device``, the imagination's, has it in hardware (emulated bf16
+    is slower than fp32). Compiling the generator would cost more minutes than the demo's
+    short rollouts win back."""
     from s2p_gym.devices import bf16_is_fast
 
-    return ["fp32", "bf16"] if bf16_is_fast(torch.device("cpu")) else ["fp32"]
+    return ["fp32", "bf16"] if bf16_is_fast(device) else ["fp32"]
 
 
 def _report(config, quality, models: _Models, augmented, real_rate, synthetic_rates) -> dict:

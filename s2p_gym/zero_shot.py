@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field, replace
-from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
 
 from s2p_gym.augment import AugmentConfig
-from s2p_gym.config import Inline
+from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, write_minari_dataset
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
@@ -173,14 +172,9 @@ class WalkerRunConfig:
     """Episodes to render; unset: all."""
     batch_size: int = 64
     """Episodes generated in parallel."""
-    precision: Literal["fp32", "bf16", "auto"] = "fp32"
-    """Generator arithmetic: ``bf16`` autocast pays on CPUs and GPUs with bfloat16 hardware
-    (AVX-512 BF16 or AMX; Ampere and later) and is emulated, slower, elsewhere; ``auto`` picks
-    bf16 where it pays."""
-    device: str = "auto"
-    """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
-    threads: int | None = None
-    """Torch CPU threads; unset leaves torch's default."""
+    compute: Inline[ComputeConfig] = field(default_factory=ComputeConfig)
+    """Device, CPU threads and the generator's precision (``bf16`` autocast pays on bfloat16
+    hardware)."""
     force: bool = False
     """Replace an existing output dataset."""
 
@@ -256,10 +250,9 @@ def walker_run(config: WalkerRunConfig) -> dict:
     """Writes ``s2p/walker-run-<kind>-s2p``: the states-only dataset with generated pixels."""
     import gymnasium as gym
     import minari
-    import torch
 
     from s2p_gym.data.build import refuse_overwrite, task_of_dataset
-    from s2p_gym.devices import resolve_device
+    from s2p_gym.devices import resolve_compute
     from s2p_gym.models.generator import S2PGenerator
     from s2p_gym.models.inference import FrameRenderer
     from s2p_gym.zoo import folder_or_entry
@@ -267,14 +260,13 @@ def walker_run(config: WalkerRunConfig) -> dict:
     generator_folder = folder_or_entry(config.generator, "walker-walk", "--generator")
     if task_of_dataset(config.states_dataset).name != "walker-run":
         raise ValueError(f"Expected a walker-run states dataset, got {config.states_dataset}.")
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    compute = resolve_compute(config.compute)
     kind = DatasetId.parse(config.states_dataset).kind
     output = f"{NAMESPACE}/walker-run-{kind}-s2p-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)
     source = minari.load_dataset(config.states_dataset)
-    device = resolve_device(config.device)
-    renderer = FrameRenderer(S2PGenerator.load(generator_folder, device=device), config.precision)
+    device = compute.device
+    renderer = FrameRenderer(S2PGenerator.load(generator_folder, device=device), compute.precision)
     count = config.episodes or source.total_episodes
     spec = get_task("walker-run")
     env_spec = gym.spec(spec.env_id)
@@ -311,6 +303,7 @@ def walker_run(config: WalkerRunConfig) -> dict:
             **_return_figures(returns),
             "frames_per_s": (sum(lengths) + len(lengths)) / seconds,
             "build_seconds": seconds,
+            "compute": compute.describe(),
             "config": asdict(config),
         }
 

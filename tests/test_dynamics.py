@@ -299,12 +299,11 @@ def test_train_command_writes_its_outputs(tmp_path, data, monkeypatch):
     with pytest.raises(FileExistsError):
         train(config)
 
-    results = evaluate_checkpoint(
-        DynamicsEvaluateConfig(
-            checkpoint=str(out), dataset="synthetic/linear", json=str(tmp_path / "e.json")
-        )
-    )
+    flags = ["--checkpoint", str(out), "--dataset", "synthetic/linear"]
+    flags += ["--json", str(tmp_path / "e.json"), "--device", "auto"]  # the default, as a flag
+    results = evaluate_checkpoint(tyro.cli(DynamicsEvaluateConfig, args=flags))
     assert results["held_out"] and results["episodes"] == len(held_out)
+    assert results["compute"]["precision"] == "fp32"  # the ensemble runs in float32
     assert json.loads((tmp_path / "e.json").read_text())["horizons"].keys() == {"1", "5"}
 
 
@@ -394,6 +393,7 @@ def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, mo
         DynamicsEvaluateConfig(checkpoint=str(out), dataset="synthetic/linear", json=None)
     )
     expected = json.loads((LEGACY / "evaluation.json").read_text()) | {"checkpoint": str(out)}
+    report.pop("compute")  # this machine's, not the fixture's
     # Written on another CPU, whose float kernels round differently: equal to rounding.
     assert flattened(report) == pytest.approx(flattened(expected), rel=1e-6)
     loaded = DynamicsEnsemble.load(out)  # what the synthetic env and augment load

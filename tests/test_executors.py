@@ -8,6 +8,7 @@ import pytest
 from tiny_models import tiny_dynamics, tiny_generator
 
 from s2p_gym.augment import AugmentConfig, augment
+from s2p_gym.config import ComputeConfig
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.executors import ExecutorConfig, ordered_map
 
@@ -52,7 +53,8 @@ def test_split_augmentation_gives_the_same_bytes_on_any_workers_and_executor(
     tiny_dynamics(6, 2, members=3).save(tmp_path / "dynamics")
     tiny_generator(6, 16).save(tmp_path / "generator")
     base = {"generator": str(tmp_path / "generator"), "dynamics": str(tmp_path / "dynamics")}
-    base.update(dataset="s2p/reacher-easy-random", transitions=10, batch_size=3, threads=1)
+    base.update(dataset="s2p/reacher-easy-random", transitions=10, batch_size=3)
+    base.update(compute=ComputeConfig(threads=1))
     episodes = {}
     for name, workers, executor in (
         ("one", 1, ExecutorConfig()),

@@ -313,7 +313,7 @@ def test_command_line_flags_keep_their_names():
     assert config.model.image_encoder and not config.model.positional_encoding
     assert config.model.mapping_input_norm is None  # follows the encoding: off
     assert (config.unroll, config.init_from, config.l2_weight) == (3, "src", 2.5)
-    assert (config.precision, config.discriminator_norm) == ("fp32", "instance")
+    assert (config.run.precision, config.discriminator_norm) == ("fp32", "instance")
     assert (config.image_size, config.vgg_weights) == (32, "v")
     defaults = tyro.cli(GeneratorTrainConfig, args=[])
     assert defaults.init_from is None and defaults.image_size is None

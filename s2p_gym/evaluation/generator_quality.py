@@ -25,14 +25,14 @@ from __future__ import annotations
 import json
 import logging
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal, NamedTuple, get_args
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
+from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.evaluation.metrics import dilate, psnr, ssim
@@ -82,12 +82,10 @@ class EvaluateGeneratorConfig:
     """Write the real | generated | error GIF here (unset: beside the JSON)."""
     gif_frames: int | None = None
     """Frames of the first episode in the GIF (unset: the whole episode); the strip spans them."""
-    threads: int | None = None
-    """Torch CPU threads; unset leaves torch's default. Batch-1 recurrent generation is too
-    small a workload to split: on a busy machine one thread runs it fastest."""
-    device: str = "cpu"
-    """Device the generator runs on: ``cpu``, ``cuda[:N]`` or ``auto`` (CUDA when present);
-    the scores are computed on the CPU from the uint8 frames either way."""
+    compute: Inline[ComputeConfig] = field(default_factory=ComputeConfig)
+    """Device, CPU threads and precision of the generator (the scores are computed on the CPU
+    from the uint8 frames either way). Batch-1 recurrent generation is too small a workload
+    to split: on a busy machine one thread runs it fastest."""
     lpips_net: LpipsNet = "alex"
     """LPIPS backbone: ``alex`` (LPIPS's default), ``vgg``, or ``none`` to skip LPIPS. It is
     computed only from local weights; without them the JSON says what was missing."""
@@ -112,8 +110,6 @@ class EvaluateGeneratorConfig:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
         if self.gif_frames is not None and self.gif_frames < 1:
             raise ValueError(f"gif_frames must be >= 1 (or unset), got {self.gif_frames}.")
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
         # Fail here, before a checkpoint or dataset is loaded.
         horizons = tuple(self.horizons)
         ints = all(isinstance(h, (int, np.integer)) and not isinstance(h, bool) for h in horizons)
@@ -350,14 +346,13 @@ def score_episode(
 
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
-    from s2p_gym.devices import resolve_device
+    from s2p_gym.devices import autocast, resolve_compute
     from s2p_gym.envs.body_geometry import body_masks, env_for_dataset
     from s2p_gym.models.generator import S2PGenerator
 
-    if config.threads is not None:
-        torch.set_num_threads(config.threads)
+    compute = resolve_compute(config.compute)
     checkpoint = Path(config.checkpoint)
-    generator = S2PGenerator.load(checkpoint, device=resolve_device(config.device))
+    generator = S2PGenerator.load(checkpoint, device=compute.device)
     lpips_model, lpips_missing = local_lpips(config, generator.config.image_size)
     data = load_offline_data(config.dataset, with_physics=config.body_region)
     if data.frames is None:
@@ -385,9 +380,10 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
             masks = body_masks(body_env, data.physics[episode], data.scene[episode])
             regions = dilate(masks, BODY_DILATION)
             body_fraction.append(regions.mean())
-        strip = score_episode(
-            generator, data.frames[episode], data.states[episode], config, scores, regions
-        )
+        with autocast(compute.device, compute.precision):
+            strip = score_episode(
+                generator, data.frames[episode], data.states[episode], config, scores, regions
+            )
         gif_frames = strip if gif_frames is None else gif_frames
     if body_env is not None:
         body_env.close()
@@ -398,6 +394,7 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
         "episodes": len(starts),
         "held_out": held_out,
         "zero_image": config.zero_image,
+        "compute": compute.describe(),
         "image_size": generator.config.image_size,
         "modulation": generator.config.modulation,
         "positional_encoding": generator.config.positional_encoding,

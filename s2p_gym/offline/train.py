@@ -336,6 +336,7 @@ def train(
         f"{config.algo.upper()} {spec.name}",
         checkpoint_marker=f"{CHECKPOINT}.json",
         legacy_checkpoints=(LEGACY_CHECKPOINT,),
+        autocasts=False,
     )
     if run.checkpoint is None and (run.out / "summary.json").exists():
         raise FileExistsError(

@@ -410,7 +410,9 @@ def train(config: SACConfig) -> dict:
     import s2p_gym  # noqa: F401  (registers the ids)
 
     spec = get_task(config.task)
-    run = Run(config.run, f"SAC {spec.name}", CHECKPOINT_MARKER, (LEGACY_CHECKPOINT,))
+    run = Run(
+        config.run, f"SAC {spec.name}", CHECKPOINT_MARKER, (LEGACY_CHECKPOINT,), autocasts=False
+    )
     env = gym.make(spec.env_id, obs_type="state")
     state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
     torch.manual_seed(config.seed)

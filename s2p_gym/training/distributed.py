@@ -21,9 +21,9 @@ rank:
   ``summary.json`` (:class:`~s2p_gym.training.run.Run` asks :func:`is_main`); every rank reads
   the same checkpoint on ``--resume``.
 
-The backend is NCCL when the ranks run on CUDA devices (rank ``r`` on ``cuda:<local rank>``)
-and gloo on CPUs. Without torchrun (``WORLD_SIZE`` unset or 1) every function here is a no-op
-and training is what it always was.
+The backend is NCCL when the ranks run on CUDA devices (rank ``r`` on ``cuda:<local rank>``,
+never two ranks on one GPU) and gloo on CPUs. Without torchrun (``WORLD_SIZE`` unset or 1)
+every function here is a no-op and training is what it always was.
 """
 
 from __future__ import annotations
@@ -74,13 +74,13 @@ def _active() -> bool:
 
 
 def init(device: torch.device) -> torch.device:
-    """Joins the process group torchrun set up (once per process) and returns the device this
-    rank trains on: ``cuda:<LOCAL_RANK>`` for a CUDA ``device``, else ``device`` itself."""
+    """Joins the process group torchrun set up (once per process) and returns ``device``, the
+    one this rank trains on (:func:`s2p_gym.devices.resolve_device` gives each rank its own
+    GPU, or refuses)."""
     global _device
     if world_size() == 1:
         return device
     if device.type == "cuda":
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(device)
     if not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")

@@ -45,10 +45,10 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
-from s2p_gym.config import Inline
+from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
-from s2p_gym.devices import resolve_device
+from s2p_gym.devices import resolve_compute
 from s2p_gym.io import write_json
 from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig, gaussian_nll
 from s2p_gym.training.run import Run, RunConfig
@@ -139,12 +139,12 @@ class DynamicsEvaluateConfig:
     """Episodes to use at most."""
     seed: int = 0
     """Seed of the members drawn along the rollouts."""
-    device: str = "cpu"
-    """Device to run the ensemble on."""
     json: str | None = None
     """Write the figures here; unset: ``<checkpoint>/evaluation.json``."""
     progress: bool = True
     """Show the dataset-loading progress bar."""
+    compute: Inline[ComputeConfig] = field(default_factory=ComputeConfig)
+    """Device and CPU threads of the ensemble (it runs in float32 at any precision)."""
 
     def __post_init__(self) -> None:
         _check_horizons(self.horizons)
@@ -343,7 +343,7 @@ def _fit(
 ) -> tuple[DynamicsEnsemble, dict]:
     """Trains an ensemble on ``transitions`` of ``data``; returns it and its figures. With a
     ``run``: resumes from its checkpoint, checkpoints, logs and shows progress."""
-    device = run.device if run is not None else resolve_device(config.run.device)
+    device = run.device if run is not None else resolve_compute(config.run, autocasts=False).device
     fit = _EnsembleFit(data, transitions, config, device)
     if run is not None and run.checkpoint is not None:
         fit.load(run.checkpoint, config.dataset)
@@ -402,8 +402,6 @@ def train_on_data(
     Returns the ensemble in eval mode.
     """
     config = config or DynamicsTrainConfig()
-    if config.run.threads is not None:
-        torch.set_num_threads(config.run.threads)
     if transitions is None:
         transitions = np.arange(len(data))
     return _fit(data, transitions, config)[0]
@@ -516,7 +514,7 @@ def train(config: DynamicsTrainConfig) -> dict:
     """Fits the ensemble of ``config`` in its run folder and evaluates it on the held-out
     episodes; returns the summary (also ``summary.json``)."""
     # Run folders without checkpoints/ kept the trained ensemble in the folder itself.
-    run = Run(config.run, "dynamics", MODEL_FILE, legacy_checkpoints=(".",))
+    run = Run(config.run, "dynamics", MODEL_FILE, legacy_checkpoints=(".",), autocasts=False)
     if run.checkpoint is not None and not (run.checkpoint / f"{TRAINER}.json").is_file():
         raise FileExistsError(
             f"{run.out} holds a trained ensemble but no training state to resume from. "
@@ -556,11 +554,13 @@ def evaluate_checkpoint(config: DynamicsEvaluateConfig) -> dict:
     from s2p_gym.evaluation.generator_quality import evaluation_episodes
 
     checkpoint = Path(config.checkpoint)
-    model = DynamicsEnsemble.load(checkpoint, device=config.device)
+    compute = resolve_compute(config.compute, autocasts=False)
+    model = DynamicsEnsemble.load(checkpoint, device=compute.device)
     data = load_offline_data(config.dataset, progress=config.progress)
     starts, held_out = evaluation_episodes(data, checkpoint, config.dataset, config.max_episodes)
     results = evaluate(model, data, starts, config.horizons, config.seed)
     results |= {"dataset": config.dataset, "checkpoint": str(checkpoint), "held_out": held_out}
+    results["compute"] = compute.describe()
     json_path = Path(config.json) if config.json is not None else checkpoint / "evaluation.json"
     write_json(json_path, results)
     return results

@@ -68,7 +68,7 @@ from s2p_gym.checkpoint import (
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
-from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
+from s2p_gym.devices import autocast
 from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
@@ -109,9 +109,6 @@ class GeneratorTrainConfig:
     lr_decay_steps: int = 0
     """Decay both learning rates linearly over the last N of ``steps`` (the last step runs at
     ``lr / N``); 0 keeps them constant."""
-    precision: TrainingPrecision = "auto"
-    """``fp32``, ``bf16`` (autocast; weights and losses stay float32) or ``auto``: bf16 where
-    the CPU/GPU has it in hardware (the paper: float32)."""
     image_size: int | None = None
     """Side of the generated frames; unset: the dataset's."""
     l1_weight: float = 0.0
@@ -207,10 +204,6 @@ class GeneratorTrainConfig:
             raise ValueError(
                 f"discriminator_norm must be one of {DISCRIMINATOR_NORMS}, got "
                 f"{self.discriminator_norm!r}."
-            )
-        if self.precision not in TRAINING_PRECISIONS:
-            raise ValueError(
-                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
             )
 
     def generator_config(
@@ -767,7 +760,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     returns the summary (also in ``summary.json``)."""
     run = Run(config.run, "generator", CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
     torch.manual_seed(config.seed)
-    precision = resolve_precision(config.precision, run.device)
+    precision = run.precision
     data, split = load_training_data(config)
     body_geoms = body_geom_count(config.dataset) if config.model.pose_maps else 0
     model_config = config.generator_config(data.states.shape[1], data.frames.shape[1], body_geoms)

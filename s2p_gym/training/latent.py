@@ -35,7 +35,7 @@ from s2p_gym.checkpoint import (
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
-from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
+from s2p_gym.devices import autocast
 from s2p_gym.io import write_json
 from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
 from s2p_gym.training import distributed
@@ -71,9 +71,6 @@ class LatentTrainConfig:
     """Steps between checkpoints (each scores the held-out sequences)."""
     seed: int = 0
     """Seed of the split, the initialisation and the batches."""
-    precision: TrainingPrecision = "fp32"
-    """``fp32``, ``bf16`` (autocast of the convolutions and matmuls; the likelihood, the KL and
-    the weights stay float32) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
     model: Inline[LatentArchitecture] = field(
         default_factory=lambda: LatentArchitecture(decoder_std=0.1)
     )
@@ -97,10 +94,6 @@ class LatentTrainConfig:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
-        if self.precision not in TRAINING_PRECISIONS:
-            raise ValueError(
-                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
-            )
 
 
 class SequenceSampler:
@@ -187,7 +180,7 @@ def train(config: LatentTrainConfig) -> dict:
 
     run = Run(config.run, "latent", f"{TRAINER}.json")
     distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
-    precision = resolve_precision(config.precision, run.device)
+    precision = run.precision  # bf16: the convolutions and matmuls; likelihood and KL in float32
     torch.manual_seed(config.seed)
     data = load_offline_data(config.dataset)
     if data.frames is None:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from s2p_gym.config import ComputeConfig
 from s2p_gym.io import append_csv_row, process_alive, write_json, writer_pid
 
 __all__ = ["Run", "RunConfig", "latest_checkpoint"]
@@ -44,26 +45,22 @@ SUMMARY = "summary.json"
 
 
 @dataclass
-class RunConfig:
-    """Where a training run lives and what it runs on (the same for every trainer)."""
+class RunConfig(ComputeConfig):
+    """Where a training run lives and what it runs on (the same for every trainer): its
+    folder and schedule beside the compute settings every command shares."""
 
     out: str = "runs/run"
     """Run folder: checkpoints, logs, the trained model and ``summary.json``."""
     resume: bool = False
     """Continue the run in ``out`` from its newest checkpoint instead of refusing to touch it."""
-    device: str = "auto"
-    """``auto`` (CUDA when present), ``cpu`` or ``cuda[:N]``."""
-    threads: int | None = None
-    """Torch CPU threads; unset leaves torch's default (one per core)."""
     max_minutes: float | None = None
     """Stop after this many minutes of training, with a checkpoint at the last step (a run on a
     lent machine, a CI smoke test); ``--resume`` continues it. Unset: until the last step."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not self.out:
             raise ValueError("out must name a folder, e.g. runs/generator/cheetah-run.")
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0 (or unset), got {self.max_minutes}.")
 
@@ -89,6 +86,8 @@ class Run:
             it tells a run folder with a checkpoint from one without.
         legacy_checkpoints: folders, relative to ``out``, where older versions of the trainer
             kept their single checkpoint.
+        autocasts: whether the trainer runs forward passes in bf16 (see
+            :func:`s2p_gym.devices.resolve_compute`).
 
     Raises:
         FileExistsError: ``out`` holds a checkpoint or a finished run and ``resume`` is off.
@@ -100,21 +99,23 @@ class Run:
         name: str,
         checkpoint_marker: str,
         legacy_checkpoints: Sequence[str] = (),
+        autocasts: bool = True,
     ) -> None:
-        from s2p_gym.devices import resolve_device
+        from s2p_gym.devices import resolve_compute, resolve_device
         from s2p_gym.training import distributed
 
         self.config, self.name, self.marker = config, name, checkpoint_marker
         self.out = Path(config.out)
         self._legacy = tuple(legacy_checkpoints)
-        self.device = distributed.init(resolve_device(config.device))
+        device = distributed.init(resolve_device(config.device))
+        self.compute = resolve_compute(config, device, autocasts)
+        """The resolved device, precision and threads (applied to this process)."""
+        self.device = self.compute.device
+        self.precision = self.compute.precision
+        """``fp32`` or ``bf16``: the precision of the trainer's autocast."""
         self.is_main = distributed.is_main()
         """Whether this process writes the run's files: always, but under torchrun only rank 0
         (:mod:`s2p_gym.training.distributed`); a trainer guards its own files with it."""
-        if config.threads is not None:
-            import torch
-
-            torch.set_num_threads(config.threads)
         self._remove_dead_staging()
         existing = self.latest_checkpoint()
         if existing is not None and not config.resume:
@@ -271,6 +272,7 @@ class Run:
             "steps_per_s": self.steps_per_s,
             "device": str(self.device),
             "ranks": world_size(),
+            "compute": self.compute.describe(),
             **summary,
         }
         if self.is_main:
