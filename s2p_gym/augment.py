@@ -255,7 +255,7 @@ def _rollouts(config: AugmentConfig, prepared: dict, count: int, bar) -> Iterato
     if config.split:
         batches = ordered_map(
             _generate_batch, list(enumerate(sizes)), config.workers, config.parallel,
-            _init_worker, (config,),
+            _init_worker, (config,), device=config.compute.device,
         )  # fmt: skip
     else:
         rng = _batch_rng(config.seed, None)

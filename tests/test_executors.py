@@ -1,6 +1,7 @@
 """The executors of the embarrassingly parallel commands: local processes against Ray."""
 
 import json
+import os
 
 import minari
 import numpy as np
@@ -113,3 +114,30 @@ def test_an_experiment_sweep_gives_the_same_runs_through_ray(tmp_path, monkeypat
         finals[name] = [(run["seed"], run["final_return_mean"]) for run in runs]
     assert finals["ray"] == finals["sequential"]
     assert [seed for seed, _ in finals["sequential"]] == [0, 1]
+
+
+def test_ray_actors_request_an_equal_share_of_the_gpus_where_the_work_is_cuda():
+    from s2p_gym.executors import gpu_share
+
+    assert gpu_share("cpu", 4, gpus=8) == 0  # Ray then shows the actor no GPU
+    assert gpu_share("auto", 4, gpus=0) == 0  # auto runs on the CPU
+    assert gpu_share("auto", 4, gpus=1) == gpu_share("cuda", 4, gpus=1) == 0.25
+    assert gpu_share("cuda", 3, gpus=2) == 0.5  # two actors per GPU: all three fit
+    assert gpu_share("cuda", 1, gpus=4) == 1
+    with pytest.raises(ValueError, match="no GPU"):
+        gpu_share("cuda", 2, gpus=0)
+    with pytest.raises(ValueError, match="--device cuda"):
+        gpu_share("cuda:1", 2, gpus=2)
+
+
+def test_local_workers_take_the_gpus_in_turn(monkeypatch):
+    from s2p_gym import executors
+    from s2p_gym.executors import worker_gpu
+
+    assert [worker_gpu(i, "auto", ["2", "5"]) for i in range(3)] == ["2", "5", "2"]
+    assert worker_gpu(1, "cpu", ["0", "1"]) is None
+    assert worker_gpu(0, "auto", []) is None
+    assert worker_gpu(1, "cuda:0", ["0", "1"]) is None  # a numbered GPU, as asked
+    monkeypatch.setattr(executors, "_visible_gpus", lambda device: ["7", "8"])
+    seen = set(ordered_map(os.getenv, ["CUDA_VISIBLE_DEVICES"] * 4, 2, device="cuda"))
+    assert seen and seen <= {"7", "8"}

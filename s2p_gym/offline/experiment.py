@@ -534,7 +534,13 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
         else:
             pending.append((config, variant, seed))
     trained = ordered_map(
-        _train_job, pending, config.workers, config.parallel, _init_worker, (config.latent_model,)
+        _train_job,
+        pending,
+        config.workers,
+        config.parallel,
+        _init_worker,
+        (config.latent_model,),
+        device=config.run.device,
     )
     for (_, variant, seed), summary in zip(pending, trained, strict=True):
         score = summary.get("final_normalized_score")
