@@ -93,6 +93,16 @@ def test_steps_log_and_summary(tmp_path):
     summary = run.finish({"loss": 0.5})
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     assert summary["steps"] == 5 and summary["device"] == "cpu" and summary["steps_per_s"] > 0
+    compute = summary["compute"]  # what the precision did on this device
+    assert compute["precision"] == run.precision in ("fp32", "bf16") and compute["threads"] == 1
+    assert compute["autocast"] == ("bfloat16" if run.precision == "bf16" else None)
+    assert compute["tf32_matmul"] is compute["tf32_conv"] is False
+
+
+def test_a_float32_trainer_records_fp32_whatever_the_precision_asked(tmp_path):
+    config = RunConfig(out=str(tmp_path), device="cpu", precision="bf16")
+    run = Run(config, "test", "state.json", autocasts=False)
+    assert run.precision == "fp32" and run.finish({})["compute"]["autocast"] is None
 
 
 @pytest.mark.parametrize("bad", [{"out": ""}, {"threads": 0}])
