@@ -20,7 +20,9 @@ __all__ = [
     "module_state_from_tensors",
     "optimizer_to_tensors",
     "optimizer_from_tensors",
+    "random_state",
     "recover_interrupted_swap",
+    "restore_random_state",
 ]
 
 
@@ -85,6 +87,31 @@ def optimizer_from_tensors(optimizer, prefix: str, tensors: dict, meta: dict) ->
         index, key = name[len(prefix) + 1 :].split(".", 1)
         state.setdefault(int(index), {})[key] = tensor
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def random_state(device, rng=None) -> tuple[dict, dict]:
+    """A trainer's random streams, to checkpoint beside its weights: torch's CPU generator
+    and, on a CUDA ``device``, its CUDA generator (tensors ``rng.torch``, ``rng.cuda``), and
+    the state of the numpy ``rng`` (JSON, ``{"rng": ...}``; empty without one)."""
+    import torch
+
+    tensors = {"rng.torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        tensors["rng.cuda"] = torch.cuda.get_rng_state(device)
+    return tensors, ({} if rng is None else {"rng": rng.bit_generator.state})
+
+
+def restore_random_state(tensors: dict, meta: dict, device, rng=None) -> None:
+    """Restores what :func:`random_state` saved, where the checkpoint holds it: a resumed run
+    then draws what the uninterrupted run drew (a CUDA stream only onto a CUDA device)."""
+    import torch
+
+    if "rng.torch" in tensors:
+        torch.set_rng_state(tensors["rng.torch"])
+    if device.type == "cuda" and "rng.cuda" in tensors:
+        torch.cuda.set_rng_state(tensors["rng.cuda"], device)
+    if rng is not None and "rng" in meta:
+        rng.bit_generator.state = meta["rng"]
 
 
 def recover_interrupted_swap(target: Path) -> None:

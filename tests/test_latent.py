@@ -9,7 +9,7 @@ import torch
 from s2p_gym.cli import main
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.models.latent import LatentModel, LatentModelConfig, conv_plan
+from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig, conv_plan
 from s2p_gym.training.latent import LatentTrainConfig, SequenceSampler, train
 from s2p_gym.training.run import RunConfig
 
@@ -99,6 +99,28 @@ def test_training_lowers_the_held_out_loss_and_resumes(tmp_path, monkeypatch):
     assert LatentModel.load(out).config.image_size == 16
     with pytest.raises(FileExistsError, match="--resume"):  # a finished run is not overwritten
         train(LatentTrainConfig(dataset=DATASET, run=RunConfig(out=str(out))))
+
+
+def test_an_interrupted_and_resumed_run_is_the_uninterrupted_run(tmp_path, monkeypatch):
+    """The checkpoints carry the batch and posterior-sample streams, and scoring the held-out
+    sequences at each checkpoint leaves them untouched."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=375, image_size=16))
+
+    def config(out: str, steps: int, resume: bool = False) -> LatentTrainConfig:
+        run = RunConfig(out=out, resume=resume, device="cpu", threads=1, precision="fp32")
+        return LatentTrainConfig(
+            dataset=DATASET, steps=steps, batch_size=2, sequence_length=3, checkpoint_every=2,
+            holdout_fraction=0.34, model=LatentArchitecture(**SMALL), run=run,
+        )  # fmt: skip
+
+    train(config(str(tmp_path / "straight"), 6))
+    train(config(str(tmp_path / "resumed"), 3))  # stops between two checkpoints' scorings
+    train(config(str(tmp_path / "resumed"), 6, resume=True))
+    straight = LatentModel.load(tmp_path / "straight").state_dict()
+    resumed = LatentModel.load(tmp_path / "resumed").state_dict()
+    for name, weights in straight.items():
+        torch.testing.assert_close(resumed[name], weights, rtol=0, atol=0, msg=name)
 
 
 def test_features_are_encoded_once_per_model_and_build_and_match_online_filtering(

@@ -33,7 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.checkpoint import load_tensors, random_state, restore_random_state, save_tensors
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.algorithms import (
     Algo,
@@ -222,15 +222,13 @@ def _write_checkpoint(
     folder: Path,
 ) -> None:
     tensors, optimizers = algorithm.tensors()
-    tensors["rng.torch"] = torch.get_rng_state()
-    tensors["rng.augment"] = algorithm.augment_generator.get_state()
-    if algorithm.device.type == "cuda":
-        tensors["rng.cuda"] = torch.cuda.get_rng_state(algorithm.device)
+    random_tensors, random_meta = random_state(algorithm.device, rng)
+    tensors |= random_tensors | {"rng.augment": algorithm.augment_generator.get_state()}
     state = {
         "config": asdict(algorithm.config),
         "step": step,
         "update_seconds": update_seconds,
-        "rng": rng.bit_generator.state,
+        **random_meta,
         "optimizers": optimizers,
     }
     save_tensors(folder, CHECKPOINT, tensors, state)
@@ -242,11 +240,8 @@ def _restore_checkpoint(
     """Restores :func:`_checkpoint_writer`'s states; returns the step and the update time."""
     tensors, state = load_tensors(folder, CHECKPOINT)
     algorithm.load_tensors(tensors, state["optimizers"])
-    rng.bit_generator.state = state["rng"]
-    torch.set_rng_state(tensors["rng.torch"])
+    restore_random_state(tensors, state, algorithm.device, rng)
     algorithm.augment_generator.set_state(tensors["rng.augment"])
-    if algorithm.device.type == "cuda" and "rng.cuda" in tensors:
-        torch.cuda.set_rng_state(tensors["rng.cuda"], algorithm.device)
     return int(state["step"]), float(state["update_seconds"])
 
 

@@ -63,6 +63,8 @@ from s2p_gym.checkpoint import (
     module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
+    random_state,
+    restore_random_state,
     save_tensors,
 )
 from s2p_gym.config import Inline
@@ -470,13 +472,16 @@ class GeneratorTrainer:
             losses["vgg"] = perceptual.item()
         return g_loss, losses
 
-    def write_checkpoint(self, folder: Path, step: int) -> None:
+    def write_checkpoint(self, folder: Path, step: int, rng=None) -> None:
         """Writes ``trainer.safetensors``/``.json`` into ``folder``: the generator (with its
         config, so that the checkpoint alone says what it holds), the discriminators, both
-        optimisers and the step."""
+        optimisers, the step and the random streams (torch's, and the batches' ``rng``)."""
         tensors, g_meta = optimizer_to_tensors(self.generator_optimizer, "g_opt")
         tensors |= module_to_tensors(self.generator, "generator")
+        random_tensors, random_meta = random_state(next(self.generator.parameters()).device, rng)
+        tensors |= random_tensors
         meta = {
+            **random_meta,
             "step": step,
             "config": asdict(self.config),
             "generator": self.generator.config.to_dict(),
@@ -490,10 +495,11 @@ class GeneratorTrainer:
             tensors |= d_tensors
         save_tensors(folder, TRAINER, tensors, meta)
 
-    def load_checkpoint(self, checkpoint: Path, optimizers: bool) -> int:
+    def load_checkpoint(self, checkpoint: Path, optimizers: bool, rng=None) -> int:
         """Loads the weights of the checkpoint folder ``checkpoint`` (and, with ``optimizers``,
-        the optimisers' states); returns its step. A checkpoint without discriminators (an
-        L1-only run) leaves this trainer's fresh."""
+        the optimisers' states and the random streams, the batches' into ``rng``); returns its
+        step. A checkpoint without discriminators (an L1-only run) leaves this trainer's
+        fresh."""
         tensors, saved = load_tensors(checkpoint, TRAINER)
         # The trainer file carries its own copy of the generator's weights, so that a crash
         # between the two files' writes never pairs weights with another step's optimiser
@@ -509,6 +515,8 @@ class GeneratorTrainer:
                 optimizer_from_tensors(
                     self.discriminator_optimizer, "d_opt", tensors, saved["d_opt"]
                 )
+            device = next(self.generator.parameters()).device
+            restore_random_state(tensors, saved, device, rng)
         return saved["step"]
 
 
@@ -695,9 +703,9 @@ def _sample_chains(
     return state, real, first
 
 
-def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int) -> None:
+def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int, rng) -> None:
     """Publishes the checkpoint of ``step``, then the drop-in model at the top of the run."""
-    run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step))
+    run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step, rng))
     for suffix in (".safetensors", ".json"):  # a legacy run's checkpoint, now superseded
         (run.out / f"{TRAINER}{suffix}").unlink(missing_ok=True)
     trainer.generator.save(run.out)
@@ -774,15 +782,15 @@ def train(config: GeneratorTrainConfig) -> dict:
     train_states = data.states[split.train_pairs]
     trainer = build_trainer(config, model_config, train_states, run.device, precision)
     initial = 0
+    rng = np.random.default_rng([config.seed, 0])  # the chains
     if run.checkpoint is not None:
-        initial = trainer.load_checkpoint(run.checkpoint, optimizers=True)
+        initial = trainer.load_checkpoint(run.checkpoint, optimizers=True, rng=rng)
     elif source is not None:
         trainer.load_checkpoint(source[1], optimizers=False)
     elif model_config.pose_maps:
         _fit_keypoints(run, config, trainer, data, split)
     run.distribute(trainer.optimizers, config.seed, initial)
 
-    rng = np.random.default_rng([config.seed, initial])
     samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]
     eval_starts = split.holdout_starts[: config.holdout_eval_episodes]
     distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
@@ -802,7 +810,7 @@ def train(config: GeneratorTrainConfig) -> dict:
             path = run.out / "samples" / f"step_{step:07d}.png"
             _sample_grid(trainer.generator, data, samples, path, run.device)
         if step % config.checkpoint_every == 0 or run.final_step:
-            _checkpoint(run, trainer, step)
+            _checkpoint(run, trainer, step, rng)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
             _log_checkpoint(run, config, trainer, data, eval_starts, step, row)

@@ -30,6 +30,8 @@ from s2p_gym.checkpoint import (
     module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
+    random_state,
+    restore_random_state,
     save_tensors,
 )
 from s2p_gym.config import Inline
@@ -136,8 +138,11 @@ def held_out_scores(
     from s2p_gym.models.images import to_uint8_images
 
     model.eval()
-    with torch.no_grad():
-        torch.manual_seed(0)  # the ELBO samples the posterior: the same draw every time
+    # The ELBO samples the posterior: the same draw every time, from a stream of its own, so
+    # that scoring leaves the training stream (CPU and CUDA) where it was.
+    cuda = [images.device] if images.device.type == "cuda" else []
+    with torch.no_grad(), torch.random.fork_rng(devices=cuda):
+        torch.manual_seed(0)
         result = model.elbo(images, actions)
         latent = model.filter(images, actions)
         reconstruction = model.decode(latent)
@@ -161,16 +166,18 @@ def _save_strip(path: Path, real: np.ndarray, decoded: np.ndarray, frames: int) 
     Image.fromarray(np.concatenate(rows, axis=0)).save(path)
 
 
-def _write_checkpoint(folder: Path, model, optimizer, step: int, config) -> None:
+def _write_checkpoint(folder: Path, model, optimizer, step: int, config, rng, device) -> None:
     tensors = module_to_tensors(model, "model")
     optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
+    random_tensors, random_meta = random_state(device, rng)
     meta = {
         "step": step,
         "model": model.config.to_dict(),
         "optimizer": optimizer_meta,
         "config": config,
+        **random_meta,
     }
-    save_tensors(folder, TRAINER, tensors | optimizer_tensors, meta)
+    save_tensors(folder, TRAINER, tensors | optimizer_tensors | random_tensors, meta)
 
 
 def train(config: LatentTrainConfig) -> dict:
@@ -196,6 +203,7 @@ def train(config: LatentTrainConfig) -> dict:
     model = LatentModel(model_config).to(run.device)
     optimizer = torch.optim.Adam(model.parameters(), config.lr)
     initial = 0
+    rng = np.random.default_rng([config.seed, 0])  # the batches
     if run.checkpoint is not None:
         tensors, saved = load_tensors(run.checkpoint, TRAINER)
         if saved["model"] != model_config.to_dict():
@@ -205,6 +213,7 @@ def train(config: LatentTrainConfig) -> dict:
             )
         model.load_state_dict(module_state_from_tensors(tensors, "model"))
         optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
+        restore_random_state(tensors, saved, run.device, rng)
         initial = saved["step"]
     run.distribute([optimizer], config.seed, initial)
     if run.is_main:
@@ -212,7 +221,6 @@ def train(config: LatentTrainConfig) -> dict:
         write_json(run.out / "split.json", split)
     holdout_images = holdout_images.to(run.device)
     holdout_actions = holdout_actions.to(run.device)
-    rng = np.random.default_rng([config.seed, initial])
     losses: dict[str, float] = {}
     scores: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
@@ -230,7 +238,7 @@ def train(config: LatentTrainConfig) -> dict:
             run.save_checkpoint(
                 step,
                 lambda folder, step=step: _write_checkpoint(
-                    folder, model, optimizer, step, asdict(config)
+                    folder, model, optimizer, step, asdict(config), rng, run.device
                 ),
             )
             model.save(run.out)
