@@ -49,6 +49,7 @@ def dataset_env(tmp_path):
 def eta_args(out, steps: int, *extra: str) -> list[str]:
     args = ["train", "eta", "--dataset", DATASET, "--out", str(out), "--steps", str(steps)]
     args += ["--batch-size", "16", "--eval-every", "100", "--eval-episodes", "1"]
+    args += ["--log-every", "2"]  # logs between the checkpoints, on rank 0 alone
     return [*args, "--checkpoint-every", "5", "--iql.hidden", "16", "--threads", "1", *extra]
 
 
@@ -74,6 +75,8 @@ def test_two_ranks_follow_one_process_with_the_same_global_batch_and_resume(tmp_
     )
     rows = (double / "eval.csv").read_text().splitlines()[1:]
     assert [row.split(",")[0] for row in rows] == ["5", "10"]  # each sitting's end, once
+    rows = (double / "train.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[0] for row in rows] == ["2", "4", "6", "8", "10"]
 
 
 def test_a_batch_that_does_not_split_over_the_ranks_is_refused(monkeypatch):
@@ -147,3 +150,29 @@ def test_an_experiment_cell_trains_each_run_on_two_ranks(tmp_path, dataset_env):
     for seed in (0, 1):
         summary = json.loads((out / "real" / f"seed{seed}" / "summary.json").read_text())
         assert summary["ranks"] == 2 and np.isfinite(summary["final_return_mean"])
+
+
+def test_the_experiment_joins_the_process_group_before_its_first_barrier(tmp_path, monkeypatch):
+    from s2p_gym.offline.experiment import ExperimentConfig, run_experiment
+    from s2p_gym.training.run import RunConfig
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def barrier():
+        calls.append("barrier")
+        raise Stop
+
+    monkeypatch.setattr(distributed, "init", lambda device: calls.append("init") or device)
+    monkeypatch.setattr(distributed, "barrier", barrier)
+    config = ExperimentConfig(
+        dataset=DATASET, variants=("real",), run=RunConfig(out=str(tmp_path), device="cpu")
+    )
+    with pytest.raises(Stop):
+        run_experiment(config)
+    assert calls == ["init", "barrier"]
+

@@ -415,3 +415,19 @@ def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, mo
     with pytest.raises(FileExistsError, match="no training state"):
         train(legacy_config(out, run=RunConfig(out=str(out), resume=True, device="cpu")))
     assert (out / "dynamics.safetensors").read_bytes() == before
+
+
+def test_under_torchrun_another_rank_than_0_writes_nothing(tmp_path, monkeypatch):
+    from s2p_gym.training import distributed
+
+    for name in ("RANK", "LOCAL_RANK"):
+        monkeypatch.setenv(name, "1")
+    for name in ("WORLD_SIZE", "LOCAL_WORLD_SIZE"):
+        monkeypatch.setenv(name, "2")
+    monkeypatch.setattr(distributed, "init", lambda device: device)  # no process group
+    data = linear_data(episodes=6, steps=30)
+    monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
+    out = tmp_path / "rank1"
+    summary = train(small_config(out, dataset="synthetic/linear", max_steps=20, checkpoint_every=5))
+    assert summary["steps"] == 20
+    assert sorted(path.name for path in out.iterdir()) == []  # split, model, logs: rank 0's

@@ -38,6 +38,7 @@ import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.devices import resolve_device
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.algorithms import PIXEL_ENCODER_SETTINGS
@@ -219,8 +220,11 @@ class DatasetBatchSources:
     dropped from the cache (a 64 px dataset of 50k transitions holds 0.6 GB of frames).
     """
 
-    def __init__(self, progress: bool = True, latent_model: str | None = None) -> None:
-        self.progress, self.latent_model = progress, latent_model
+    def __init__(
+        self, progress: bool = True, latent_model: str | None = None, device: str = "auto"
+    ) -> None:
+        self.progress, self.latent_model, self.device = progress, latent_model, device
+        """``device``: where the latent model encodes the frames (the runs' device)."""
         self._cache: dict[str, Any] = {}
 
     def _datasets(self, variant: str, config: ExperimentConfig) -> list[str]:
@@ -243,7 +247,8 @@ class DatasetBatchSources:
                 if self.latent_model is not None:
                     from s2p_gym.offline.latent_features import LatentData, cached_features
 
-                    data = LatentData(data, cached_features(self.latent_model, dataset))
+                    features = cached_features(self.latent_model, dataset, device=self.device)
+                    data = LatentData(data, features)
                 self._cache[dataset] = data
             except FileNotFoundError as error:
                 if dataset == config.synthetic_id():
@@ -365,7 +370,7 @@ def _train_or_reuse(
         from s2p_gym.models.latent import LatentModel
         from s2p_gym.offline.train import latent_evaluator
 
-        model = LatentModel.load(config.latent_model)
+        model = LatentModel.load(config.latent_model, device=resolve_device(config.run.device))
         evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
 
@@ -457,10 +462,12 @@ def run_experiment(
         config.real100k_id()  # fail before training anything, naming the build command
     if make_batch_source is None and "real+oracle" in config.variants:
         config.oracle_id()
+    # Under torchrun the ranks wait for rank 0's record: their process group must exist first.
+    device = distributed.init(resolve_device(config.run.device))
     out = _start_experiment(config)
     if config.workers == 1 and config.parallel.executor == "local":
         make_batch_source = make_batch_source or DatasetBatchSources(
-            latent_model=config.latent_model
+            latent_model=config.latent_model, device=str(device)
         )
         summaries = [
             _train_or_reuse(config, variant, seed, make_batch_source, evaluator)
@@ -513,8 +520,8 @@ _WORKER: dict[str, Any] = {}
 """A worker's batch sources, built once and reused by the runs it trains."""
 
 
-def _init_worker(latent_model: str | None) -> None:
-    _WORKER["sources"] = DatasetBatchSources(progress=False, latent_model=latent_model)
+def _init_worker(latent_model: str | None, device: str) -> None:
+    _WORKER["sources"] = DatasetBatchSources(False, latent_model, device)
 
 
 def _train_job(job: tuple[ExperimentConfig, Variant, int]) -> dict[str, Any]:
@@ -539,7 +546,7 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
         config.workers,
         config.parallel,
         _init_worker,
-        (config.latent_model,),
+        (config.latent_model, config.run.device),
         device=config.run.device,
     )
     for (_, variant, seed), summary in zip(pending, trained, strict=True):

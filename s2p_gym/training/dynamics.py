@@ -521,26 +521,27 @@ def train(config: DynamicsTrainConfig) -> dict:
             f"`s2p-gym evaluate dynamics --checkpoint {run.out}` evaluates it; train a new one "
             "into another --out."
         )
-    if run.checkpoint is None:
+    if run.checkpoint is None and run.is_main:  # under torchrun, rank 0 alone writes
         # A run that died before its first checkpoint left rows of the log this one restarts.
         (run.out / "log.csv").unlink(missing_ok=True)
     data = load_offline_data(config.dataset)
     train_starts, holdout_starts = split_episodes(data, config.evaluation_fraction, config.seed)
     transitions = episode_transitions(data, train_starts)
-    write_json(
-        run.out / "split.json",
-        {
-            "dataset": config.dataset,
-            "holdout_episode_starts": holdout_starts.tolist(),
-            "train_transitions": int(len(transitions)),
-            "evaluation_transitions": int(len(episode_transitions(data, holdout_starts))),
-        },
-    )
+    split = {
+        "dataset": config.dataset,
+        "holdout_episode_starts": holdout_starts.tolist(),
+        "train_transitions": int(len(transitions)),
+        "evaluation_transitions": int(len(episode_transitions(data, holdout_starts))),
+    }
+    if run.is_main:
+        write_json(run.out / "split.json", split)
     model, info = _fit(data, transitions, config, run)
-    model.save(run.out)
+    if run.is_main:
+        model.save(run.out)
     evaluation = evaluate(model, data, holdout_starts, config.horizons, config.seed)
     evaluation |= {"dataset": config.dataset, "checkpoint": str(run.out), "held_out": True}
-    write_json(run.out / "evaluation.json", evaluation)
+    if run.is_main:
+        write_json(run.out / "evaluation.json", evaluation)
     summary = {"dataset": config.dataset, **info, "config": asdict(config)}
     summary["evaluation"] = {
         h: {name: entry[name]["state_rmse_standardised"] for name in entry if name != "starts"}
