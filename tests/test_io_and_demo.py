@@ -176,3 +176,13 @@ def test_demo_reruns_over_an_unfinished_demo_but_not_a_finished_one(tmp_path):
     (out / REPORT_FILE).write_text("{}")
     with pytest.raises(FileExistsError, match="--force"):
         _prepare(DemoConfig(out=str(out)))
+
+
+def test_the_demo_times_bf16_where_its_imagination_runs_natively(monkeypatch):
+    import torch
+
+    from s2p_gym import demo, devices
+
+    monkeypatch.setattr(devices, "bf16_is_fast", lambda device: device.type == "cuda")
+    assert demo._fast_precisions(torch.device("cuda", 0)) == ["fp32", "bf16"]
+    assert demo._fast_precisions(torch.device("cpu")) == ["fp32"]

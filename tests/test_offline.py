@@ -443,6 +443,23 @@ def test_default_batch_sources_mix_and_cache(monkeypatch):
         sources("real100k", config)
 
 
+def test_an_experiment_encodes_latent_features_on_its_runs_device(tmp_path, monkeypatch):
+    from s2p_gym.offline import experiment, latent_features
+
+    encoded_on = []
+
+    def fake_features(model_dir, dataset_id, cache=None, device="auto"):
+        encoded_on.append(device)
+        frames = len(tiny_data().episode_start)
+        return latent_features.LatentFeatures(np.zeros((frames, 4), np.float32), None)
+
+    monkeypatch.setattr(experiment, "load_dataset_source", lambda dataset, progress: tiny_data())
+    monkeypatch.setattr(latent_features, "cached_features", fake_features)
+    config = ExperimentConfig(dataset="s2p/reacher-easy-random", latent_model="m")
+    experiment.DatasetBatchSources(False, "m", device="cuda:1")("real", config)
+    assert encoded_on == ["cuda:1"]
+
+
 def test_experiment_config_ids_and_errors():
     config = ExperimentConfig(dataset="s2p/walker-walk-expert-v0")
     assert parse_dataset("s2p/walker-walk-expert-v0") == ("walker-walk", "expert")

@@ -172,12 +172,13 @@ def cached_features(
     model_dir: str | os.PathLike,
     dataset_id: str,
     cache: str | os.PathLike | None = None,
-    device: str = "cpu",
+    device: str | torch.device = "auto",
 ) -> LatentFeatures:
     """The features of ``dataset_id`` (an id or a dataset folder) under the latent model saved
     in ``model_dir``: read from the cache when this (model, build) pair was encoded before,
-    else encoded and cached."""
+    else encoded on ``device`` (:func:`~s2p_gym.devices.resolve_device`) and cached."""
     from s2p_gym.data.loader import load_offline_data, open_dataset
+    from s2p_gym.devices import resolve_device
     from s2p_gym.models.latent import LatentModel
 
     model_dir = Path(model_dir)
@@ -190,7 +191,7 @@ def cached_features(
     if (folder / f"{_NAME}.json").is_file():
         tensors, _ = load_tensors(folder, _NAME)
         return LatentFeatures(tensors["features"].numpy(), folder)
-    model = LatentModel.load(model_dir, device=device)
+    model = LatentModel.load(model_dir, device=resolve_device(device))
     data = load_offline_data(dataset).resized(model.config.image_size)
     features = encode_episodes(model, data)
     meta = {
