@@ -5,18 +5,21 @@
 # held-out episodes, and leave everything in one folder ready for `s2p-gym zoo export`.
 #
 #   bash benchmarks/gpu_zoo_run.sh OUT [TASK-KIND] [MINUTES]        # e.g. runs/gpu cheetah-run-mixed 8
-#   TINY=1 bash benchmarks/gpu_zoo_run.sh /tmp/dry reacher-easy-random 0.2   # CPU dry run
+#   DEVICE=cpu TINY=1 bash benchmarks/gpu_zoo_run.sh /tmp/dry reacher-easy-random 0.2
 #
-# Environment: WHEELS=DIR installs from a folder of wheels without an index (a machine that
-# reaches no registry); IMAGE_SIZE (128), STEPS (dataset steps, 50000), WORKERS (one per core),
-# BATCH (chains per step, 16), DEVICE (auto). Run again, the same command continues the
-# generator for another MINUTES (and finishes whatever was cut short).
+# Environment: WHEELS (.wheels) and SITE, as for benchmarks/gpu_check.sh: what the machine
+# lacks installs from that folder without an index; IMAGE_SIZE (128), STEPS (dataset steps,
+# 50000), WORKERS (one per core), BATCH (chains per step, 16), DEVICE (cuda: a machine whose
+# torch sees no GPU stops here instead of training on the CPU; cpu for the dry run). Run
+# again, the same command continues the generator for another MINUTES (and finishes whatever
+# was cut short).
 set -euo pipefail
 out="${1:?usage: gpu_zoo_run.sh OUT [TASK-KIND] [MINUTES]}"
 name="${2:-cheetah-run-mixed}"
 minutes="${3:-8}"
 cd "$(dirname "$0")/.."
-size="${IMAGE_SIZE:-128}" steps="${STEPS:-50000}" batch="${BATCH:-16}" device="${DEVICE:-auto}"
+size="${IMAGE_SIZE:-128}" steps="${STEPS:-50000}" batch="${BATCH:-16}" device="${DEVICE:-cuda}"
+wheels="${WHEELS:-.wheels}" site="${SITE:-/tmp/s2p-gym-site}"
 workers="${WORKERS:-$(nproc)}"
 width=(--w-dim 512 --base-channels 32 --max-channels 256 --mat-hidden 64)
 dynamics_steps=()
@@ -30,16 +33,7 @@ log="$out/gpu_zoo_run.log"
 exec > >(tee -a "$log") 2>&1
 echo "== $(date -u +%FT%TZ) $name, ${minutes} min, ${size} px, device $device"
 
-if ! python -c "import s2p_gym" 2>/dev/null; then
-  if [[ -n "${WHEELS:-}" ]]; then
-    python -m pip install --no-index --find-links "$WHEELS" -e .
-  elif python -c "import torch" 2>/dev/null; then
-    python -m pip install -e .  # the machine's own torch (a CUDA build) stays
-  else
-    python -m pip install torch==2.13.0 -e .
-  fi
-fi
-python -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())"
+source benchmarks/offline_install.sh
 
 resume_if() { [[ -e "$1" ]] && echo --resume || true; }
 s2p="python -m s2p_gym"
