@@ -176,3 +176,17 @@ def test_the_experiment_joins_the_process_group_before_its_first_barrier(tmp_pat
         run_experiment(config)
     assert calls == ["init", "barrier"]
 
+
+def test_the_process_group_outwaits_rank_0_evaluating_alone(monkeypatch):
+    import datetime
+
+    joined = {}
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setattr(torch.distributed, "is_initialized", lambda: False)
+    monkeypatch.setattr(
+        torch.distributed,
+        "init_process_group",
+        lambda backend, **kw: joined.update(kw, backend=backend),
+    )
+    assert distributed.init(torch.device("cpu")) == torch.device("cpu")
+    assert joined["backend"] == "gloo" and joined["timeout"] >= datetime.timedelta(hours=1)

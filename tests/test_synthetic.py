@@ -217,3 +217,12 @@ def test_the_generator_precision_auto_picks_what_the_hardware_runs_fast():
     assert chosen.renderer.precision == resolve_precision("auto", torch.device("cpu"))
     with pytest.raises(ValueError, match="precision must be"):
         Imagination(dynamics, generator, tiny_data(), task=TASK, precision="fp16")
+
+
+def test_the_oracle_draws_onto_the_imagination_s_device():
+    from s2p_gym.envs.state_physics import OracleRenderer
+
+    dynamics, _ = tiny_models()
+    oracle = OracleRenderer(TASK, SIZE, device="meta")  # a device other than the imagination's
+    imagination = Imagination(dynamics, oracle, tiny_data(), task=TASK, device="cpu")
+    assert imagination.renderer.device == imagination.device == torch.device("cpu")

@@ -93,6 +93,7 @@ class Imagination:
         self._check_sizes(dynamics, generator, dataset, self.task)
         self.dynamics = dynamics.to(self.device).eval()
         if isinstance(generator, OracleRenderer):  # MuJoCo draws the imagined states
+            generator.device = self.device  # its frames join the imagination's tensors
             self.renderer = generator
         else:
             self.renderer = FrameRenderer(generator.to(self.device), precision, compile)

@@ -28,6 +28,7 @@ every function here is a no-op and training is what it always was.
 
 from __future__ import annotations
 
+import datetime
 import os
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -36,6 +37,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "COLLECTIVE_TIMEOUT",
     "agree",
     "barrier",
     "init",
@@ -65,6 +67,11 @@ def is_main() -> bool:
     return rank() == 0
 
 
+COLLECTIVE_TIMEOUT = datetime.timedelta(hours=1)
+"""How long a rank waits in a collective: the others wait in their next one while rank 0
+evaluates, samples and checkpoints alone, which on a large task outlasts NCCL's default ten
+minutes."""
+
 _device = torch.device("cpu")
 """The device of this rank's collectives (its training device)."""
 
@@ -83,7 +90,8 @@ def init(device: torch.device) -> torch.device:
     if device.type == "cuda":
         torch.cuda.set_device(device)
     if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        torch.distributed.init_process_group(backend, timeout=COLLECTIVE_TIMEOUT)
     _device = device
     return device
 

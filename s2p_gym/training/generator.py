@@ -238,8 +238,9 @@ def chain_batch(
 
     targets = chains[:, 1:].reshape(-1)
     state = torch.from_numpy(data.states[targets]).to(device)
-    real = to_model_images(data.frames[targets]).to(device)
-    first = to_model_images(data.frames[chains[:, 0]]).to(device)
+    # uint8 crosses to the device, a quarter of the float32 bytes, and is converted there.
+    real = to_model_images(torch.from_numpy(data.frames[targets]).to(device))
+    first = to_model_images(torch.from_numpy(data.frames[chains[:, 0]]).to(device))
     return state, real, first
 
 

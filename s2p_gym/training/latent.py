@@ -116,17 +116,20 @@ class SequenceSampler:
         self._transition = np.full(len(data.episode_start), -1, np.int64)
         self._transition[data.obs_index] = np.arange(len(data.obs_index))
 
-    def windows(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def windows(self, ends: np.ndarray, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Images ``(B, T, 3, S, S)`` in ``[-1, 1]`` and actions ``(B, T - 1, a)`` of the
-        windows ending at ``ends``."""
+        windows ending at ``ends``, on ``device`` (the frames cross as uint8)."""
         frames = ends[:, None] + np.arange(-self.length + 1, 1)[None, :]
-        images = torch.from_numpy(self.data.frames_chw[frames]).float() / 127.5 - 1.0
+        images = torch.from_numpy(self.data.frames_chw[frames]).to(device).float() / 127.5 - 1.0
         actions = torch.from_numpy(self.data.actions[self._transition[frames[:, :-1]]])
-        return images, actions
+        return images, actions.to(device)
 
-    def sample(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(
+        self, count: int, rng: np.random.Generator, device="cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``count`` windows drawn uniformly (under torchrun: this rank's rows of them)."""
-        return self.windows(distributed.shard(self.ends[rng.integers(0, len(self.ends), count)]))
+        ends = distributed.shard(self.ends[rng.integers(0, len(self.ends), count)])
+        return self.windows(ends, device)
 
 
 def held_out_scores(
@@ -196,7 +199,7 @@ def train(config: LatentTrainConfig) -> dict:
     sampler = SequenceSampler(data, train_starts, config.sequence_length)
     holdout = SequenceSampler(data, holdout_starts, config.sequence_length)
     pick = np.linspace(0, len(holdout.ends) - 1, min(HOLDOUT_SEQUENCES, len(holdout.ends)))
-    holdout_images, holdout_actions = holdout.windows(holdout.ends[pick.astype(int)])
+    holdout_images, holdout_actions = holdout.windows(holdout.ends[pick.astype(int)], run.device)
     model_config = LatentModelConfig.build(
         config.model, data.actions.shape[1], data.frames_chw.shape[-1]
     )
@@ -219,21 +222,20 @@ def train(config: LatentTrainConfig) -> dict:
     if run.is_main:
         split = {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()}
         write_json(run.out / "split.json", split)
-    holdout_images = holdout_images.to(run.device)
-    holdout_actions = holdout_actions.to(run.device)
     losses: dict[str, float] = {}
     scores: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
-        images, actions = sampler.sample(config.batch_size, rng)
+        images, actions = sampler.sample(config.batch_size, rng, run.device)
         with autocast(run.device, precision):
-            result = model.elbo(images.to(run.device), actions.to(run.device))
+            result = model.elbo(images, actions)
         optimizer.zero_grad(set_to_none=True)
         result["loss"].backward()
         optimizer.step()
-        losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
-        if step % 10 == 0:
+        checkpoint = step % config.checkpoint_every == 0 or run.final_step
+        if step % 10 == 0 or checkpoint:  # .item() waits for the GPU: only where shown or kept
+            losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
             run.postfix(**losses)
-        if (step % config.checkpoint_every == 0 or run.final_step) and run.is_main:
+        if checkpoint and run.is_main:
             scores, (real, decoded) = held_out_scores(model, holdout_images, holdout_actions)
             run.save_checkpoint(
                 step,
