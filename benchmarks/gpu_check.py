@@ -57,7 +57,9 @@ def check_pixel_env(env_id: str, size: int) -> None:
         env.close()
 
 
-def imagined_frames_per_s(run: Path, dataset: str, device, envs: int, steps: int) -> float:
+def imagined_frames_per_s(
+    run: Path, dataset: str, task: str, device, envs: int, steps: int
+) -> float:
     """Frames/s of a synthetic vector env of ``envs`` stepped in bf16 on ``device``."""
     import torch
 
@@ -71,6 +73,7 @@ def imagined_frames_per_s(run: Path, dataset: str, device, envs: int, steps: int
         DynamicsEnsemble.load(run / "dynamics"),
         S2PGenerator.load(run / "generator"),
         data,
+        task=task,
         precision="bf16",
         device=device,
     )
@@ -101,7 +104,9 @@ def latent_iql_updates_per_s(dataset: str, device, tiny: bool, updates: int) -> 
     data = load_offline_data(dataset, progress=False)
     sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16} if tiny else {}
     torch.manual_seed(0)
-    config = LatentModelConfig(data.actions.shape[1], data.frames_chw.shape[-1], **sizes)
+    config = LatentModelConfig(
+        action_dim=data.actions.shape[1], image_size=data.frames_chw.shape[-1], **sizes
+    )
     model = LatentModel(config).to(device).eval()
     features = encode_episodes(model, data, progress=False)
     obs, next_obs = features[data.obs_index], features[data.next_obs_index]
@@ -185,7 +190,7 @@ def main() -> None:
     ]
     with timed(stages, "synthetic_bf16"):
         timings["synthetic_bf16_frames_per_s"] = imagined_frames_per_s(
-            out, dataset, device, envs, env_steps
+            out, dataset, spec.name, device, envs, env_steps
         )
     timings["synthetic_vector_envs"] = envs
     with timed(stages, "latent_iql"):
