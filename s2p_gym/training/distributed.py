@@ -21,13 +21,14 @@ rank:
   ``summary.json`` (:class:`~s2p_gym.training.run.Run` asks :func:`is_main`); every rank reads
   the same checkpoint on ``--resume``.
 
-The backend is NCCL when the ranks run on CUDA devices (rank ``r`` on ``cuda:<local rank>``)
-and gloo on CPUs. Without torchrun (``WORLD_SIZE`` unset or 1) every function here is a no-op
-and training is what it always was.
+The backend is NCCL when the ranks run on CUDA devices (rank ``r`` on ``cuda:<local rank>``,
+never two ranks on one GPU) and gloo on CPUs. Without torchrun (``WORLD_SIZE`` unset or 1)
+every function here is a no-op and training is what it always was.
 """
 
 from __future__ import annotations
 
+import datetime
 import os
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -36,6 +37,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "COLLECTIVE_TIMEOUT",
     "agree",
     "barrier",
     "init",
@@ -65,6 +67,11 @@ def is_main() -> bool:
     return rank() == 0
 
 
+COLLECTIVE_TIMEOUT = datetime.timedelta(hours=1)
+"""How long a rank waits in a collective: the others wait in their next one while rank 0
+evaluates, samples and checkpoints alone, which on a large task outlasts NCCL's default ten
+minutes."""
+
 _device = torch.device("cpu")
 """The device of this rank's collectives (its training device)."""
 
@@ -74,16 +81,17 @@ def _active() -> bool:
 
 
 def init(device: torch.device) -> torch.device:
-    """Joins the process group torchrun set up (once per process) and returns the device this
-    rank trains on: ``cuda:<LOCAL_RANK>`` for a CUDA ``device``, else ``device`` itself."""
+    """Joins the process group torchrun set up (once per process) and returns ``device``, the
+    one this rank trains on (:func:`s2p_gym.devices.resolve_device` gives each rank its own
+    GPU, or refuses)."""
     global _device
     if world_size() == 1:
         return device
     if device.type == "cuda":
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(device)
     if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        torch.distributed.init_process_group(backend, timeout=COLLECTIVE_TIMEOUT)
     _device = device
     return device
 

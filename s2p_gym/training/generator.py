@@ -63,12 +63,14 @@ from s2p_gym.checkpoint import (
     module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
+    random_state,
+    restore_random_state,
     save_tensors,
 )
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
-from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
+from s2p_gym.devices import autocast
 from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
 from s2p_gym.io import write_json
 from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
@@ -109,9 +111,6 @@ class GeneratorTrainConfig:
     lr_decay_steps: int = 0
     """Decay both learning rates linearly over the last N of ``steps`` (the last step runs at
     ``lr / N``); 0 keeps them constant."""
-    precision: TrainingPrecision = "auto"
-    """``fp32``, ``bf16`` (autocast; weights and losses stay float32) or ``auto``: bf16 where
-    the CPU/GPU has it in hardware (the paper: float32)."""
     image_size: int | None = None
     """Side of the generated frames; unset: the dataset's."""
     l1_weight: float = 0.0
@@ -208,10 +207,6 @@ class GeneratorTrainConfig:
                 f"discriminator_norm must be one of {DISCRIMINATOR_NORMS}, got "
                 f"{self.discriminator_norm!r}."
             )
-        if self.precision not in TRAINING_PRECISIONS:
-            raise ValueError(
-                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
-            )
 
     def generator_config(
         self, state_dim: int, image_size: int, body_geoms: int = 0
@@ -243,8 +238,9 @@ def chain_batch(
 
     targets = chains[:, 1:].reshape(-1)
     state = torch.from_numpy(data.states[targets]).to(device)
-    real = to_model_images(data.frames[targets]).to(device)
-    first = to_model_images(data.frames[chains[:, 0]]).to(device)
+    # uint8 crosses to the device, a quarter of the float32 bytes, and is converted there.
+    real = to_model_images(torch.from_numpy(data.frames[targets]).to(device))
+    first = to_model_images(torch.from_numpy(data.frames[chains[:, 0]]).to(device))
     return state, real, first
 
 
@@ -477,13 +473,16 @@ class GeneratorTrainer:
             losses["vgg"] = perceptual.item()
         return g_loss, losses
 
-    def write_checkpoint(self, folder: Path, step: int) -> None:
+    def write_checkpoint(self, folder: Path, step: int, rng=None) -> None:
         """Writes ``trainer.safetensors``/``.json`` into ``folder``: the generator (with its
         config, so that the checkpoint alone says what it holds), the discriminators, both
-        optimisers and the step."""
+        optimisers, the step and the random streams (torch's, and the batches' ``rng``)."""
         tensors, g_meta = optimizer_to_tensors(self.generator_optimizer, "g_opt")
         tensors |= module_to_tensors(self.generator, "generator")
+        random_tensors, random_meta = random_state(next(self.generator.parameters()).device, rng)
+        tensors |= random_tensors
         meta = {
+            **random_meta,
             "step": step,
             "config": asdict(self.config),
             "generator": self.generator.config.to_dict(),
@@ -497,10 +496,11 @@ class GeneratorTrainer:
             tensors |= d_tensors
         save_tensors(folder, TRAINER, tensors, meta)
 
-    def load_checkpoint(self, checkpoint: Path, optimizers: bool) -> int:
+    def load_checkpoint(self, checkpoint: Path, optimizers: bool, rng=None) -> int:
         """Loads the weights of the checkpoint folder ``checkpoint`` (and, with ``optimizers``,
-        the optimisers' states); returns its step. A checkpoint without discriminators (an
-        L1-only run) leaves this trainer's fresh."""
+        the optimisers' states and the random streams, the batches' into ``rng``); returns its
+        step. A checkpoint without discriminators (an L1-only run) leaves this trainer's
+        fresh."""
         tensors, saved = load_tensors(checkpoint, TRAINER)
         # The trainer file carries its own copy of the generator's weights, so that a crash
         # between the two files' writes never pairs weights with another step's optimiser
@@ -516,6 +516,8 @@ class GeneratorTrainer:
                 optimizer_from_tensors(
                     self.discriminator_optimizer, "d_opt", tensors, saved["d_opt"]
                 )
+            device = next(self.generator.parameters()).device
+            restore_random_state(tensors, saved, device, rng)
         return saved["step"]
 
 
@@ -702,9 +704,9 @@ def _sample_chains(
     return state, real, first
 
 
-def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int) -> None:
+def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int, rng) -> None:
     """Publishes the checkpoint of ``step``, then the drop-in model at the top of the run."""
-    run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step))
+    run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step, rng))
     for suffix in (".safetensors", ".json"):  # a legacy run's checkpoint, now superseded
         (run.out / f"{TRAINER}{suffix}").unlink(missing_ok=True)
     trainer.generator.save(run.out)
@@ -767,7 +769,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     returns the summary (also in ``summary.json``)."""
     run = Run(config.run, "generator", CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
     torch.manual_seed(config.seed)
-    precision = resolve_precision(config.precision, run.device)
+    precision = run.precision
     data, split = load_training_data(config)
     body_geoms = body_geom_count(config.dataset) if config.model.pose_maps else 0
     model_config = config.generator_config(data.states.shape[1], data.frames.shape[1], body_geoms)
@@ -781,15 +783,15 @@ def train(config: GeneratorTrainConfig) -> dict:
     train_states = data.states[split.train_pairs]
     trainer = build_trainer(config, model_config, train_states, run.device, precision)
     initial = 0
+    rng = np.random.default_rng([config.seed, 0])  # the chains
     if run.checkpoint is not None:
-        initial = trainer.load_checkpoint(run.checkpoint, optimizers=True)
+        initial = trainer.load_checkpoint(run.checkpoint, optimizers=True, rng=rng)
     elif source is not None:
         trainer.load_checkpoint(source[1], optimizers=False)
     elif model_config.pose_maps:
         _fit_keypoints(run, config, trainer, data, split)
     run.distribute(trainer.optimizers, config.seed, initial)
 
-    rng = np.random.default_rng([config.seed, initial])
     samples = split.holdout_targets[np.linspace(0, len(split.holdout_targets) - 1, 4).astype(int)]
     eval_starts = split.holdout_starts[: config.holdout_eval_episodes]
     distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
@@ -809,7 +811,7 @@ def train(config: GeneratorTrainConfig) -> dict:
             path = run.out / "samples" / f"step_{step:07d}.png"
             _sample_grid(trainer.generator, data, samples, path, run.device)
         if step % config.checkpoint_every == 0 or run.final_step:
-            _checkpoint(run, trainer, step)
+            _checkpoint(run, trainer, step, rng)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
             _log_checkpoint(run, config, trainer, data, eval_starts, step, row)

@@ -30,12 +30,14 @@ from s2p_gym.checkpoint import (
     module_to_tensors,
     optimizer_from_tensors,
     optimizer_to_tensors,
+    random_state,
+    restore_random_state,
     save_tensors,
 )
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
-from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
+from s2p_gym.devices import autocast
 from s2p_gym.io import write_json
 from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
 from s2p_gym.training import distributed
@@ -71,9 +73,6 @@ class LatentTrainConfig:
     """Steps between checkpoints (each scores the held-out sequences)."""
     seed: int = 0
     """Seed of the split, the initialisation and the batches."""
-    precision: TrainingPrecision = "fp32"
-    """``fp32``, ``bf16`` (autocast of the convolutions and matmuls; the likelihood, the KL and
-    the weights stay float32) or ``auto``: bf16 where the CPU/GPU has it in hardware."""
     model: Inline[LatentArchitecture] = field(
         default_factory=lambda: LatentArchitecture(decoder_std=0.1)
     )
@@ -97,10 +96,6 @@ class LatentTrainConfig:
                 raise ValueError(f"{name} must be >= {minimum}, got {getattr(self, name)}.")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
-        if self.precision not in TRAINING_PRECISIONS:
-            raise ValueError(
-                f"precision must be one of {TRAINING_PRECISIONS}, got {self.precision!r}."
-            )
 
 
 class SequenceSampler:
@@ -121,17 +116,20 @@ class SequenceSampler:
         self._transition = np.full(len(data.episode_start), -1, np.int64)
         self._transition[data.obs_index] = np.arange(len(data.obs_index))
 
-    def windows(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def windows(self, ends: np.ndarray, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Images ``(B, T, 3, S, S)`` in ``[-1, 1]`` and actions ``(B, T - 1, a)`` of the
-        windows ending at ``ends``."""
+        windows ending at ``ends``, on ``device`` (the frames cross as uint8)."""
         frames = ends[:, None] + np.arange(-self.length + 1, 1)[None, :]
-        images = torch.from_numpy(self.data.frames_chw[frames]).float() / 127.5 - 1.0
+        images = torch.from_numpy(self.data.frames_chw[frames]).to(device).float() / 127.5 - 1.0
         actions = torch.from_numpy(self.data.actions[self._transition[frames[:, :-1]]])
-        return images, actions
+        return images, actions.to(device)
 
-    def sample(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(
+        self, count: int, rng: np.random.Generator, device="cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``count`` windows drawn uniformly (under torchrun: this rank's rows of them)."""
-        return self.windows(distributed.shard(self.ends[rng.integers(0, len(self.ends), count)]))
+        ends = distributed.shard(self.ends[rng.integers(0, len(self.ends), count)])
+        return self.windows(ends, device)
 
 
 def held_out_scores(
@@ -143,8 +141,11 @@ def held_out_scores(
     from s2p_gym.models.images import to_uint8_images
 
     model.eval()
-    with torch.no_grad():
-        torch.manual_seed(0)  # the ELBO samples the posterior: the same draw every time
+    # The ELBO samples the posterior: the same draw every time, from a stream of its own, so
+    # that scoring leaves the training stream (CPU and CUDA) where it was.
+    cuda = [images.device] if images.device.type == "cuda" else []
+    with torch.no_grad(), torch.random.fork_rng(devices=cuda):
+        torch.manual_seed(0)
         result = model.elbo(images, actions)
         latent = model.filter(images, actions)
         reconstruction = model.decode(latent)
@@ -168,16 +169,18 @@ def _save_strip(path: Path, real: np.ndarray, decoded: np.ndarray, frames: int) 
     Image.fromarray(np.concatenate(rows, axis=0)).save(path)
 
 
-def _write_checkpoint(folder: Path, model, optimizer, step: int, config) -> None:
+def _write_checkpoint(folder: Path, model, optimizer, step: int, config, rng, device) -> None:
     tensors = module_to_tensors(model, "model")
     optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
+    random_tensors, random_meta = random_state(device, rng)
     meta = {
         "step": step,
         "model": model.config.to_dict(),
         "optimizer": optimizer_meta,
         "config": config,
+        **random_meta,
     }
-    save_tensors(folder, TRAINER, tensors | optimizer_tensors, meta)
+    save_tensors(folder, TRAINER, tensors | optimizer_tensors | random_tensors, meta)
 
 
 def train(config: LatentTrainConfig) -> dict:
@@ -187,7 +190,7 @@ def train(config: LatentTrainConfig) -> dict:
 
     run = Run(config.run, "latent", f"{TRAINER}.json")
     distributed.shard_size(config.batch_size)  # a batch the ranks cannot split fails here
-    precision = resolve_precision(config.precision, run.device)
+    precision = run.precision  # bf16: the convolutions and matmuls; likelihood and KL in float32
     torch.manual_seed(config.seed)
     data = load_offline_data(config.dataset)
     if data.frames is None:
@@ -196,13 +199,14 @@ def train(config: LatentTrainConfig) -> dict:
     sampler = SequenceSampler(data, train_starts, config.sequence_length)
     holdout = SequenceSampler(data, holdout_starts, config.sequence_length)
     pick = np.linspace(0, len(holdout.ends) - 1, min(HOLDOUT_SEQUENCES, len(holdout.ends)))
-    holdout_images, holdout_actions = holdout.windows(holdout.ends[pick.astype(int)])
+    holdout_images, holdout_actions = holdout.windows(holdout.ends[pick.astype(int)], run.device)
     model_config = LatentModelConfig.build(
         config.model, data.actions.shape[1], data.frames_chw.shape[-1]
     )
     model = LatentModel(model_config).to(run.device)
     optimizer = torch.optim.Adam(model.parameters(), config.lr)
     initial = 0
+    rng = np.random.default_rng([config.seed, 0])  # the batches
     if run.checkpoint is not None:
         tensors, saved = load_tensors(run.checkpoint, TRAINER)
         if saved["model"] != model_config.to_dict():
@@ -212,32 +216,31 @@ def train(config: LatentTrainConfig) -> dict:
             )
         model.load_state_dict(module_state_from_tensors(tensors, "model"))
         optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
+        restore_random_state(tensors, saved, run.device, rng)
         initial = saved["step"]
     run.distribute([optimizer], config.seed, initial)
     if run.is_main:
         split = {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()}
         write_json(run.out / "split.json", split)
-    holdout_images = holdout_images.to(run.device)
-    holdout_actions = holdout_actions.to(run.device)
-    rng = np.random.default_rng([config.seed, initial])
     losses: dict[str, float] = {}
     scores: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
-        images, actions = sampler.sample(config.batch_size, rng)
+        images, actions = sampler.sample(config.batch_size, rng, run.device)
         with autocast(run.device, precision):
-            result = model.elbo(images.to(run.device), actions.to(run.device))
+            result = model.elbo(images, actions)
         optimizer.zero_grad(set_to_none=True)
         result["loss"].backward()
         optimizer.step()
-        losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
-        if step % 10 == 0:
+        checkpoint = step % config.checkpoint_every == 0 or run.final_step
+        if step % 10 == 0 or checkpoint:  # .item() waits for the GPU: only where shown or kept
+            losses = {name: result[name].item() for name in ("loss", "reconstruction", "kl")}
             run.postfix(**losses)
-        if (step % config.checkpoint_every == 0 or run.final_step) and run.is_main:
+        if checkpoint and run.is_main:
             scores, (real, decoded) = held_out_scores(model, holdout_images, holdout_actions)
             run.save_checkpoint(
                 step,
                 lambda folder, step=step: _write_checkpoint(
-                    folder, model, optimizer, step, asdict(config)
+                    folder, model, optimizer, step, asdict(config), rng, run.device
                 ),
             )
             model.save(run.out)
