@@ -1,9 +1,14 @@
-# The README's two set-up commands, spelled out. CI runs `make test` (see .ci/run); the tests
-# install the torchrl and ray extras too: the torchrl adapter is tested against torchrl itself,
-# the Ray executors against a local Ray instance.
+# The README's two set-up commands, spelled out. CI runs `make test` in a fresh virtual
+# environment (see .ci/run); the tests install the torchrl and ray extras too: the torchrl
+# adapter is tested against torchrl itself, the Ray executors against a local Ray instance.
 PYTHON ?= python
-# The CPU build of torch comes first: a bare "torch" requirement may pull a multi-GB CUDA build.
-INSTALL = $(PYTHON) -m pip install torch==2.13.0 -e
+# Which build of torch==2.13.0: empty takes it from pip's configured index (on Linux, PyPI's is
+# a CUDA build of a few GB, which runs on a CPU too); a PyTorch wheel index picks the build,
+# e.g. TORCH_INDEX=https://download.pytorch.org/whl/cpu for the CPU one. Torch goes first, so
+# that the package's "torch>=2.2,<3" finds it installed.
+TORCH_INDEX ?=
+INSTALL = $(PYTHON) -m pip install torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) \
+	&& $(PYTHON) -m pip install -e
 
 .PHONY: demo test wheel-check format
 
