@@ -306,10 +306,12 @@ def to_d3rlpy(source: Any, frame_stack: int = 3):
     transitions alone as secondary one, drawn at ``1 - real_fraction`` of each mini-batch
     (``real_fraction`` 0 or 1: that one buffer).
 
-    Train d3rlpy's pixel algorithms on it with their default (channel-first) encoders; the
-    observations are already frame-stacked, so use no ``FrameStackTransitionPicker`` (it
-    pads short histories with zeros, where the s2p datasets repeat the first frame), and
-    evaluate on :func:`~s2p_gym.envs.wrappers.make_stacked` envs.
+    Train d3rlpy's pixel algorithms on it with their default (channel-first) encoders and
+    ``observation_scaler=d3rlpy.preprocessing.PixelObservationScaler()``, which maps the
+    uint8 frames to [0, 1] (without it the networks see 0-255); the observations are already
+    frame-stacked, so use no ``FrameStackTransitionPicker`` (it pads short histories with
+    zeros, where the s2p datasets repeat the first frame), and evaluate on
+    :func:`~s2p_gym.envs.wrappers.make_stacked` envs.
 
     Raises:
         ImportError: d3rlpy is not installed (it is not a dependency of s2p-gym).
