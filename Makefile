@@ -10,13 +10,17 @@ TORCH_INDEX ?=
 INSTALL = $(PYTHON) -m pip install torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) \
 	&& $(PYTHON) -m pip install -e
 
+# One worker per core, each test file on one worker (so a module's fixture, such as the one
+# torchrun launch or the local Ray instance, starts once).
+PYTEST_WORKERS = -n auto --dist loadfile
+
 .PHONY: demo test wheel-check format
 
 demo:
 	$(INSTALL) . && s2p-gym demo --out runs/demo
 
 test:
-	$(INSTALL) ".[dev,torchrl,ray]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest
+	$(INSTALL) ".[dev,torchrl,ray]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest $(PYTEST_WORKERS)
 
 # A wheel, installed in a fresh environment outside the checkout, builds and loads a dataset
 # (CI runs it after `make test`).

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+from pathlib import Path
+
 import pytest
 
 import s2p_gym  # noqa: F401  (registers the ids)
@@ -24,6 +28,39 @@ def one_torch_thread():
 def task_name(request) -> str:
     """Each task of the table in turn."""
     return request.param
+
+
+TINY_CARTPOLE = "s2p/cartpole-swingup-random"
+
+
+@pytest.fixture(scope="session")
+def tiny_cartpole_root(tmp_path_factory) -> Path:
+    """A Minari root holding ``s2p/cartpole-swingup-random-v0`` at its smallest useful size (two
+    125-step episodes, 16 px), built once per session: tests take copies (:func:`tiny_cartpole`)."""
+    from s2p_gym.data.build import BuildConfig, build_dataset
+
+    root = tmp_path_factory.mktemp("tiny_cartpole")
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+    finally:
+        if previous is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+    return root
+
+
+@pytest.fixture
+def tiny_cartpole(tiny_cartpole_root, tmp_path, monkeypatch) -> Path:
+    """This test's own Minari root (``tmp_path / "minari"``, set as ``MINARI_DATASETS_PATH``)
+    with a copy of the session's tiny ``s2p/cartpole-swingup-random`` in it, which the test may
+    change or build beside."""
+    root = tmp_path / "minari"
+    shutil.copytree(tiny_cartpole_root, root, dirs_exist_ok=True)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    return root
 
 
 @pytest.fixture

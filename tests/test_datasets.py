@@ -442,9 +442,7 @@ def test_a_dataset_id_without_its_namespace_names_the_one_meant():
         load_offline_data("cheetah-run-mixed")
 
 
-def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, tiny_cartpole):
     in_memory = load_offline_data("s2p/cartpole-swingup-random", progress=False)
     path = tmp_path / "frames" / "cartpole.npy"
     mapped = load_offline_data("s2p/cartpole-swingup-random", progress=False, frames_file=path)

@@ -90,13 +90,13 @@ def test_bad_executor_settings_name_the_fix():
         list(ordered_map(str, [1], 0))
 
 
-def test_an_experiment_sweep_gives_the_same_runs_through_ray(tmp_path, monkeypatch, local_ray):
+def test_an_experiment_sweep_gives_the_same_runs_through_ray(
+    tmp_path, tiny_cartpole, monkeypatch, local_ray
+):
     from s2p_gym.cli import main
     from s2p_gym.models.latent import LatentModel, LatentModelConfig
 
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
     sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
     LatentModel(LatentModelConfig(action_dim=1, image_size=16, **sizes)).save(tmp_path / "latent")
     args = ["experiment", "s2p/cartpole-swingup-random", "--latent-model", str(tmp_path / "latent")]

@@ -102,13 +102,11 @@ def test_training_lowers_the_held_out_loss_and_resumes(tmp_path, monkeypatch):
 
 
 def test_features_are_encoded_once_per_model_and_build_and_match_online_filtering(
-    tmp_path, monkeypatch
+    tmp_path, tiny_cartpole, monkeypatch
 ):
     from s2p_gym.offline import latent_features
     from s2p_gym.offline.latent_features import cached_features
 
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
     model = small_model(16, action_dim=1)
     model.save(tmp_path / "latent")
     cache = tmp_path / "cache"
@@ -177,7 +175,7 @@ def test_a_latent_policy_filters_the_real_envs_frames_as_the_data_was_encoded():
 
 
 def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_real_env(
-    tmp_path, monkeypatch
+    tmp_path, tiny_cartpole
 ):
     from s2p_gym.data.mixing import MixedSampler
     from s2p_gym.offline.algorithms import IQLConfig
@@ -185,8 +183,6 @@ def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_r
     from s2p_gym.offline.train import OfflineTrainConfig, latent_evaluator
     from s2p_gym.offline.train import train as train_learner
 
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
     model = small_model(16, action_dim=1)
     model.save(tmp_path / "latent")
     data = load_offline_data(DATASET, progress=False)
@@ -214,10 +210,8 @@ def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_r
         LatentData(data, np.zeros((3, 12), np.float32))
 
 
-def test_an_experiment_cell_runs_in_a_latent_models_space(tmp_path, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+def test_an_experiment_cell_runs_in_a_latent_models_space(tmp_path, tiny_cartpole, monkeypatch):
     monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
     small_model(16, action_dim=1).save(tmp_path / "latent")
     out = tmp_path / "cell"
     args = ["experiment", DATASET, "--latent-model", str(tmp_path / "latent"), "--seeds", "1"]

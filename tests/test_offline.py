@@ -571,13 +571,12 @@ def test_learners_train_and_act_on_latent_features(algo, tmp_path):
     np.testing.assert_allclose(loaded.act(batch["next_latent"]), learner.act(batch["next_latent"]))
 
 
-def test_eta_is_an_offline_policy_on_the_datasets_states_that_augment_takes(tmp_path, monkeypatch):
+def test_eta_is_an_offline_policy_on_the_datasets_states_that_augment_takes(
+    tmp_path, tiny_cartpole
+):
     from s2p_gym.augment import rollout_policy
     from s2p_gym.cli import main
-    from s2p_gym.data.build import BuildConfig, build_dataset
 
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
     out = tmp_path / "eta"
     args = ["train", "eta", "--dataset", "s2p/cartpole-swingup-random", "--out", str(out)]
     args += ["--steps", "6", "--eval-every", "6", "--eval-episodes", "1", "--iql.hidden", "8"]

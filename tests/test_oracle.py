@@ -7,7 +7,6 @@ import torch
 from tiny_models import tiny_dynamics
 
 from s2p_gym.augment import AugmentConfig, augment
-from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.envs.pixel_env import S2PPixelEnv
 from s2p_gym.envs.state_physics import ORACLE_TASKS, OracleRenderer, physics_from_state
@@ -36,9 +35,7 @@ def test_tasks_whose_state_hides_the_physics_have_no_oracle():
         OracleRenderer("cheetah-run")
 
 
-def test_an_oracle_augmentation_draws_the_imagined_states_true_frames(tmp_path, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
+def test_an_oracle_augmentation_draws_the_imagined_states_true_frames(tmp_path, tiny_cartpole):
     tiny_dynamics(5, 1).save(tmp_path / "dynamics")
     config = AugmentConfig(
         dataset="s2p/cartpole-swingup-random",
