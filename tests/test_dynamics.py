@@ -308,6 +308,17 @@ def test_train_command_writes_its_outputs(tmp_path, data, monkeypatch):
     assert json.loads((tmp_path / "e.json").read_text())["horizons"].keys() == {"1", "5"}
 
 
+def test_a_refused_resume_leaves_the_run_folder_untouched(tmp_path, data, monkeypatch):
+    monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
+    out = tmp_path / "run"
+    train(small_config(out, dataset="synthetic/linear", max_steps=20))
+    before = {path.name: path.read_bytes() for path in out.iterdir() if path.is_file()}
+    other_split = small_config(out, True, dataset="synthetic/linear", evaluation_fraction=0.3)
+    with pytest.raises(ValueError, match="resume it with the same dataset"):
+        train(other_split)
+    assert {path.name: path.read_bytes() for path in out.iterdir() if path.is_file()} == before
+
+
 def test_configs_parse_with_the_flags_of_the_cli():
     config = tyro.cli(
         DynamicsTrainConfig,

@@ -278,6 +278,12 @@ def tiny_train(config: OfflineTrainConfig, out, resume: bool = False) -> dict:
     return train(config, tiny_data(), tiny_run(out, resume), "reacher-easy", 0, fake_evaluator)
 
 
+@pytest.mark.parametrize("bad", [{"checkpoint_every": 0}, {"eval_episodes": 0}, {"steps": 0}])
+def test_train_config_refuses_a_zero_interval(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        tiny_config(**bad)
+
+
 def test_train_writes_logs_and_resumes_exactly(tmp_path):
     straight = tiny_train(tiny_config(), tmp_path / "a")
     assert straight["steps"] == 6
@@ -388,6 +394,52 @@ def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
     assert "| real+s2p | " in (out / "results.md").read_text()
     with pytest.raises(FileNotFoundError, match="no experiment"):
         run_experiment(tiny_experiment(tmp_path / "none", report_only=True))
+
+
+def test_experiment_resume_continues_a_run_stopped_by_max_minutes(tmp_path, monkeypatch):
+    import s2p_gym.training.run as run_module
+
+    clock = iter(range(0, 10_000_000, 30))  # every reading half a minute after the last
+
+    class Clock:
+        @staticmethod
+        def perf_counter() -> float:
+            return float(next(clock))
+
+    calls = []
+
+    def make_source(variant, config):
+        calls.append(variant)
+        return tiny_data()
+
+    config = tiny_experiment(tmp_path / "exp", variants=("real",), seeds=1)
+    stopped = dataclasses.replace(config, run=dataclasses.replace(config.run, max_minutes=1.0))
+    with monkeypatch.context() as patch:
+        patch.setattr(run_module, "time", Clock)
+        run_experiment(stopped, make_source, fake_evaluator)
+    summary = tmp_path / "exp" / "real" / "seed0" / "summary.json"
+    assert json.loads(summary.read_text())["steps"] < config.train.steps
+    resumed = dataclasses.replace(config, run=dataclasses.replace(config.run, resume=True))
+    results = run_experiment(resumed, make_source, fake_evaluator)
+    assert len(calls) == 2, "the stopped run trains on"
+    assert json.loads(summary.read_text())["steps"] == config.train.steps
+    assert results["variants"]["real"]["runs"][0]["steps"] == config.train.steps
+
+
+def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
+    config = tiny_experiment(tmp_path / "exp", variants=("real",), seeds=1)
+    run_experiment(config, lambda variant, config: tiny_data(), fake_evaluator)
+    resume = dataclasses.replace(config.run, resume=True)
+    other = dataclasses.replace(
+        config, ratio=0.25, train=dataclasses.replace(config.train, steps=6), run=resume
+    )
+    with pytest.raises(ValueError, match=r"ratio: saved 0.5, asked 0.25.*train.steps"):
+        run_experiment(other, lambda variant, config: tiny_data(), fake_evaluator)
+    record = json.loads((tmp_path / "exp" / "experiment.json").read_text())
+    assert record["ratio"] == 0.5 and record["train"]["steps"] == 3
+    # How it runs may change: threads, device, workers.
+    same = dataclasses.replace(config, run=dataclasses.replace(resume, threads=2))
+    run_experiment(same, lambda variant, config: tiny_data(), fake_evaluator)
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):

@@ -135,3 +135,13 @@ def test_max_minutes_stops_after_the_first_step_past_the_deadline(tmp_path, monk
     assert finals[-1][0] < 100  # stopped early, on a step the trainer checkpoints
     with pytest.raises(ValueError, match="max_minutes"):
         RunConfig(max_minutes=0)
+
+
+def test_only_rank_zero_writes_the_logs(tmp_path, monkeypatch):
+    from s2p_gym.training import distributed
+
+    monkeypatch.setattr(distributed, "is_main", lambda: False)
+    run = Run(RunConfig(out=str(tmp_path), device="cpu"), "test", "state.json")
+    for step in run.steps(2):
+        run.log("train", {"step": step, "loss": 0.5})
+    assert not (tmp_path / "train.csv").exists()

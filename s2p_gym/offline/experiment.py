@@ -401,6 +401,29 @@ def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list
     }
 
 
+RESUMABLE_SETTINGS = frozenset(
+    {"report_only", "workers", "parallel", "run.resume", "run.device", "run.threads"}
+    | {"run.max_minutes"}
+)
+"""Settings that say how an experiment runs, not what it trains: ``--resume`` may change them.
+Every other setting must match the experiment's record, or its seeds would mix settings."""
+
+
+def _flat_settings(settings: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"run.out": ..., "train.iql.hidden": ...}`` of a nested config dict, JSON-normalised
+    (tuples as lists), without :data:`RESUMABLE_SETTINGS`."""
+    flat: dict[str, Any] = {}
+    for key, value in json.loads(json.dumps(settings)).items():
+        name = f"{prefix}{key}"
+        if name in RESUMABLE_SETTINGS:
+            continue
+        if isinstance(value, dict):
+            flat |= _flat_settings(value, f"{name}.")
+        else:
+            flat[name] = value
+    return flat
+
+
 def _start_experiment(config: ExperimentConfig) -> Path:
     """The experiment folder, made or, with ``--resume``, checked to hold this experiment."""
     out = config.out_dir()
@@ -414,15 +437,22 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{out} holds an experiment; pass --resume to continue it (finished runs are "
                 "skipped, interrupted ones resume), or choose another --out."
             )
-        saved = json.loads(record.read_text())
-        saved_algo = saved.get("train", saved).get("algo")  # flat in older experiment.json
-        if (saved.get("dataset"), saved_algo) != (config.dataset, config.train.algo):
-            raise ValueError(
-                f"{out} holds the experiment of {saved_algo} on {saved.get('dataset')}, not of "
-                f"{config.train.algo} on {config.dataset}; choose another --out."
+        saved = _flat_settings(json.loads(record.read_text()))
+        asked = _flat_settings(asdict(config))
+        differ = sorted(
+            name for name in saved.keys() | asked.keys() if saved.get(name) != asked.get(name)
+        )
+        if differ:
+            details = "; ".join(
+                f"{name}: saved {saved.get(name)!r}, asked {asked.get(name)!r}" for name in differ
             )
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(record, asdict(config))
+            raise ValueError(
+                f"{out} holds an experiment with other settings ({details}). Resume it with "
+                "its own settings (experiment.json), or choose another --out."
+            )
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(record, asdict(config))
     distributed.barrier()
     return out
 
@@ -479,8 +509,13 @@ def run_experiment(
 
 
 def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
+    """The summary of a run that trained all its steps (None for one not begun, or stopped
+    early by ``--max-minutes``, which ``--resume`` continues)."""
     path = Path(config.run_config(variant, seed).out) / "summary.json"
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    return summary if summary["steps"] >= config.train.steps else None
 
 
 def _earlier_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:

@@ -112,8 +112,13 @@ class OfflineTrainConfig:
         for name in ("steps", "batch_size", "frame_stack", "eval_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
-        if self.eval_episodes < 1 or (self.checkpoint_every or 1) < 1:
-            raise ValueError("eval_episodes and checkpoint_every must be >= 1.")
+        if self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes must be >= 1, got {self.eval_episodes}.")
+        if self.checkpoint_every is not None and self.checkpoint_every < 1:
+            raise ValueError(
+                f"checkpoint_every must be >= 1 (or unset: at every evaluation), got "
+                f"{self.checkpoint_every}."
+            )
 
     def learner(self) -> LearnerConfig:
         """The settings of the chosen learner."""

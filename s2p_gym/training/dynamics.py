@@ -335,18 +335,26 @@ class _EnsembleFit:
         }
 
 
-def _fit(
+def _start_fit(
     data: OfflineData,
     transitions: np.ndarray,
     config: DynamicsTrainConfig,
     run: Run | None = None,
-) -> tuple[DynamicsEnsemble, dict]:
-    """Trains an ensemble on ``transitions`` of ``data``; returns it and its figures. With a
-    ``run``: resumes from its checkpoint, checkpoints, logs and shows progress."""
+) -> _EnsembleFit:
+    """The fit of an ensemble on ``transitions`` of ``data``, restored from the ``run``'s
+    checkpoint when it resumes (refused there when the checkpoint was fitted otherwise)."""
     device = run.device if run is not None else resolve_device(config.run.device)
     fit = _EnsembleFit(data, transitions, config, device)
     if run is not None and run.checkpoint is not None:
         fit.load(run.checkpoint, config.dataset)
+    return fit
+
+
+def _fit(
+    fit: _EnsembleFit, config: DynamicsTrainConfig, run: Run | None = None
+) -> tuple[DynamicsEnsemble, dict]:
+    """Trains the ensemble of ``fit``; returns it and its figures. With a ``run``:
+    checkpoints, logs and shows progress."""
     batches_per_epoch = math.ceil(fit.train_count / config.batch_size)
     stop_reason = fit.stop_reason(config) if fit.epoch else None  # a finished run resumed
     if run is not None:
@@ -406,7 +414,7 @@ def train_on_data(
         torch.set_num_threads(config.run.threads)
     if transitions is None:
         transitions = np.arange(len(data))
-    return _fit(data, transitions, config)[0]
+    return _fit(_start_fit(data, transitions, config), config)[0]
 
 
 # -- evaluation -------------------------------------------------------------------------------
@@ -529,6 +537,7 @@ def train(config: DynamicsTrainConfig) -> dict:
     data = load_offline_data(config.dataset)
     train_starts, holdout_starts = split_episodes(data, config.evaluation_fraction, config.seed)
     transitions = episode_transitions(data, train_starts)
+    fit = _start_fit(data, transitions, config, run)  # refuses a mismatched resume: no writes yet
     write_json(
         run.out / "split.json",
         {
@@ -538,7 +547,7 @@ def train(config: DynamicsTrainConfig) -> dict:
             "evaluation_transitions": int(len(episode_transitions(data, holdout_starts))),
         },
     )
-    model, info = _fit(data, transitions, config, run)
+    model, info = _fit(fit, config, run)
     model.save(run.out)
     evaluation = evaluate(model, data, holdout_starts, config.horizons, config.seed)
     evaluation |= {"dataset": config.dataset, "checkpoint": str(run.out), "held_out": True}

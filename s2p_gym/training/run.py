@@ -194,7 +194,10 @@ class Run:
 
     def log(self, name: str, row: Mapping[str, Any]) -> None:
         """Appends ``row`` to ``<out>/<name>.csv`` (new columns widen the file, see
-        :func:`s2p_gym.io.append_csv_row`)."""
+        :func:`s2p_gym.io.append_csv_row`); rank 0 alone under torchrun, whose ranks log the
+        same steps."""
+        if not self.is_main:
+            return
         append_csv_row(self.out / f"{name}.csv", list(row), list(row.values()))
 
     def steps(self, total: int | None, initial: int = 0, unit: str = "step") -> Iterator[int]:
