@@ -27,6 +27,7 @@ from s2p_gym.training.generator import (
     BODY_MAPS,
     GeneratorTrainConfig,
     GeneratorTrainer,
+    build_trainer,
     chain_batch,
     chain_indices,
     holdout_curve_series,
@@ -229,6 +230,33 @@ def test_pixel_loss_weights_set_the_generator_gradient(dataset, l1_weight, l2_we
         torch.testing.assert_close(trained.grad, expected.grad, msg=name)
 
 
+def test_the_default_loss_is_the_same_with_or_without_cached_vgg_weights(tmp_path, monkeypatch):
+    """The perceptual term is on only when asked for by name, and refused without weights."""
+    from s2p_gym.models.backbones import cached_weights_path
+    from s2p_gym.models.generator import GeneratorConfig
+    from s2p_gym.models.losses import VGG19, VGG19Features
+
+    tiny_model = dict(w_dim=16, base_channels=8, max_channels=16, mat_hidden=8)
+    model_config = GeneratorConfig(state_dim=5, image_size=16, **tiny_model)
+    states = np.random.default_rng(0).normal(size=(8, 5)).astype(np.float32)
+    cpu = torch.device("cpu")
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty"))
+    with pytest.raises(FileNotFoundError, match="--vgg-weights"):
+        build_trainer(config_of(perceptual_weight=10.0), model_config, states, cpu, "fp32")
+    without = build_trainer(config_of(), model_config, states, cpu, "fp32")
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "cached"))
+    weights = {k: v.contiguous() for k, v in VGG19Features().state_dict().items()}
+    cached_weights_path(VGG19).parent.mkdir(parents=True)
+    torch.save(weights, cached_weights_path(VGG19))
+    with_cache = build_trainer(config_of(), model_config, states, cpu, "fp32")
+    assert without.perceptual is None and with_cache.perceptual is None
+    assert without.loss_weights == with_cache.loss_weights == {"l2_weight": 10.0}
+    asked = build_trainer(config_of(perceptual_weight=10.0), model_config, states, cpu, "fp32")
+    assert asked.perceptual is not None
+    assert asked.loss_weights == {"l2_weight": 10.0, "perceptual_weight": 10.0}
+
+
 def test_one_bf16_step_keeps_float32_weights(dataset, tmp_path, monkeypatch):
     _, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
@@ -286,6 +314,8 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"l2_weight": -1.0}, "l2_weight must be a finite number >= 0"),
         ({"l1_weight": float("nan")}, "l1_weight must be a finite number >= 0"),
         ({"l2_weight": 0.0, "adversarial_weight": 0.0}, "nothing would train"),
+        ({"perceptual_weight": -1.0}, "perceptual_weight must be a finite number >= 0"),
+        ({"feature_matching_weight": 1.0}, "--adversarial-weight"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):
@@ -539,10 +569,21 @@ def test_adversarial_training_runs_and_evaluation_reports(
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
-    summary = train(tiny(out, steps=4, self_conditioning=0.5, unroll=1, precision="fp32"))
+    summary = train(
+        tiny(
+            out,
+            steps=4,
+            self_conditioning=0.5,
+            unroll=1,
+            precision="fp32",
+            feature_matching_weight=2.0,
+        )
+    )
     assert np.isfinite(list(summary["losses"].values())).all()
     assert summary["precision"] == "fp32"
-    assert {"d", "adv", "l1"} <= set(summary["losses"])
+    assert {"d", "adv", "fm", "l1"} <= set(summary["losses"])
+    expected_weights = {"l1_weight": 10.0, "adversarial_weight": 1.0}
+    assert summary["loss_weights"] == expected_weights | {"feature_matching_weight": 2.0}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = evaluate_generator(

@@ -1,5 +1,6 @@
 """The SLAC-style latent model of the offline-RL protocol and its pretraining run."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -193,7 +194,8 @@ def test_a_latent_learner_trains_on_cached_features_mixed_and_evaluates_in_the_r
     latent = LatentData(data, cached_features(tmp_path / "latent", DATASET, tmp_path / "cache"))
     batch = latent.sample(5, np.random.default_rng(0))
     assert batch["latent"].shape == (5, 12) and "pixels" not in batch
-    mixed = MixedSampler(latent, latent, real_fraction=0.5)
+    imagined = dataclasses.replace(data, synthetic=np.ones(len(data), bool))
+    mixed = MixedSampler(latent, LatentData(imagined, latent.features), real_fraction=0.5)
     assert mixed.sample(6, np.random.default_rng(0))["next_latent"].shape == (6, 12)
     config = OfflineTrainConfig(
         steps=6, batch_size=8, eval_every=6, eval_episodes=1, log_every=3, iql=IQLConfig(hidden=8)
@@ -221,11 +223,11 @@ def test_an_experiment_cell_runs_in_a_latent_models_space(tmp_path, monkeypatch)
     small_model(16, action_dim=1).save(tmp_path / "latent")
     out = tmp_path / "cell"
     args = ["experiment", DATASET, "--latent-model", str(tmp_path / "latent"), "--seeds", "1"]
-    args += ["--variants", "real", "real+s2p", "--synthetic-dataset", DATASET, "--out", str(out)]
+    args += ["--variants", "real", "real100k", "--real100k-dataset", DATASET, "--out", str(out)]
     args += ["--steps", "4", "--eval-every", "4", "--eval-episodes", "1", "--iql.hidden", "8"]
     assert main(args) == 0
     results = json.loads((out / "results.json").read_text())
-    assert set(results["variants"]) == {"real", "real+s2p"}
+    assert set(results["variants"]) == {"real", "real100k"}
     summary = json.loads((out / "real" / "seed0" / "summary.json").read_text())
     assert summary["obs_shape"] == [12] and summary["metadata"]["latent_model"]
     markdown = (out / "results.md").read_text()

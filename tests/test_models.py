@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import math
 import warnings
 
@@ -265,7 +264,7 @@ def test_instance_norm_discriminator_standardises_inner_features():
         MultiScaleDiscriminator(STATE_DIM, norm="batch")
 
 
-def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
+def test_vgg_weights_load_or_fail_naming_where_to_put_them(tmp_path, monkeypatch):
     from safetensors.torch import save_file
 
     torch.manual_seed(0)
@@ -287,9 +286,8 @@ def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
 
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty_torch_home"))
     assert find_vgg19_weights() is None
-    with caplog.at_level(logging.WARNING, logger="s2p_gym.models.losses"):
-        assert PerceptualLoss.from_local() is None
-    assert "feature matching" in caplog.text and "downloaded" in caplog.text
+    with pytest.raises(FileNotFoundError, match="--vgg-weights PATH"):
+        PerceptualLoss.from_local()
 
 
 def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():

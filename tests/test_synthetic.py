@@ -1,5 +1,7 @@
 """The synthetic env, the mixing sampler and S2P augmentation, on tiny untrained models."""
 
+import dataclasses
+
 import gymnasium as gym
 import minari
 import numpy as np
@@ -159,6 +161,15 @@ def test_mixed_sampler_holds_its_ratio_over_many_batches():
         MixedSampler(real, synthetic, real_fraction=1.5)
     with pytest.raises(ValueError, match="frames differ"):
         MixedSampler(real, synthetic.resized(32))
+
+
+def test_mixed_sampler_refuses_a_real_dataset_as_its_synthetic_source():
+    real, other = tiny_data(seed=0), tiny_data(seed=1)
+    with pytest.raises(ValueError, match="no synthetic flags.*mix two real datasets"):
+        MixedSampler(real, other, 0.5)
+    flagged = dataclasses.replace(other, synthetic=np.ones(len(other), bool))
+    batch = MixedSampler(real, flagged, 0.5).sample(40, np.random.default_rng(0))
+    assert 0 < batch["synthetic"].sum() < 40
 
 
 def test_augment_writes_a_plain_minari_dataset_of_flagged_imagined_transitions(tmp_path):

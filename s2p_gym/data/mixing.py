@@ -22,9 +22,17 @@ __all__ = ["MixedBatches", "MixedSampler", "draw_batch", "synthetic_indices", "t
 
 
 def synthetic_indices(data: OfflineData) -> np.ndarray:
-    """Indices of the imagined transitions of ``data`` (all of them if it has no flags)."""
+    """Indices of the imagined transitions of ``data``.
+
+    Raises:
+        ValueError: ``data`` flags no transition as synthetic or real (a real dataset).
+    """
     if data.synthetic is None:
-        return np.arange(len(data))
+        raise ValueError(
+            "The synthetic source carries no synthetic flags: it is a real dataset. Pass an "
+            "augmented dataset (s2p-gym augment); to mix two real datasets, flag the second "
+            "one's transitions: dataclasses.replace(other, synthetic=np.ones(len(other), bool))."
+        )
     return np.flatnonzero(data.synthetic)
 
 
@@ -45,7 +53,7 @@ class MixedSampler:
     ) -> None:
         if not 0.0 <= real_fraction <= 1.0:
             raise ValueError(f"real_fraction must lie in [0, 1], got {real_fraction!r}.")
-        self._synthetic_index = synthetic_indices(synthetic)
+        self._synthetic_index = synthetic_indices(synthetic)  # refuses a real dataset
         if len(self._synthetic_index) == 0 and real_fraction < 1.0:
             raise ValueError("The synthetic dataset holds no imagined transitions.")
         if len(real) == 0 and real_fraction > 0.0:

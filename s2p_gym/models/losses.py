@@ -4,13 +4,12 @@ perceptual loss.
 ``L_D = E[relu(1 - D(s, I))] + E[relu(1 + D(s, G(.)))]``, ``L_G = -E[D(s, G(.))]``; pix2pixHD's
 VGG loss ``sum_i w_i |phi_i(x) - phi_i(y)|_1`` over relu1_1..relu5_1 with
 ``w = (1/32, 1/16, 1/8, 1/4, 1)``. ImageNet weights are never downloaded, so the perceptual
-loss is built only from a local file; without one training falls back to discriminator feature
-matching, which needs no pretrained weights.
+loss is built only from a local file; discriminator feature matching needs no pretrained
+weights.
 """
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,7 +37,6 @@ __all__ = [
     "TORCHVISION_VGG19_FILE",
 ]
 
-logger = logging.getLogger(__name__)
 
 TORCHVISION_VGG19_FILE = VGG19.torchvision_file
 
@@ -164,19 +162,21 @@ class PerceptualLoss(nn.Module):
         )
 
     @classmethod
-    def from_local(cls, path: str | os.PathLike | None = None) -> PerceptualLoss | None:
-        """Builds the loss from local weights (see :func:`find_vgg19_weights`), or returns
-        ``None`` with a warning when there are none; nothing is ever downloaded."""
+    def from_local(cls, path: str | os.PathLike | None = None) -> PerceptualLoss:
+        """Builds the loss from local weights (see :func:`find_vgg19_weights`); nothing is
+        ever downloaded.
+
+        Raises:
+            FileNotFoundError: no VGG19 weights at ``path``, or, unset, in torchvision's cache.
+        """
         found = find_vgg19_weights(path)
         if found is None:
-            logger.warning(
-                "No VGG19 weights found (looked for %s); the perceptual loss falls back to "
-                "discriminator feature matching. Nothing is downloaded: place torchvision's %s "
-                "there or pass a path to use it.",
-                cached_weights_path(VGG19),
-                TORCHVISION_VGG19_FILE,
+            raise FileNotFoundError(
+                f"The VGG19 perceptual loss needs VGG19 ImageNet weights, and none are at "
+                f"{cached_weights_path(VGG19)}. Nothing is downloaded: place torchvision's "
+                f"{TORCHVISION_VGG19_FILE} there or pass --vgg-weights PATH, or train without "
+                "the term (--perceptual-weight 0)."
             )
-            return None
         vgg = VGG19Features()
         vgg.load_state_dict(load_vgg19_state_dict(found), strict=True)
         return cls(vgg)

@@ -12,9 +12,11 @@ forcing never shows the model its own outputs, so at inference, where each outpu
 input, errors compound (ghost limbs, a smeared floor); unrolled chains train exactly the
 recurrence that ``generate`` and ``s2p-gym evaluate generator`` run.
 
-Loss: ``l1 * L1 + l2 * MSE + perceptual * L_VGG + adversarial * L_hinge``; the paper's
-(section 3.1) is ``10 L1 + 10 L_VGG + 1 L_hinge``, and without local VGG19 weights the
-perceptual term is replaced by pix2pixHD's discriminator feature matching (logged).
+Loss: ``l1 * L1 + l2 * MSE + perceptual * L_VGG + adversarial * L_hinge + feature_matching *
+L_FM``, each term on only when its weight is positive, so a run is the same on every machine;
+the paper's (section 3.1) is ``10 L1 + 10 L_VGG + 1 L_hinge``. The VGG term needs VGG19
+ImageNet weights on disk (nothing is downloaded) and is refused without them; pix2pixHD's
+discriminator feature matching is the term that needs none.
 
 The defaults are our body-map generator, sized for a CPU: the narrower architecture of
 :class:`~s2p_gym.models.generator.GeneratorArchitecture` with ``pose_maps``, ``image_encoder``
@@ -87,6 +89,14 @@ LEGACY_CHECKPOINTS = (".",)
 """Where runs written before the run scaffold kept their one checkpoint: the run folder."""
 DISCRIMINATOR_CHANNELS = 32
 """Channels of the discriminators' first conv (pix2pixHD: 64), narrower for CPUs."""
+LOSS_WEIGHTS = (
+    "l1_weight",
+    "l2_weight",
+    "perceptual_weight",
+    "adversarial_weight",
+    "feature_matching_weight",
+)
+"""The weights of the generator loss's terms (each term is computed only when positive)."""
 BODY_MAPS = {"pose_maps": True, "image_encoder": True, "image_skips": True}
 """The architecture options of a new run by default: the paper's generator conditioned on
 body maps, with U-Net skips (docs/design.md, "Body maps")."""
@@ -122,12 +132,14 @@ class GeneratorTrainConfig:
     nearly right background pixels outvote the few badly drawn body pixels, and under
     uncertainty its optimum, the per-pixel median, drops a thin limb altogether; the squared
     error weighs each pixel by its error and its optimum is the mean. Not in the paper (0)."""
-    perceptual_weight: float = 10.0
-    """Weight of the VGG19 perceptual loss (when weights exist locally)."""
+    perceptual_weight: float = 0.0
+    """Weight of the VGG19 perceptual loss (the paper: 10); needs VGG19 weights on disk
+    (``vgg_weights`` or torchvision's cache), refused without them."""
     adversarial_weight: float = 0.0
     """Weight of the hinge adversarial loss (the paper: 1); 0 trains without discriminators."""
-    feature_matching_weight: float = 10.0
-    """Weight of discriminator feature matching, the perceptual fallback without VGG."""
+    feature_matching_weight: float = 0.0
+    """Weight of pix2pixHD's discriminator feature matching, a perceptual term without
+    pretrained weights; needs the discriminators (``adversarial_weight`` > 0)."""
     discriminator_norm: DiscriminatorNorm = "none"
     """Normalisation after the discriminators' inner convs: ``none`` (spectral norm alone) or
     ``instance`` (spectral norm then instance norm, SPADE's ``spectralinstance``)."""
@@ -187,7 +199,7 @@ class GeneratorTrainConfig:
             )
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
-        for name in ("l1_weight", "l2_weight", "adversarial_weight"):
+        for name in LOSS_WEIGHTS:
             weight = getattr(self, name)
             if not (math.isfinite(weight) and weight >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {weight}.")
@@ -195,6 +207,12 @@ class GeneratorTrainConfig:
             raise ValueError(
                 "l1_weight, l2_weight and adversarial_weight are all 0: nothing would train the "
                 "generator. Give at least one of them a positive weight."
+            )
+        if self.feature_matching_weight > 0 and self.adversarial_weight == 0:
+            raise ValueError(
+                "feature_matching_weight matches the discriminators' features, and "
+                "adversarial_weight 0 trains none: give --adversarial-weight a positive weight, "
+                "or drop --feature-matching-weight."
             )
         if not 0 <= self.self_conditioning <= 1:
             raise ValueError(f"self_conditioning must be in [0, 1], got {self.self_conditioning}.")
@@ -406,9 +424,10 @@ class GeneratorTrainer:
         return [o for o in (self.generator_optimizer, self.discriminator_optimizer) if o]
 
     @property
-    def perceptual_kind(self) -> str:
-        """``vgg19``, or ``feature_matching`` where no VGG19 weights were found."""
-        return "vgg19" if self.perceptual is not None else "feature_matching"
+    def loss_weights(self) -> dict[str, float]:
+        """The terms this trainer's loss is made of, by weight name (the positive ones)."""
+        weights = {name: getattr(self.config, name) for name in LOSS_WEIGHTS}
+        return {name: weight for name, weight in weights.items() if weight > 0}
 
     def set_learning_rate(self, lr: float) -> None:
         """Sets the learning rate of every optimiser."""
@@ -464,7 +483,7 @@ class GeneratorTrainer:
             adversarial = hinge_g_loss(fake_outputs)
             g_loss = g_loss + config.adversarial_weight * adversarial
             losses["adv"] = adversarial.item()
-            if self.perceptual is None:
+            if config.feature_matching_weight > 0:
                 with torch.no_grad(), autocast(device, precision):
                     real_outputs = self.discriminator(state, real)
                 matching = feature_matching_loss(real_outputs, fake_outputs)
@@ -489,7 +508,7 @@ class GeneratorTrainer:
             "generator": self.generator.config.to_dict(),
             "g_opt": g_meta,
             "precision": self.precision,
-            "perceptual": self.perceptual_kind,
+            "loss_weights": self.loss_weights,
         }
         if self.discriminator is not None:
             tensors |= module_to_tensors(self.discriminator, "d")
@@ -527,7 +546,7 @@ def build_trainer(
     precision: str,
 ) -> GeneratorTrainer:
     """The fresh generator of ``model_config``, the discriminators (when ``adversarial_weight``
-    is positive) and the VGG loss (when its weights are local) on ``device``, standardising
+    is positive) and the VGG loss (when ``perceptual_weight`` is) on ``device``, standardising
     states by the statistics of ``train_states``."""
     from s2p_gym.models.discriminator import MultiScaleDiscriminator
     from s2p_gym.models.generator import S2PGenerator
@@ -545,9 +564,9 @@ def build_trainer(
         )
         discriminator.set_state_statistics(mean, std)
         discriminator.to(device)
-    perceptual = PerceptualLoss.from_local(config.vgg_weights)
-    if perceptual is not None:
-        perceptual = perceptual.to(device)
+    perceptual = None
+    if config.perceptual_weight > 0:
+        perceptual = PerceptualLoss.from_local(config.vgg_weights).to(device)
     return GeneratorTrainer(config, generator.to(device), discriminator, perceptual, precision)
 
 
@@ -818,7 +837,7 @@ def train(config: GeneratorTrainConfig) -> dict:
             "losses": losses,
             "images_per_s": run.steps_per_s * frames_per_step,
             "precision": precision,
-            "perceptual": trainer.perceptual_kind,
+            "loss_weights": trainer.loss_weights,
             "parameters": sum(p.numel() for p in trainer.generator.parameters()),
         }
     )
