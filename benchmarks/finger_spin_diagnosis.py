@@ -33,7 +33,7 @@ def rollout(folder: Path, episodes: int) -> dict:
     import gymnasium as gym
 
     import s2p_gym  # noqa: F401  (registers the envs)
-    from s2p_gym.policies.sac import load_actor
+    from s2p_gym.models.actor_critic import load_actor
 
     actor, _ = load_actor(folder / "expert")
     env = gym.make("S2P/FingerSpin-v0", obs_type="state")

@@ -173,12 +173,14 @@ def list_zoo(_: ZooListConfig) -> None:
 
 
 def export_zoo_entry(config: ZooExportConfig) -> None:
-    """Runs :func:`s2p_gym.zoo.export_entry` with the card read from the runs."""
+    """Runs :func:`s2p_gym.zoo.export.export_entry` with the card read from the runs."""
     import shlex
 
-    from s2p_gym import zoo
+    from s2p_gym.zoo import export
 
-    card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation, config.unseen)
+    card = export.card_from_runs(
+        config.generator, config.dynamics, config.evaluation, config.unseen
+    )
     card["strip"] = config.strip
     card["why"] = config.why
     flags = [config.task, "--generator", config.generator, "--dynamics", config.dynamics]
@@ -188,7 +190,7 @@ def export_zoo_entry(config: ZooExportConfig) -> None:
     flags += ["--strip", config.strip] if config.strip else []
     flags += ["--why", config.why] if config.why else []
     card["exported_with"] = shlex.join([PROG, "zoo", "export", *flags])
-    entry = zoo.export_entry(
+    entry = export.export_entry(
         config.task,
         config.generator,
         config.dynamics,

@@ -316,7 +316,6 @@ def run_demo(config: DemoConfig) -> dict:
     """Runs the pipeline of the module docstring; returns the report (also in report.json)."""
     import torch
 
-    import s2p_gym  # noqa: F401  (registers the ids)
     from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
     from s2p_gym.data.loader import load_offline_data
     from s2p_gym.envs.synthetic_env import Imagination

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import s2p_gym
+from s2p_gym import first_load
 from s2p_gym.data import build as build_module
 from s2p_gym.data.behaviour import (
     SHIPPED_POLICIES,
@@ -18,6 +19,7 @@ from s2p_gym.data.behaviour import (
     mixed_components,
     policy_folder,
     policy_identity,
+    snapshot_weights,
 )
 from s2p_gym.data.build import (
     BuildConfig,
@@ -30,7 +32,7 @@ from s2p_gym.data.build import (
 from s2p_gym.data.ids import FORM, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.minari_ids import resolve_dataset_id
-from s2p_gym.policies.sac import Actor, save_actor, snapshot_weights
+from s2p_gym.models.actor_critic import Actor, save_actor
 from s2p_gym.tasks import TASKS, get_task
 
 
@@ -397,7 +399,7 @@ def test_download_true_builds_a_missing_dataset_as_the_cli_does(minari_root, tmp
         minari.load_dataset("s2p/cartpole-swingup-random")
     assert "s2p-gym datasets build cartpole-swingup-random" in str(missing.value)
     # The default is the paper's 50k steps; one episode keeps the test short.
-    monkeypatch.setattr(build_module, "BuildConfig", functools.partial(BuildConfig, steps=125))
+    monkeypatch.setattr(first_load, "BuildConfig", functools.partial(BuildConfig, steps=125))
     loaded = minari.load_dataset("s2p/cartpole-swingup-random", download=True)
     assert loaded.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
     assert minari.load_dataset("s2p/cartpole-swingup-random-v0").total_steps == 125

@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from s2p_gym.data.loader import OfflineData
+from s2p_gym.envs.wrappers import FrameStacker
 from s2p_gym.offline.adapters import d3rlpy_arrays, export_arrays, load_npz, to_d3rlpy, to_npz
 from s2p_gym.offline.algorithms import (
     BCConfig,
@@ -26,7 +27,7 @@ from s2p_gym.offline.algorithms import (
     make_algorithm,
 )
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
-from s2p_gym.offline.evaluation import FrameStacker, evaluate_policy
+from s2p_gym.offline.evaluation import evaluate_policy
 from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
 from s2p_gym.plot import PALETTE, Series, line_plot, nice_ticks
@@ -137,7 +138,7 @@ def test_learner_losses_are_finite_and_fall(algo, loss_key, overrides):
 
 
 def test_the_critics_per_state_query_is_the_plain_query_on_repeated_states():
-    from s2p_gym.policies.sac import TwinCritic
+    from s2p_gym.models.actor_critic import TwinCritic
 
     torch.manual_seed(0)
     critic = TwinCritic(5, 2, 16)

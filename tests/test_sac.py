@@ -8,13 +8,11 @@ import torch
 import tyro
 
 from s2p_gym.checkpoint import load_tensors
+from s2p_gym.models.actor_critic import Actor, load_actor, save_actor
 from s2p_gym.policies.sac import (
-    Actor,
     ReplayBuffer,
     SACConfig,
     export_policy,
-    load_actor,
-    save_actor,
     snapshot_schedule,
     train,
 )

@@ -10,11 +10,12 @@ from gymnasium.utils.env_checker import check_env
 from safetensors import safe_open
 from tiny_models import tiny_dynamics, tiny_generator
 
-from s2p_gym import zoo
+from s2p_gym import first_load, zoo
 from s2p_gym.cli import main
 from s2p_gym.envs import register_envs
 from s2p_gym.envs.reset_starts import reset_starts
 from s2p_gym.tasks import get_task
+from s2p_gym.zoo import export
 
 TASK, SIZE = "reacher-easy", 16
 SPEC = get_task(TASK)
@@ -45,7 +46,7 @@ def own_zoo(tmp_path, monkeypatch):
     generator.save(tmp_path / "generator")
     dynamics.save(tmp_path / "dynamics")
     root = tmp_path / "zoo"
-    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
+    entry = export.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
     monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
     register_envs()
     return entry, generator, dynamics
@@ -67,7 +68,7 @@ def test_an_entry_stores_float16_weights_that_load_as_the_models(own_zoo, tmp_pa
         np.testing.assert_allclose(saved[name], value, rtol=1e-3, atol=1e-3, err_msg=name)
     assert entry.card["dataset"] == CARD["dataset"] and entry.card["task"] == TASK
     with pytest.raises(FileExistsError, match="force"):
-        zoo.export_entry(
+        export.export_entry(
             TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, entry.folder.parent
         )
 
@@ -108,7 +109,7 @@ def test_cheetah_jump_by_id_runs_cheetah_runs_models_with_the_jump_reward(tmp_pa
     tiny_generator(run.state_dim, SIZE).save(tmp_path / "generator")
     tiny_dynamics(run.state_dim, 6).save(tmp_path / "dynamics")
     root = tmp_path / "zoo"
-    zoo.export_entry(run.name, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
+    export.export_entry(run.name, tmp_path / "generator", tmp_path / "dynamics", CARD, root)
     monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
     register_envs()
     jump = get_task("cheetah-jump")
@@ -141,7 +142,7 @@ def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, mon
     tiny_generator(SPEC.state_dim, SIZE).save(tmp_path / "generator")
     tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")
     root = tmp_path / "zoo"
-    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root)
+    entry = export.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root)
     monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
     assert entry.data_drift() == [
         "dynamics: s2p/reacher-easy-mixed-v0 builds today with other policy_sha256"
@@ -149,10 +150,14 @@ def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, mon
     assert main(["zoo", "list"]) == 0
     assert "data drift: dynamics: s2p/reacher-easy-mixed-v0" in capsys.readouterr().out
     card["dynamics"]["dataset_build"] = today
-    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True)
+    entry = export.export_entry(
+        TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True
+    )
     assert entry.data_drift() == []
     del card["dataset_build"]
-    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True)
+    entry = export.export_entry(
+        TASK, tmp_path / "generator", tmp_path / "dynamics", card, root, True
+    )
     assert entry.data_drift() == ["generator: the build of s2p/reacher-easy-mixed is unrecorded"]
 
 
@@ -166,9 +171,9 @@ def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkey
     )
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    assert zoo.local_build_identity("s2p/reacher-easy-random") is None  # not built here
+    assert export.local_build_identity("s2p/reacher-easy-random") is None  # not built here
     build_dataset(BuildConfig(name="reacher-easy-random", steps=250, image_size=SIZE, seed=3))
-    recorded = zoo.local_build_identity("s2p/reacher-easy-random")
+    recorded = export.local_build_identity("s2p/reacher-easy-random")
     assert recorded == build_identity(local_card("s2p/reacher-easy-random-v0"))
     assert recorded["seed"] == 3 and recorded["steps"] == 250 and recorded["image_size"] == SIZE
     today = default_build_identity("reacher-easy-random")
@@ -186,18 +191,20 @@ def test_an_entry_can_draw_with_a_sibling_entrys_generator(tmp_path, monkeypatch
     (tmp_path / "dynamics" / "evaluation.json").write_text(json.dumps({"horizons": {}}))
     root = tmp_path / "zoo"
     card = CARD | {"dataset": "s2p/walker-walk-random"}
-    shared = zoo.export_entry(walk.name, tmp_path / "generator", tmp_path / "dynamics", card, root)
+    shared = export.export_entry(
+        walk.name, tmp_path / "generator", tmp_path / "dynamics", card, root
+    )
     evaluation = tmp_path / "evaluation.json"
     figures = {"psnr": 21.0, "ssim": 0.8, "copy_prev_psnr": 20.0, "copy_prev_ssim": 0.7}
     evaluation.write_text(json.dumps({"episode": figures, "dataset": "s2p/walker-run-mixed"}))
     unseen = tmp_path / "unseen.json"
     unseen.write_text(json.dumps({"episode": figures, "dataset": "s2p/walker-run-expert"}))
-    run_card = zoo.card_from_runs(shared.folder, tmp_path / "dynamics", evaluation, (unseen,))
+    run_card = export.card_from_runs(shared.folder, tmp_path / "dynamics", evaluation, (unseen,))
     assert run_card["dataset"] == "s2p/walker-walk-random"  # the generator's training data
     assert run_card["generator"]["steps"] == 3 and run_card["generator"]["held_out"]["episode"]
     assert run_card["generator"]["unseen"]["s2p/walker-run-expert"]["episode"] == figures
     assert run_card["dynamics"]["dataset"] == "s2p/walker-run-mixed"
-    entry = zoo.export_entry(
+    entry = export.export_entry(
         run.name, shared.folder, tmp_path / "dynamics", run_card, root, share_generator=True
     )
     assert not (entry.folder / "generator.safetensors").exists()
@@ -208,7 +215,7 @@ def test_an_entry_can_draw_with_a_sibling_entrys_generator(tmp_path, monkeypatch
     env.reset(seed=0)
     assert env.step(env.action_space.sample())[0]["pixels"].shape == (SIZE, SIZE, 3)
     with pytest.raises(ValueError, match="same zoo"):
-        zoo.export_entry(
+        export.export_entry(
             run.name, shared.folder, tmp_path / "dynamics", run_card, tmp_path, True, True
         )
 
@@ -221,7 +228,7 @@ def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
     evaluation = tmp_path / "evaluation.json"
     figures = {"psnr": 21.0, "ssim": 0.8, "copy_prev_psnr": 22.0, "copy_prev_ssim": 0.85}
     evaluation.write_text(json.dumps({"episode": figures, "horizon_1": figures, "episodes": 2}))
-    card = zoo.card_from_runs(
+    card = export.card_from_runs(
         legacy / "generator" / "run", legacy / "dynamics" / "linear", evaluation
     )
     assert card["generator"]["held_out"]["horizon_1"] == figures
@@ -234,11 +241,9 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_
 
     import minari
 
-    from s2p_gym.data import build as build_module
-
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    tiny = functools.partial(build_module.BuildConfig, steps=250, image_size=SIZE)
-    monkeypatch.setattr(build_module, "BuildConfig", tiny)
+    tiny = functools.partial(first_load.BuildConfig, steps=250, image_size=SIZE)
+    monkeypatch.setattr(first_load, "BuildConfig", tiny)
     augmented = minari.load_dataset("s2p/reacher-easy-random-s2p", download=True)
     assert augmented.spec.dataset_id == "s2p/reacher-easy-random-s2p-v0"
     assert minari.load_dataset("s2p/reacher-easy-random").total_steps == 250  # its source
@@ -285,7 +290,7 @@ def test_an_entry_keeps_a_pose_generators_keypoint_network(tmp_path):
     generator.keypoints.set_radius(np.full(4, 0.1))
     generator.save(tmp_path / "generator")
     tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")
-    entry = zoo.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, tmp_path)
+    entry = export.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", CARD, tmp_path)
     loaded = entry.load_generator()
     states = torch.randn(3, SPEC.state_dim)
     with torch.no_grad():

@@ -47,7 +47,7 @@ def actor_policy(path_stem: Path) -> Policy:
     ``(ns,)`` or a batch ``(B, ns)``."""
     import torch
 
-    from s2p_gym.policies.sac import load_actor
+    from s2p_gym.models.actor_critic import load_actor
 
     actor, _ = load_actor(path_stem)
 
@@ -62,15 +62,26 @@ def actor_policy(path_stem: Path) -> Policy:
     return act
 
 
+def snapshot_weights(snapshot_steps: list[int], learning_starts: int, total_steps: int):
+    """The share of the final replay buffer that each behaviour policy filled.
+
+    The buffer of a run holds every step; steps ``[0, learning_starts)`` were uniform random,
+    and from then on the policy of step t is approximated by the latest snapshot at or before t
+    (the first snapshot before it exists). Returns ``(random_share, snapshot_shares)``.
+    """
+    boundaries = [learning_starts] + [max(s, learning_starts) for s in snapshot_steps[1:]]
+    boundaries.append(total_steps)
+    shares = np.diff(np.asarray(boundaries, dtype=np.float64)).clip(min=0) / total_steps
+    return learning_starts / total_steps, shares
+
+
 def mixed_components(folder: Path) -> tuple[list[str | None], np.ndarray]:
     """The behaviour policies of a mixed dataset and the probability of each.
 
     Entry ``None`` is the uniform random policy of the warm-up steps; the others are the
     snapshot stems. The probabilities are each policy's share of the training run's replay
-    buffer (:func:`s2p_gym.policies.sac.snapshot_weights`).
+    buffer (:func:`snapshot_weights`).
     """
-    from s2p_gym.policies.sac import snapshot_weights
-
     card = json.loads((folder / "card.json").read_text())
     steps = card["snapshot_steps"]
     random_share, shares = snapshot_weights(steps, card["learning_starts"], card["total_steps"])

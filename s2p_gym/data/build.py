@@ -130,8 +130,6 @@ def _init_worker(env_spec, folder: str | None) -> None:
     try:
         import gymnasium as gym
 
-        import s2p_gym  # noqa: F401  (registers the ids)
-
         _WORKER.update(env=gym.make(env_spec), folder=folder, policies={}, error=None)
     except Exception as error:  # noqa: BLE001  (re-raised in collect_episode)
         _WORKER["error"] = error
@@ -267,8 +265,6 @@ def folder_size(path: Path) -> int:
 
 def _env_spec(spec: TaskSpec, image_size: int, obs_type: str):
     import gymnasium as gym
-
-    import s2p_gym  # noqa: F401
 
     registered = gym.spec(spec.env_id)
     # Every argument that changes the bytes is pinned, so recover_environment() matches the

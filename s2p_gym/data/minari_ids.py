@@ -9,17 +9,26 @@ newest local ``-vN``; every other id goes to Minari untouched. Ids are read by
 :mod:`s2p_gym.data.ids`.
 
 Nothing can be downloaded (the datasets are simulated, not hosted), so for an s2p id that is
-not built yet, ``download=True`` builds it here instead: the same bytes as
-``s2p-gym datasets build <task>-<kind>``, one worker per core, with a progress bar.
+not built yet, ``download=True`` calls the builder that ``import s2p_gym`` installs
+(:func:`s2p_gym.first_load.build_on_first_load`: building and augmenting sit above the data
+layer).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from pathlib import Path
 
+import minari
+import minari.storage.local as local
+
+from s2p_gym.data.build import datasets_root
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
+
+Builder = Callable[[str], str]
+"""Makes the dataset a version-less or versioned s2p id names; returns its versioned id."""
 
 
 def resolve_dataset_id(dataset_id: str, root: Path) -> str:
@@ -69,68 +78,17 @@ def command_that_makes(dataset_id: str) -> str:
     return f"s2p-gym datasets build {target.task}-{target.kind}{states}"
 
 
-def build_on_first_load(dataset_id: str) -> str:
-    """Makes the dataset ``dataset_id`` names and returns its versioned id: a real one is built
-    at its default size, one worker per core; an augmented one (``-s2p``) is augmented from
-    its real dataset (built first if need be) with the zoo's models of its task.
-
-    Raises:
-        FileNotFoundError: for an id this cannot make (zero-shot ids, an augmented id whose
-            task the zoo lacks), naming the command that does.
-    """
-    from s2p_gym import zoo
-    from s2p_gym.data.build import DATASET_VERSION
-
-    target = DatasetId.parse(dataset_id)
-    zero_shot = target.task == "cheetah-jump" or (target.task == "walker-run" and target.augmented)
-    augmentable = not target.states_only and zoo.has_entry(target.task)
-    if (
-        zero_shot
-        or target.version not in (None, DATASET_VERSION)
-        or (target.augmented and not augmentable)
-    ):
-        raise FileNotFoundError(
-            f"Dataset {dataset_id} cannot be made on first load: make it with "
-            f"`{command_that_makes(dataset_id)}`."
-        )
-    return _augment_with_zoo(target) if target.augmented else _build(target)
-
-
-def _build(target: DatasetId) -> str:
-    import os
-
-    from s2p_gym.data.build import BuildConfig, build_dataset
-
-    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    config = BuildConfig(
-        name=f"{target.task}-{target.kind}", states_only=target.states_only, workers=workers or 1
-    )
-    return build_dataset(config)["dataset_id"]
-
-
-def _augment_with_zoo(target: DatasetId) -> str:
-    import minari
-
-    from s2p_gym.augment import AugmentConfig, augment
-
-    source = dataclasses.replace(target, augmented=False, version=None)
-    minari.load_dataset(str(source), download=True)  # built first when missing
-    return augment(AugmentConfig(dataset=str(source)))["dataset_id"]
-
-
-def install_versionless_ids() -> None:
-    """Wraps ``minari.load_dataset`` (idempotent); see the module docstring."""
-    import minari
-    import minari.storage.local as local
-
+def install_versionless_ids(build_missing: Builder | None = None) -> None:
+    """Wraps ``minari.load_dataset`` (once; a later call only replaces the builder); see the
+    module docstring. ``build_missing`` makes a missing dataset for ``download=True``; unset,
+    ``download=True`` names the command that makes it."""
     original = minari.load_dataset
     if getattr(original, "resolves_s2p_versionless_ids", False):
+        original.build_missing = build_missing  # type: ignore[attr-defined]
         return
 
     @functools.wraps(original)
     def load_dataset(dataset_id: str, download: bool = False):
-        from s2p_gym.data.build import datasets_root
-
         if not dataset_id.startswith(f"{NAMESPACE}/"):
             return original(dataset_id, download)
         try:
@@ -146,9 +104,15 @@ def install_versionless_ids() -> None:
                     f"Dataset {dataset_id} is not built under {datasets_root()}. Build it with "
                     f"`{command_that_makes(dataset_id)}`, or pass download=True."
                 )
-            resolved = build_on_first_load(dataset_id)
+            if load_dataset.build_missing is None:
+                raise FileNotFoundError(
+                    f"Dataset {dataset_id} is not built: make it with "
+                    f"`{command_that_makes(dataset_id)}`."
+                )
+            resolved = load_dataset.build_missing(dataset_id)
         return original(resolved, False)
 
     load_dataset.resolves_s2p_versionless_ids = True  # type: ignore[attr-defined]
+    load_dataset.build_missing = build_missing  # type: ignore[attr-defined]
     minari.load_dataset = load_dataset
     local.load_dataset = load_dataset

@@ -14,15 +14,49 @@ trained on:
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from s2p_gym.offline.evaluation import FrameStacker
+__all__ = ["FrameStacker", "StackedPixels", "make_stacked"]
 
-__all__ = ["StackedPixels", "make_stacked"]
+
+class FrameStacker:
+    """Keeps the last ``k`` frames of an episode as one ``(3k, H, W)`` uint8 stack."""
+
+    def __init__(self, frame_stack: int = 3) -> None:
+        if frame_stack < 1:
+            raise ValueError(f"frame_stack must be >= 1, got {frame_stack}.")
+        self.frame_stack = frame_stack
+        self._frames: deque[np.ndarray] = deque(maxlen=frame_stack)
+
+    def reset(self, frame: np.ndarray) -> np.ndarray:
+        """Starts an episode at ``frame`` ``(H, W, 3)``: the first frame fills the stack."""
+        chw = self._channel_first(frame)
+        self._frames.clear()
+        self._frames.extend([chw] * self.frame_stack)
+        return self.stack()
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        """Pushes the next frame ``(H, W, 3)`` and returns the new stack."""
+        if not self._frames:
+            raise RuntimeError("Call reset() with the episode's first frame before step().")
+        self._frames.append(self._channel_first(frame))
+        return self.stack()
+
+    def stack(self) -> np.ndarray:
+        """``(3k, H, W)`` uint8, oldest frame first."""
+        return np.concatenate(self._frames, axis=0)
+
+    @staticmethod
+    def _channel_first(frame: np.ndarray) -> np.ndarray:
+        frame = np.asarray(frame)
+        if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
+            raise ValueError(f"Expected a uint8 (H, W, 3) frame, got {frame.dtype} {frame.shape}.")
+        return frame.transpose(2, 0, 1)
 
 
 def _pixel_space(space: spaces.Space) -> spaces.Box:
@@ -83,7 +117,6 @@ def make_stacked(env_id: str, frame_stack: int = 3, **make_kwargs: Any) -> Stack
     Any S2P id works, the synthetic env's included (pass its ``imagination=`` or
     ``dynamics=``/``generator=``/``dataset=``); ``obs_type`` may be overridden.
     """
-    import s2p_gym  # noqa: F401  (registers the ids)
 
     make_kwargs.setdefault("obs_type", "pixels")
     return StackedPixels(gym.make(env_id, **make_kwargs), frame_stack)

@@ -29,7 +29,6 @@ _EXPORTS = {
     "OfflineAlgorithm": "algorithms",
     "load_algorithm": "algorithms",
     "make_algorithm": "algorithms",
-    "FrameStacker": "evaluation",
     "evaluate_policy": "evaluation",
     "OfflineTrainConfig": "train",
     "ExperimentConfig": "experiment",

@@ -45,8 +45,8 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
+from s2p_gym.models.actor_critic import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinCritic, mlp
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
-from s2p_gym.policies.sac import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinCritic, mlp
 
 __all__ = [
     "ALGORITHMS",

@@ -2,56 +2,21 @@
 
 The offline data stacks frames ``t-k+1 .. t`` oldest first and, where an episode is younger
 than ``k`` steps, repeats its first frame (:meth:`s2p_gym.data.loader.OfflineData.stack_frames`).
-:class:`FrameStacker` does exactly that online, so a policy sees at evaluation the very
-stacks it was trained on.
+:class:`~s2p_gym.envs.wrappers.FrameStacker` does exactly that online, so a policy sees at
+evaluation the very stacks it was trained on.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from s2p_gym.envs.wrappers import FrameStacker
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
-__all__ = ["FrameStacker", "evaluate_policy", "return_statistics", "score_of"]
-
-
-class FrameStacker:
-    """Keeps the last ``k`` frames of an episode as one ``(3k, H, W)`` uint8 stack."""
-
-    def __init__(self, frame_stack: int = 3) -> None:
-        if frame_stack < 1:
-            raise ValueError(f"frame_stack must be >= 1, got {frame_stack}.")
-        self.frame_stack = frame_stack
-        self._frames: deque[np.ndarray] = deque(maxlen=frame_stack)
-
-    def reset(self, frame: np.ndarray) -> np.ndarray:
-        """Starts an episode at ``frame`` ``(H, W, 3)``: the first frame fills the stack."""
-        chw = self._channel_first(frame)
-        self._frames.clear()
-        self._frames.extend([chw] * self.frame_stack)
-        return self.stack()
-
-    def step(self, frame: np.ndarray) -> np.ndarray:
-        """Pushes the next frame ``(H, W, 3)`` and returns the new stack."""
-        if not self._frames:
-            raise RuntimeError("Call reset() with the episode's first frame before step().")
-        self._frames.append(self._channel_first(frame))
-        return self.stack()
-
-    def stack(self) -> np.ndarray:
-        """``(3k, H, W)`` uint8, oldest frame first."""
-        return np.concatenate(self._frames, axis=0)
-
-    @staticmethod
-    def _channel_first(frame: np.ndarray) -> np.ndarray:
-        frame = np.asarray(frame)
-        if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
-            raise ValueError(f"Expected a uint8 (H, W, 3) frame, got {frame.dtype} {frame.shape}.")
-        return frame.transpose(2, 0, 1)
+__all__ = ["evaluate_policy", "return_statistics", "score_of"]
 
 
 def _pixels_of(observation: Any) -> np.ndarray:
@@ -102,8 +67,6 @@ def evaluate_policy(
     own_env = env is None
     if own_env:
         import gymnasium as gym
-
-        import s2p_gym  # noqa: F401  (registers the ids)
 
         kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
         env = gym.make(spec.env_id, obs_type="pixels", image_size=image_size, **kwargs)

@@ -49,7 +49,6 @@ def evaluate_state_policy(
     :func:`~s2p_gym.offline.evaluation.evaluate_policy` reports them)."""
     import gymnasium as gym
 
-    import s2p_gym  # noqa: F401  (registers the ids)
     from s2p_gym.offline.evaluation import return_statistics
     from s2p_gym.tasks import get_task
 
