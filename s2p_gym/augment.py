@@ -26,9 +26,19 @@ import numpy as np
 from tqdm import tqdm
 
 from s2p_gym.config import Inline
-from s2p_gym.data.build import DATASET_VERSION, write_minari_dataset
+from s2p_gym.data.behaviour import actor_policy
+from s2p_gym.data.build import (
+    DATASET_VERSION,
+    refuse_overwrite,
+    task_of_dataset,
+    write_minari_dataset,
+)
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.envs.synthetic_env import Imagination
 from s2p_gym.executors import ExecutorConfig, ordered_map
+from s2p_gym.tasks import get_task
+from s2p_gym.zoo import folder_or_entry
 
 __all__ = ["AugmentConfig", "augment", "rollout_policy", "augmented_dataset_name"]
 
@@ -91,7 +101,7 @@ class AugmentConfig:
     and the dataset loaded once. Split work draws every batch from a random stream of its own,
     seeded by (``seed``, batch), so the bytes depend on the seed and ``batch_size`` but not on
     the number of workers or on the executor; they differ from one process's single stream
-    (``workers`` 1, local), which earlier datasets were built with."""
+    (``workers`` 1, local)."""
     parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
     """Where the workers run: this machine's processes or a Ray cluster (same bytes)."""
     force: bool = False
@@ -135,7 +145,6 @@ def rollout_policy(policy: str, action_dim: int) -> BatchPolicy:
             "'random', a `s2p-gym train eta` run folder or a path stem like "
             "<policies>/reacher-easy/expert."
         )
-    from s2p_gym.data.behaviour import actor_policy
 
     return actor_policy(stem)
 
@@ -283,8 +292,6 @@ def _check(config: AugmentConfig) -> None:
 def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str]:
     """The generator and dynamics folders: the config's, or the zoo's entry of ``task``
     (no generator for the oracle)."""
-    from s2p_gym.zoo import folder_or_entry
-
     if config.oracle:  # MuJoCo draws the frames: no generator to find
         return None, folder_or_entry(config.dynamics, task, "--dynamics")
     generator = folder_or_entry(config.generator, task, "--generator")
@@ -358,11 +365,6 @@ def _prepare(
     import minari
     import torch
 
-    from s2p_gym.data.build import task_of_dataset
-    from s2p_gym.data.loader import load_offline_data
-    from s2p_gym.envs.synthetic_env import Imagination
-    from s2p_gym.tasks import get_task
-
     spec = get_task(task) if task else task_of_dataset(config.dataset)
     generator, dynamics = resolve_models(config, spec.name)
     if config.threads:
@@ -413,8 +415,6 @@ def augment(
     ``reward_fn`` (see :class:`~s2p_gym.envs.synthetic_env.Imagination`) override what the
     config names; the zero-shot commands use them, in one process.
     """
-    from s2p_gym.data.build import refuse_overwrite
-
     _check(config)
     overrides = (data, policy, start_frames, reward_fn)
     if config.split and any(value is not None for value in overrides):

@@ -20,7 +20,6 @@ __all__ = [
     "module_state_from_tensors",
     "optimizer_to_tensors",
     "optimizer_from_tensors",
-    "recover_interrupted_swap",
 ]
 
 
@@ -85,12 +84,3 @@ def optimizer_from_tensors(optimizer, prefix: str, tensors: dict, meta: dict) ->
         index, key = name[len(prefix) + 1 :].split(".", 1)
         state.setdefault(int(index), {})[key] = tensor
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-
-
-def recover_interrupted_swap(target: Path) -> None:
-    """Runs written before the run scaffold (:mod:`s2p_gym.training.run`) replaced their single
-    checkpoint folder by two renames, ``target`` to ``<target>.old`` then the new copy to
-    ``target``; after a crash between the two, the old copy is the checkpoint."""
-    previous = target.with_name(target.name + ".old")
-    if not target.exists() and previous.exists():
-        previous.rename(target)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 from s2p_gym.config import Positional, shown_as
+from s2p_gym.data.ids import dataset_name
 
 PROG = "s2p-gym"
 USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError)
@@ -304,7 +305,7 @@ def _report_eta(summary: dict, config: Any) -> None:
         f"eta: {summary['steps']} steps of {summary['algo'].upper()} on states, return "
         f"{summary['final_return_mean']:.1f}"
         + ("" if score is None else f" (normalised {score:.1f})")
-        + f" -> {config.run.out}"
+        + f" -> {config.run.filled(dataset=dataset_name(config.dataset)).out}"
     )
 
 

@@ -28,8 +28,24 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym import zoo
+from s2p_gym.augment import AugmentConfig, augment
+from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.devices import bf16_is_fast
+from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
+from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
 from s2p_gym.io import save_gif, save_strip, write_json
 from s2p_gym.tasks import get_task
+from s2p_gym.training.dynamics import (
+    DynamicsEvaluateConfig,
+    DynamicsTrainConfig,
+    evaluate_checkpoint,
+)
+from s2p_gym.training.dynamics import train as train_dynamics
+from s2p_gym.training.generator import GeneratorTrainConfig
+from s2p_gym.training.generator import train as train_generator
+from s2p_gym.training.run import RunConfig
 
 __all__ = ["DemoConfig", "run_demo"]
 
@@ -111,7 +127,6 @@ def _real_throughput(env_id: str, image_size: int, steps: int, seed: int) -> tup
 
 
 def _synthetic_throughput(imagination, num_envs: int, steps: int, seed: int) -> dict:
-    from s2p_gym.envs.synthetic_env import SyntheticEnv, SyntheticVectorEnv
 
     rates = {}
     single = SyntheticEnv(imagination=imagination)
@@ -203,8 +218,6 @@ class _Models:
 
 def _zoo_entry(config: DemoConfig):
     """The zoo's entry of the task when the demo should and can use it, else None."""
-    from s2p_gym import zoo
-
     entry = zoo.entries().get(config.task) if config.models == "zoo" else None
     return entry if entry is not None and entry.image_size == config.image_size else None
 
@@ -232,8 +245,6 @@ def _models(config: DemoConfig, entry, dataset_id: str, out: Path, stages: dict)
 
 def _dynamics_error(folder: Path, dataset_id: str, out: Path) -> dict:
     """Held-out state error per horizon of a trained ensemble on the demo's episodes."""
-    from s2p_gym.training.dynamics import DynamicsEvaluateConfig, evaluate_checkpoint
-
     report = evaluate_checkpoint(
         DynamicsEvaluateConfig(
             checkpoint=str(folder), dataset=dataset_id, json=str(out / "dynamics_evaluation.json")
@@ -246,9 +257,6 @@ def _dynamics_error(folder: Path, dataset_id: str, out: Path) -> dict:
 
 
 def _train_dynamics(config: DemoConfig, dataset_id: str, out: Path) -> dict:
-    from s2p_gym.training.dynamics import DynamicsTrainConfig
-    from s2p_gym.training.dynamics import train as train_dynamics
-    from s2p_gym.training.run import RunConfig
 
     return train_dynamics(
         DynamicsTrainConfig(
@@ -262,9 +270,6 @@ def _train_dynamics(config: DemoConfig, dataset_id: str, out: Path) -> dict:
 
 
 def _train_generator(config: DemoConfig, dataset_id: str, out: Path) -> dict:
-    from s2p_gym.training.generator import GeneratorTrainConfig
-    from s2p_gym.training.generator import train as train_generator
-    from s2p_gym.training.run import RunConfig
 
     return train_generator(
         GeneratorTrainConfig(
@@ -283,9 +288,6 @@ def _train_generator(config: DemoConfig, dataset_id: str, out: Path) -> dict:
 
 def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, stages):
     """Held-out generator quality and the augmented dataset's card."""
-    from s2p_gym.augment import AugmentConfig, augment
-    from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
-
     with _timed(stages, "generator evaluation"):
         quality = evaluate_generator(
             EvaluateGeneratorConfig(
@@ -315,10 +317,6 @@ def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, s
 def run_demo(config: DemoConfig) -> dict:
     """Runs the pipeline of the module docstring; returns the report (also in report.json)."""
     import torch
-
-    from s2p_gym.data.build import BuildConfig, build_dataset, minari_root
-    from s2p_gym.data.loader import load_offline_data
-    from s2p_gym.envs.synthetic_env import Imagination
 
     spec = get_task(config.task)
     out = _prepare(config)
@@ -380,8 +378,6 @@ def _fast_precisions() -> list[str]:
     """fp32, and bf16 where the hardware has it (emulated bf16 is slower than fp32). Compiling
     the generator would cost more minutes than the demo's short rollouts win back."""
     import torch
-
-    from s2p_gym.devices import bf16_is_fast
 
     return ["fp32", "bf16"] if bf16_is_fast(torch.device("cpu")) else ["fp32"]
 

@@ -23,12 +23,24 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.augment import AugmentConfig
+from s2p_gym.augment import AugmentConfig, augment, resolve_models
 from s2p_gym.config import Inline
-from s2p_gym.data.build import DATASET_VERSION, NAMESPACE, write_minari_dataset
+from s2p_gym.data.build import (
+    DATASET_VERSION,
+    NAMESPACE,
+    refuse_overwrite,
+    task_of_dataset,
+    write_minari_dataset,
+)
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.devices import resolve_device
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
+from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.models.images import to_model_images, to_uint8_images
+from s2p_gym.models.inference import FrameRenderer
 from s2p_gym.tasks import get_task
+from s2p_gym.zoo import folder_or_entry
 
 __all__ = [
     "jump_reward_from_states",
@@ -115,10 +127,6 @@ def _relabel(config: CheetahJumpConfig, relabelled: str, kind: str) -> dict:
 def cheetah_jump(config: CheetahJumpConfig) -> dict:
     """Writes ``s2p/cheetah-jump-<kind>`` (relabelled) and ``...-s2p`` (augmented); returns
     both cards."""
-    from s2p_gym.augment import augment, resolve_models
-    from s2p_gym.data.build import refuse_overwrite, task_of_dataset
-    from s2p_gym.data.loader import load_offline_data
-
     source_id = config.augment.dataset
     if task_of_dataset(source_id).name != "cheetah-run":
         raise ValueError(f"cheetah-jump relabels a cheetah-run dataset, got {source_id}.")
@@ -203,8 +211,6 @@ def _generate_frames(batch, renderer, device) -> np.ndarray:
     frame; episodes shorter than the longest repeat their last state (frames dropped later)."""
     import torch
 
-    from s2p_gym.models.images import to_model_images, to_uint8_images
-
     size = renderer.image_size
     first = _reset_frames(batch, size)
     states = [e.observations for e in batch]
@@ -257,12 +263,6 @@ def walker_run(config: WalkerRunConfig) -> dict:
     import gymnasium as gym
     import minari
     import torch
-
-    from s2p_gym.data.build import refuse_overwrite, task_of_dataset
-    from s2p_gym.devices import resolve_device
-    from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.inference import FrameRenderer
-    from s2p_gym.zoo import folder_or_entry
 
     generator_folder = folder_or_entry(config.generator, "walker-walk", "--generator")
     if task_of_dataset(config.states_dataset).name != "walker-run":

@@ -2,7 +2,6 @@ import functools
 import importlib.metadata
 import json
 import os
-import time
 from pathlib import Path
 
 import minari
@@ -426,17 +425,13 @@ def test_download_true_names_the_command_for_ids_that_need_models(minari_root):
 def test_dead_builds_staging_folders_are_removed_and_only_those(minari_root):
     dead = minari_root / f"{build_module.STAGING_PREFIX}999999999-abcd1234"
     alive = minari_root / f"{build_module.STAGING_PREFIX}{os.getpid()}-abcd1234"
-    old_unnamed = minari_root / f"{build_module.STAGING_PREFIX}oldabcd1"
-    fresh_unnamed = minari_root / f"{build_module.STAGING_PREFIX}newabcd1"
-    for folder in (dead, alive, old_unnamed, fresh_unnamed):
+    unnamed = minari_root / f"{build_module.STAGING_PREFIX}abcd1234"  # no writer: not ours
+    for folder in (dead, alive, unnamed):
         (folder / "s2p").mkdir(parents=True)
         (folder / "s2p" / "part.hdf5").write_bytes(b"x")
-    long_ago = time.time() - 2 * build_module.LEGACY_STAGING_AGE_S
-    for path in (old_unnamed, old_unnamed / "s2p", old_unnamed / "s2p" / "part.hdf5"):
-        os.utime(path, (long_ago, long_ago))
     assert list_datasets() == []
-    assert not dead.exists() and not old_unnamed.exists()
-    assert alive.exists() and fresh_unnamed.exists()
+    assert not dead.exists()
+    assert alive.exists() and unnamed.exists()
 
 
 def test_a_dataset_id_without_its_namespace_names_the_one_meant():

@@ -4,7 +4,6 @@ Everything is built in memory (no Minari): one small ensemble is trained once pe
 """
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +34,6 @@ from s2p_gym.training.dynamics import (
 from s2p_gym.training.run import RunConfig
 
 NS, NA = 4, 2
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "dynamics" / "linear"
-"""A run folder in the layout before ``checkpoints/``: the ensemble, split, log, evaluation and
-``train_summary.json`` in the folder itself (:func:`legacy_config` on ``linear_data(6, 30)``)."""
 
 
 def linear_data(episodes: int = 12, steps: int = 100, seed: int = 0) -> OfflineData:
@@ -369,60 +365,3 @@ def test_an_interrupted_fit_resumes_exactly(tmp_path, data, monkeypatch):
     whole_log = (tmp_path / "whole" / "log.csv").read_text().splitlines()
     parts_log = (tmp_path / "parts" / "log.csv").read_text().splitlines()
     assert len(parts_log) == len(whole_log)
-
-
-def legacy_config(out: Path, **overrides) -> DynamicsTrainConfig:
-    """The config of the run in :data:`LEGACY`."""
-    values = dict(
-        dataset="synthetic/linear",
-        model=EnsembleConfig(members=2, hidden=8, layers=2),
-        batch_size=32,
-        max_steps=30,
-        elites=1,
-        evaluation_fraction=0.2,
-        run=RunConfig(out=str(out), device="cpu", threads=1),
-    )
-    return DynamicsTrainConfig(**(values | overrides))
-
-
-def flattened(tree: dict, prefix: str = "") -> dict:
-    """A nested dict as one dict of ``a/b/c`` keys (what ``pytest.approx`` compares)."""
-    flat = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            flat |= flattened(value, f"{prefix}{key}/")
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
-def test_old_layout_ensemble_loads_evaluates_and_is_not_overwritten(tmp_path, monkeypatch):
-    data = linear_data(episodes=6, steps=30)
-    monkeypatch.setattr(dynamics_training, "load_offline_data", lambda *args, **kwargs: data)
-    out = tmp_path / "old"
-    shutil.copytree(LEGACY, out)
-    report = evaluate_checkpoint(
-        DynamicsEvaluateConfig(checkpoint=str(out), dataset="synthetic/linear", json=None)
-    )
-    expected = json.loads((LEGACY / "evaluation.json").read_text()) | {"checkpoint": str(out)}
-    # Written on another CPU, whose float kernels round differently: equal to rounding.
-    assert flattened(report) == pytest.approx(flattened(expected), rel=1e-6)
-    loaded = DynamicsEnsemble.load(out)  # what the synthetic env and augment load
-    assert (
-        loaded.elites.tolist() == json.loads((LEGACY / "train_summary.json").read_text())["elites"]
-    )
-    # The same config fits the same ensemble: the fit's numerics are those of the old run (to
-    # float rounding across CPUs).
-    split = json.loads((LEGACY / "split.json").read_text())
-    rows = episode_transitions(
-        data, np.setdiff1d(data.episode_start, split["holdout_episode_starts"])
-    )
-    refit = train_on_data(data, legacy_config(out), transitions=rows)
-    for key, value in loaded.state_dict().items():
-        torch.testing.assert_close(refit.state_dict()[key], value, rtol=0, atol=1e-6, msg=key)
-    before = (out / "dynamics.safetensors").read_bytes()
-    with pytest.raises(FileExistsError, match="--resume"):
-        train(legacy_config(out))
-    with pytest.raises(FileExistsError, match="no training state"):
-        train(legacy_config(out, run=RunConfig(out=str(out), resume=True, device="cpu")))
-    assert (out / "dynamics.safetensors").read_bytes() == before

@@ -2,9 +2,7 @@ import copy
 import dataclasses
 import importlib.metadata
 import json
-import shutil
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,11 +37,6 @@ from s2p_gym.training.generator import (
 from s2p_gym.training.run import RunConfig
 
 DATASET = "s2p/cartpole-swingup-random"
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "generator" / "run"
-"""A generator run folder written by the code before the run scaffold (``trainer.*`` beside
-``generator.*``, ``split.json``, ``log.csv``, ``train_summary.json``): 2 L1-only steps of a
-16 px model on :func:`dataset`'s episodes (``make_legacy_run.py`` beside it)."""
-LEGACY_MODEL = dict(w_dim=8, base_channels=4, max_channels=8, mat_hidden=4, pe_frequencies=2)
 
 
 @pytest.fixture(scope="module")
@@ -467,15 +460,6 @@ def test_runs_record_every_build_of_their_dataset_and_warn_on_another(
     with pytest.warns(UserWarning, match=differ):
         train(tiny(out, **(settings | dict(steps=2, resume=True))))
     assert json.loads(split_path.read_text())["trained_on_requirements"] == [other, installed]
-    # A run saved before runs recorded them: unknown (None), nothing to warn about.
-    split = json.loads(split_path.read_text())
-    del split["trained_on_requirements"]
-    split_path.write_text(json.dumps(split))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        report = evaluate_generator(EvaluateGeneratorConfig(checkpoint=str(out), **evaluate))
-    assert report["training_dataset_requirements"] == [None]
-    assert not [w for w in caught if "episodes differ" in str(w.message)]
 
 
 def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):
@@ -654,45 +638,6 @@ def test_adversarial_training_runs_and_evaluation_reports(
     horizon_1 = with_lpips["horizon_1"]
     assert horizon_1["copy_prev_lpips"] == pytest.approx(horizon_1["copy_first_lpips"])
     assert len(with_lpips["episode_by_step"]["lpips"]) == 125
-
-
-def test_a_run_from_before_the_run_scaffold_loads_fine_tunes_and_resumes(
-    dataset, tmp_path, monkeypatch
-):
-    from safetensors.torch import load_file
-
-    _, root = dataset
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    legacy = tmp_path / "legacy"
-    shutil.copytree(LEGACY, legacy)
-    settings = dict(LEGACY_MODEL, image_size=16, batch_size=2, unroll=2, adversarial_weight=0.0)
-    settings |= dict(holdout_eval_episodes=1, checkpoint_every=1, sample_every=1)
-    # Its drop-in model loads as it was trained.
-    before = S2PGenerator.load(legacy)
-    assert (before.config.w_dim, before.config.image_size) == (8, 16)
-    assert run_checkpoint(legacy) == legacy
-    with pytest.raises(FileExistsError, match="--resume"):
-        train(tiny(legacy, steps=3, **settings))
-    # A --init-from source as it is: the fine-tune starts from its weights and its step.
-    tuned = tmp_path / "tuned"
-    train(tiny(tuned, steps=1, lr=1e-12, init_from=str(legacy), **settings))
-    started = dict(S2PGenerator.load(tuned).named_parameters())
-    for name, value in before.named_parameters():
-        assert torch.allclose(started[name], value, atol=1e-6), name
-    assert run_start_step(tuned) == 2
-    # Resumed, it trains one more step with its optimiser's state and moves to checkpoints/.
-    summary = train(tiny(legacy, steps=3, resume=True, **settings))
-    assert summary["steps"] == 3 and trainer_meta(legacy)["step"] == 3
-    checkpoint = run_checkpoint(legacy)
-    assert checkpoint == legacy / "checkpoints" / "step_000000003"
-    adam_steps = load_file(str(checkpoint / "trainer.safetensors"))["g_opt.0.step"]
-    assert adam_steps.item() == 3  # two saved by the old code, one now
-    assert not (legacy / "trainer.json").exists()  # the superseded legacy checkpoint
-    assert len((legacy / "log.csv").read_text().splitlines()) == 1 + 3
-    after = S2PGenerator.load(legacy)
-    assert any(
-        not torch.equal(a, b) for a, b in zip(before.parameters(), after.parameters(), strict=True)
-    )
 
 
 def test_a_time_budget_stops_training_with_a_checkpoint(dataset, tmp_path, monkeypatch):

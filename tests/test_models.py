@@ -310,19 +310,13 @@ def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
     assert moved[1] / moved[0] == pytest.approx(100, rel=0.05)
 
 
-def test_checkpoints_from_before_the_new_options_load_as_trained():
+def test_a_generator_config_loads_only_with_every_field():
     config = tiny_generator().config.to_dict()
-    config["positional_encoding"] = False
-    for field in ("mapping_lr_multiplier", "image_encoder", "output_blend", "mapping_input_norm"):
-        del config[field]  # saved before these fields existed
-    loaded = GeneratorConfig.from_dict(config)
-    assert loaded.mapping_lr_multiplier == 0.01 and loaded.image_encoder is False
-    assert loaded.output_blend is False and loaded.mapping_input_norm is True
+    assert GeneratorConfig.from_dict(config) == tiny_generator().config
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
-    # Every other field is in every generator.json: its absence is no old file but a wrong one.
-    del config["w_dim"]
-    with pytest.raises(ValueError, match=r"missing keys \['w_dim'\]"):
+    del config["w_dim"], config["image_skips"]
+    with pytest.raises(ValueError, match=r"missing keys \['image_skips', 'w_dim'\].*before 0.1.0"):
         GeneratorConfig.from_dict(config)
     with pytest.raises(ValueError, match=r"unknown keys \['width'\]"):
         GeneratorConfig.from_dict({**tiny_generator().config.to_dict(), "width": 3})

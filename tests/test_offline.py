@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +36,6 @@ from s2p_gym.training.run import RunConfig
 SIZE = 32
 TINY = {"hidden": 32, "feature_dim": 16, "encoder_channels": 8}
 CONFIGS = {"bc": BCConfig, "iql": IQLConfig, "cql": CQLConfig}
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "offline"
-"""Folders written by the code before per-learner configs and the shared run scaffold
-(made by ``make_legacy_runs.py`` there)."""
-LEGACY_IQL = {"hidden": 16, "feature_dim": 8, "encoder_channels": 4}
-LEGACY_IQL |= {"expectile": 0.8, "temperature": 2.0, "max_weight": 50.0, "gamma": 0.9}
-"""The settings of the legacy IQL runs."""
 
 
 def tiny_data(
@@ -161,28 +154,27 @@ def test_learner_save_and_load_act_the_same(tmp_path):
         np.testing.assert_array_equal(loaded.act(pixels), learner.act(pixels))
 
 
-def test_legacy_policy_files_load_with_their_settings():
-    """Policy files whose JSON holds one ``hyper`` dict of every learner's settings."""
-    expected = {
-        "bc": BCConfig(hidden=16, feature_dim=8, encoder_channels=4, lr=3e-3, augment=False),
-        "cql": CQLConfig(
-            hidden=16,
-            feature_dim=8,
-            encoder_channels=4,
-            alpha=2.0,
-            sampled_actions=4,
-            initial_temperature=0.2,
-            tau=0.01,
-        ),
-    }
-    actions = json.loads((LEGACY / "policies" / "actions.json").read_text())
-    pixels = tiny_data().batch(np.arange(4))["pixels"]
-    for algo, config in expected.items():
-        loaded = load_algorithm(LEGACY / "policies", algo)
-        assert loaded.config == config
-        np.testing.assert_allclose(loaded.act(pixels), actions[algo], rtol=0, atol=1e-6)
-    iql = load_algorithm(LEGACY / "iql-run-3-steps")
-    assert iql.config == IQLConfig(**LEGACY_IQL)
+def test_a_policy_file_of_the_layout_before_0_1_0_is_refused_naming_the_release(tmp_path):
+    learner = make_algorithm("bc", (9, SIZE, SIZE), 2, BCConfig(**TINY))
+    learner.save(tmp_path, "policy", {})
+    saved = json.loads((tmp_path / "policy.json").read_text())
+    saved["hyper"] = saved.pop("config")
+    (tmp_path / "policy.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="policy.json was written by s2p-gym before 0.1.0"):
+        load_algorithm(tmp_path)
+
+
+def test_every_learner_of_the_registry_has_its_settings_group_and_algo_choice():
+    import typing
+
+    from s2p_gym.offline.algorithms import ALGORITHMS, Algo
+
+    assert set(typing.get_args(Algo)) == set(ALGORITHMS) == {"bc", "iql", "cql"}
+    for name, learner in ALGORITHMS.items():
+        config = OfflineTrainConfig(algo=name)
+        assert learner.name == name and type(config.learner()) is learner.config_class
+    with pytest.raises(ValueError, match="choose bc, iql, cql"):
+        OfflineTrainConfig(algo="sac")
 
 
 def test_learner_rejects_a_config_of_another_learner():
@@ -311,28 +303,6 @@ def assert_same_policy(a, b, atol: float) -> None:
     second_tensors = second.tensors(optimizers=False)[0]
     for key, value in first.tensors(optimizers=False)[0].items():
         torch.testing.assert_close(second_tensors[key], value, rtol=0, atol=atol)
-
-
-def test_legacy_run_folder_resumes_bit_for_bit(tmp_path):
-    """A run folder of the old trainer (its checkpoint in ``checkpoint/``) resumes from its
-    step 3 to step 6 as if it had never stopped."""
-    old = tmp_path / "old"
-    shutil.copytree(LEGACY / "iql-run-3-steps", old)
-    config = tiny_config(iql=IQLConfig(**LEGACY_IQL))
-    with pytest.raises(FileExistsError, match="--resume"):
-        tiny_train(config, old)
-    resumed = tiny_train(config, old, resume=True)
-    assert [row["step"] for row in resumed["evaluations"]] == [3, 6]
-    assert not (old / "checkpoint").exists()  # superseded by checkpoints/step_000000006
-    assert [p.name for p in (old / "checkpoints").iterdir()] == ["step_000000006"]
-    assert [row["step"] for row in read_eval_log(old / "eval.csv")] == [3, 6]
-
-    tiny_train(config, tmp_path / "straight")
-    # Bit for bit on the CPU that wrote the fixtures; elsewhere its first 3 steps round
-    # differently, so to float rounding.
-    assert_same_policy(tmp_path / "straight", old, atol=1e-6)
-    # The old trainer's own 6-step run: the same networks (to float rounding across CPUs).
-    assert_same_policy(LEGACY / "iql-run-6-steps", old, atol=1e-6)
 
 
 # -- experiment runner -------------------------------------------------------------------------

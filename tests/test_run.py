@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from s2p_gym.training.run import CHECKPOINTS, Run, RunConfig
+from s2p_gym.training.run import CHECKPOINTS, OLD_LAYOUT_MARKERS, Run, RunConfig
 
 
 def _write(marker="state.json", payload="{}"):
@@ -61,22 +61,16 @@ def test_dead_staging_folders_are_removed_live_ones_kept(tmp_path):
     assert not dead.exists() and live.exists()
 
 
-def test_legacy_checkpoint_resumes_and_is_superseded(tmp_path):
-    legacy = tmp_path / "checkpoint"
-    legacy.mkdir()
-    (legacy / "state.json").write_text('{"step": 7}')
-    with pytest.raises(FileExistsError):
-        Run(RunConfig(out=str(tmp_path)), "test", "state.json", legacy_checkpoints=["checkpoint"])
-    run = Run(
-        RunConfig(out=str(tmp_path), resume=True),
-        "test",
-        "state.json",
-        legacy_checkpoints=["checkpoint"],
-    )
-    assert run.checkpoint == legacy
-    run.save_checkpoint(8, _write())
-    assert not legacy.exists()
-    assert run.latest_checkpoint().name == "step_000000008"
+@pytest.mark.parametrize("old", OLD_LAYOUT_MARKERS)
+def test_a_run_folder_of_the_layout_before_0_1_0_is_refused_naming_the_release(tmp_path, old):
+    if old.endswith(".json"):
+        (tmp_path / old).write_text("{}")
+    else:
+        (tmp_path / old).mkdir()
+    for resume in (False, True):
+        with pytest.raises(ValueError, match=f"before 0.1.0 \\(it holds {old}"):
+            Run(RunConfig(out=str(tmp_path), resume=resume), "test", "state.json")
+    assert sorted(path.name for path in tmp_path.iterdir()) == [old], "nothing written"
 
 
 def test_steps_log_and_summary(tmp_path):
@@ -109,21 +103,6 @@ def test_steps_without_total_count_the_step_broken_out_of(tmp_path):
     assert run.finish({})["steps"] == 7
 
 
-def test_legacy_checkpoint_caught_between_its_two_renames_is_recovered(tmp_path):
-    """Old runs swapped checkpoint/ by renaming it to checkpoint.old first: a crash there
-    left only checkpoint.old, which is the checkpoint."""
-    old = tmp_path / "checkpoint.old"
-    old.mkdir()
-    (old / "state.json").write_text('{"step": 4}')
-    run = Run(
-        RunConfig(out=str(tmp_path), resume=True),
-        "test",
-        "state.json",
-        legacy_checkpoints=["checkpoint"],
-    )
-    assert run.checkpoint == tmp_path / "checkpoint" and not old.exists()
-
-
 def test_max_minutes_stops_after_the_first_step_past_the_deadline(tmp_path, monkeypatch):
     import s2p_gym.training.run as run_module
 
@@ -145,3 +124,19 @@ def test_only_rank_zero_writes_the_logs(tmp_path, monkeypatch):
     for step in run.steps(2):
         run.log("train", {"step": step, "loss": 0.5})
     assert not (tmp_path / "train.csv").exists()
+
+
+def test_default_run_folders_are_named_after_what_they_train_on():
+    from s2p_gym.data.ids import dataset_name
+    from s2p_gym.policies.sac import SACConfig
+    from s2p_gym.training.dynamics import DynamicsTrainConfig
+    from s2p_gym.training.generator import GeneratorTrainConfig
+
+    assert dataset_name("s2p/cheetah-run-mixed-v0") == "cheetah-run-mixed"
+    assert dataset_name("runs/d100k/s2p/walker-walk-expert-v1/") == "walker-walk-expert"
+    for config in (DynamicsTrainConfig(), GeneratorTrainConfig()):
+        filled = config.run.filled(dataset=dataset_name("s2p/walker-walk-expert"))
+        assert filled.out.endswith("/walker-walk-expert") and "reacher" not in config.run.out
+    assert (
+        SACConfig(task="walker-walk").run.filled(task="walker-walk").out == "runs/sac/walker-walk"
+    )

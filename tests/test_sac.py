@@ -1,6 +1,5 @@
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,15 +16,6 @@ from s2p_gym.policies.sac import (
     train,
 )
 from s2p_gym.training.run import RunConfig
-
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "sac"
-# The legacy fixtures were written on another CPU, whose float kernels (AVX-512 there, AVX2
-# here) round differently: the same run agrees to float32 rounding, a few 1e-7, not bit for
-# bit, so "exactly" below means to these tolerances.
-FLOAT_RTOL, FLOAT_ATOL = 1e-5, 1e-6
-"""Runs in the layout before the shared run folder (single checkpoint in ``checkpoint/``):
-``interrupted`` stopped right after its step-150 checkpoint, ``resumed-by-old-code`` is that
-run resumed to step 300 by the code that wrote it (:func:`legacy_config`)."""
 
 
 def tiny_config(tmp_path, resume=False, **overrides) -> SACConfig:
@@ -141,63 +131,3 @@ def test_config_parses_with_the_flags_of_the_cli():
     ]:
         with pytest.raises(ValueError, match=message):
             SACConfig(**bad)
-
-
-def legacy_config(out: Path, resume: bool = True) -> SACConfig:
-    """The config of the runs in :data:`LEGACY`."""
-    return SACConfig(
-        task="cartpole-swingup",
-        total_steps=300,
-        learning_starts=50,
-        batch_size=32,
-        hidden_size=16,
-        snapshots=2,
-        checkpoint_every=150,
-        eval_every=150,
-        eval_episodes=1,
-        run=RunConfig(out=str(out), resume=resume, device="cpu", threads=1),
-    )
-
-
-def assert_same_tensors(got_folder: Path, want_folder: Path, name: str) -> dict:
-    got, got_meta = load_tensors(got_folder, name)
-    want, want_meta = load_tensors(want_folder, name)
-    assert got.keys() == want.keys()
-    for key in want:
-        torch.testing.assert_close(got[key], want[key], rtol=FLOAT_RTOL, atol=FLOAT_ATOL, msg=key)
-    return got_meta, want_meta
-
-
-def test_old_layout_run_resumes_as_the_old_code_did(tmp_path):
-    out = tmp_path / "run"
-    shutil.copytree(LEGACY / "interrupted", out)
-    with pytest.raises(FileExistsError, match="--resume"):
-        train(legacy_config(out, resume=False))
-    summary = train(legacy_config(out))
-    reference = LEGACY / "resumed-by-old-code"
-
-    checkpoint = out / "checkpoints" / "step_000000300"
-    got, want = assert_same_tensors(checkpoint, reference / "checkpoint", "learner")
-    for key in ("step", "episodes", "rng", "optimizers"):
-        assert got[key] == want[key], key
-    assert not (out / "checkpoint").exists(), "the legacy checkpoint is superseded"
-    with (
-        np.load(checkpoint / "replay.npz") as replay,
-        np.load(reference / "checkpoint" / "replay.npz") as expected,
-    ):
-        assert replay.files == expected.files
-        for name in expected.files:
-            # Stepped through the physics, the actions' rounding grows along the episode.
-            np.testing.assert_allclose(replay[name], expected[name], rtol=0, atol=1e-3)
-    for stem in ("snapshot_0000175", "expert"):
-        assert_same_tensors(out / "policy", reference / "policy", stem)
-    rows, expected_rows = (
-        np.loadtxt(folder / "eval.csv", delimiter=",", skiprows=1, ndmin=2)
-        for folder in (out, reference)
-    )
-    np.testing.assert_allclose(rows, expected_rows, rtol=1e-4)  # returns, by the same policy
-    card = json.loads((reference / "policy" / "card.json").read_text())
-    assert summary["snapshot_steps"] == card["snapshot_steps"]
-    assert summary["total_steps"] == card["total_steps"]
-    for key in ("expert_return_mean", "expert_return_std"):
-        assert summary[key] == pytest.approx(card[key], rel=1e-4), key

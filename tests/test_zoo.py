@@ -220,20 +220,32 @@ def test_an_entry_can_draw_with_a_sibling_entrys_generator(tmp_path, monkeypatch
         )
 
 
-def test_card_from_runs_reads_the_runs_of_older_versions_too(tmp_path):
-    """The fixtures are run folders written before the run scaffold."""
-    from pathlib import Path
-
-    legacy = Path(__file__).parent / "fixtures" / "legacy"
+def test_card_from_runs_reads_the_figures_and_configs_of_the_runs(tmp_path):
+    generator_run, dynamics_run = tmp_path / "generator", tmp_path / "dynamics"
+    checkpoint = generator_run / "checkpoints" / "step_000000002"
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "trainer.json").write_text(json.dumps({"config": {"lr": 1e-3}, "step": 2}))
+    builds = [["mujoco==3.3.0"]]
+    split = {"dataset": "s2p/reacher-easy-random", "trained_on_requirements": builds}
+    (generator_run / "split.json").write_text(json.dumps(split))
+    dynamics_run.mkdir()
+    (dynamics_run / "evaluation.json").write_text(json.dumps({"horizons": {"1": {}}}))
+    (dynamics_run / "summary.json").write_text(json.dumps({"config": {"seed": 3}}))
+    (dynamics_run / "split.json").write_text(json.dumps({"dataset": "s2p/reacher-easy-random"}))
     evaluation = tmp_path / "evaluation.json"
     figures = {"psnr": 21.0, "ssim": 0.8, "copy_prev_psnr": 22.0, "copy_prev_ssim": 0.85}
     evaluation.write_text(json.dumps({"episode": figures, "horizon_1": figures, "episodes": 2}))
-    card = export.card_from_runs(
-        legacy / "generator" / "run", legacy / "dynamics" / "linear", evaluation
-    )
+    card = export.card_from_runs(generator_run, dynamics_run, evaluation)
     assert card["generator"]["held_out"]["horizon_1"] == figures
-    assert card["generator"]["steps"] >= 1 and card["dataset"].startswith("s2p/")
-    assert "horizons" in card["dynamics"]["held_out"] and card["simulator_versions"]
+    assert card["generator"]["steps"] == 2 and card["generator"]["training_config"] == {"lr": 1e-3}
+    assert card["dataset"] == "s2p/reacher-easy-random" and card["simulator_versions"] == builds
+    assert card["dynamics"]["training_config"] == {"seed": 3}
+    assert card["dynamics"]["held_out"] == {"horizons": {"1": {}}}
+    old = tmp_path / "old-generator"
+    old.mkdir()
+    (old / "trainer.json").write_text("{}")
+    with pytest.raises(ValueError, match="before 0.1.0"):
+        export.card_from_runs(old, dynamics_run, evaluation)
 
 
 def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_path, monkeypatch):

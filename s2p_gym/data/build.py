@@ -454,9 +454,6 @@ follows, so that the folders of builds that died (SIGKILL, power loss) can be to
 REPLACED = ".replaced-"
 """Name part of a dataset moved aside by ``--force``, removed once its replacement is in place;
 the writer's pid follows."""
-LEGACY_STAGING_AGE_S = 24 * 3600
-"""Staging folders without a pid (older versions) count as dead when nothing in them changed
-for this long; a live build writes into its folder at every episode."""
 
 
 def remove_dead_staging(root: Path | None = None) -> list[Path]:
@@ -467,18 +464,12 @@ def remove_dead_staging(root: Path | None = None) -> list[Path]:
     dead = []
     for path in [*root.glob(f"{STAGING_PREFIX}*"), *root.glob(f"{NAMESPACE}/.*{REPLACED}*")]:
         pid = writer_pid(path.name, STAGING_PREFIX) or writer_pid(path.name, REPLACED)
-        if pid is not None and pid < 10**9:
-            alive = process_alive(pid)
-        else:  # mkdtemp's random suffix: a pre-pid staging folder
-            alive = time.time() - _newest_mtime(path) < LEGACY_STAGING_AGE_S
-        if not alive:
+        if pid is None:  # not a folder a build of this release named: not ours to delete
+            continue
+        if not process_alive(pid):
             shutil.rmtree(path, ignore_errors=True)
             dead.append(path)
     return dead
-
-
-def _newest_mtime(path: Path) -> float:
-    return max((p.stat().st_mtime for p in path.rglob("*")), default=path.stat().st_mtime)
 
 
 def list_datasets(root: Path | None = None) -> list[dict]:

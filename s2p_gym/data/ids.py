@@ -24,7 +24,7 @@ from pathlib import Path
 from s2p_gym.data.behaviour import KINDS
 from s2p_gym.tasks import TASKS
 
-__all__ = ["NAMESPACE", "FORM", "DatasetId", "split_version"]
+__all__ = ["NAMESPACE", "FORM", "DatasetId", "dataset_name", "split_version"]
 
 NAMESPACE = "s2p"
 FORM = f"{NAMESPACE}/<task>-<kind>[-states][-s2p][-v<N>]"
@@ -40,6 +40,12 @@ def split_version(dataset_id: str) -> tuple[str, int | None]:
     if match is None:
         return dataset_id, None
     return dataset_id[: match.start()], int(match.group(1))
+
+
+def dataset_name(dataset: str) -> str:
+    """``s2p/reacher-easy-random[-v0]`` (or a dataset folder) -> ``reacher-easy-random``: what
+    a default run folder is named after."""
+    return split_version(Path(dataset).name)[0]
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.data.ids import NAMESPACE, DatasetId
+
 __all__ = [
     "OfflineData",
     "build_identity",
@@ -288,7 +290,6 @@ def _check_namespace(dataset_id: str) -> None:
     with a message about downloading; name the id that was meant instead."""
     if "/" in dataset_id:
         return
-    from s2p_gym.data.ids import NAMESPACE, DatasetId
 
     try:
         DatasetId.parse(f"{NAMESPACE}/{dataset_id}")
@@ -361,15 +362,15 @@ def _read_physics(episode, frames: slice, total_frames: int, physics, scene):
 
 
 def other_build_warning(
-    model: str, dataset: str, trained_on: list[list[str] | None], installed: Sequence[str]
+    model: str, dataset: str, trained_on: list[list[str]], installed: Sequence[str]
 ) -> str | None:
     """The warning for a model (``model`` names it) whose weights trained on ``dataset`` built
     with other requirements than the installed copy's, or None when none differ.
 
-    ``trained_on`` lists every requirement list the weights trained under (None: a run saved
-    before runs recorded them, unknown). Another MuJoCo release simulates other episodes from
-    the same seed, so held-out indices then point at episodes the model never saw held out."""
-    other = [r for r in trained_on if r is not None and list(r) != list(installed)]
+    ``trained_on`` lists every requirement list the weights trained under. Another MuJoCo
+    release simulates other episodes from the same seed, so held-out indices then point at
+    episodes the model never saw held out."""
+    other = [r for r in trained_on if list(r) != list(installed)]
     if not other:
         return None
     return (

@@ -10,6 +10,7 @@ from gymnasium.envs.registration import register, registry
 
 from s2p_gym.rendering import ensure_gl_backend
 from s2p_gym.tasks import TASKS
+from s2p_gym.zoo import has_entry
 
 # MuJoCo reads MUJOCO_GL once, when dm_control's renderer is first imported; every module
 # under s2p_gym.envs imports dm_control, so the backend is chosen here, before any of them.
@@ -28,8 +29,6 @@ def register_envs() -> None:
 
     The synthetic env truncates its own episodes (``horizon``), so it has no TimeLimit.
     """
-    from s2p_gym.zoo import has_entry
-
     if SYNTHETIC_ENV_ID not in registry:
         register(
             id=SYNTHETIC_ENV_ID,

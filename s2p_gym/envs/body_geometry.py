@@ -24,6 +24,9 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
+from s2p_gym.data.ids import DatasetId
+from s2p_gym.envs.pixel_env import S2PPixelEnv
+
 __all__ = [
     "BodySegments",
     "body_masks",
@@ -43,9 +46,6 @@ _GEOM_OBJECT = int(mujoco.mjtObj.mjOBJ_GEOM)
 def env_for_dataset(dataset: str, image_size: int = 64):
     """A state-only env of the task of the s2p dataset id ``dataset`` (rendering, when asked,
     at ``image_size``): its model and camera locate the bodies in the dataset's frames."""
-    from s2p_gym.data.ids import DatasetId
-    from s2p_gym.envs.pixel_env import S2PPixelEnv
-
     try:
         task = DatasetId.from_id_or_folder(dataset).task
     except ValueError as error:

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from s2p_gym.data.loader import OfflineData
+from s2p_gym.tasks import get_task
+
 __all__ = ["reset_starts"]
 
 
@@ -17,9 +20,6 @@ def reset_starts(task: str, image_size: int, count: int = 256, seed: int = 0):
     """An :class:`~s2p_gym.data.loader.OfflineData` of ``count`` one-frame episodes: the real
     env of ``task`` reset with seeds ``seed .. seed + count - 1``, at ``image_size``."""
     import gymnasium as gym
-
-    from s2p_gym.data.loader import OfflineData
-    from s2p_gym.tasks import get_task
 
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f"count must be an int >= 1, got {count!r}.")

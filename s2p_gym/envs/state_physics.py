@@ -20,6 +20,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from s2p_gym.envs.pixel_env import S2PPixelEnv
+from s2p_gym.models.images import to_model_images
+
 __all__ = ["ORACLE_TASKS", "OracleRenderer", "physics_from_state"]
 
 ORACLE_TASKS = ("reacher-easy", "cartpole-swingup", "ball-in-cup-catch")
@@ -70,8 +73,6 @@ class OracleRenderer:
     needed and ignored). For :data:`ORACLE_TASKS` only."""
 
     def __init__(self, task: str, image_size: int = 64, device: str | torch.device = "cpu") -> None:
-        from s2p_gym.envs.pixel_env import S2PPixelEnv
-
         self.env = S2PPixelEnv(task, image_size=image_size, obs_type="state")
         physics_from_state(self.env, np.zeros(self.env.spec_row.state_dim))  # fails early
         self.image_size, self.state_dim = int(image_size), self.env.spec_row.state_dim
@@ -86,8 +87,6 @@ class OracleRenderer:
 
     def __call__(self, states: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
         """States ``(B, ns)`` -> their rendered frames, float32 ``(B, 3, S, S)`` in ``[-1, 1]``."""
-        from s2p_gym.models.images import to_model_images
-
         frames = [
             self.env.render_physics_state(*physics_from_state(self.env, state))
             for state in states.detach().cpu().numpy()

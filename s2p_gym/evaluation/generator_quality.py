@@ -34,10 +34,14 @@ import torch
 from tqdm import tqdm
 
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
+from s2p_gym.devices import resolve_device
+from s2p_gym.envs.body_geometry import body_masks, env_for_dataset
 from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.evaluation.metrics import dilate, psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
 from s2p_gym.models.backbones import existing_file
+from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.plot import Series, line_plot
 
 logger = logging.getLogger(__name__)
 
@@ -184,10 +188,10 @@ def read_split(checkpoint: Path) -> dict | None:
     return json.loads(split_path.read_text()) if split_path.is_file() else None
 
 
-def trained_on_builds(split: dict) -> list[list[str] | None]:
+def trained_on_builds(split: dict) -> list[list[str]]:
     """Every build (requirement list) of the dataset a run's weights trained on, from its
-    ``split``; a run saved before splits recorded them trained under unknown ones (None)."""
-    return split.get("trained_on_requirements", [None])
+    ``split`` (none for a run without one)."""
+    return split.get("trained_on_requirements", [])
 
 
 def evaluation_episodes(
@@ -228,8 +232,6 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
 def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int) -> None:
     """PSNR of the whole-episode recurrent generation at each step, beside the copy baselines:
     where the rollout's drift overtakes the baselines."""
-    from s2p_gym.plot import Series, line_plot
-
     labels = {
         "psnr": "generator (recurrent from I_0)",
         "copy_prev_psnr": "copy the previous real frame",
@@ -350,10 +352,6 @@ def score_episode(
 
 def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     """Runs the evaluation of ``config`` and writes the JSON, GIF and strip."""
-    from s2p_gym.devices import resolve_device
-    from s2p_gym.envs.body_geometry import body_masks, env_for_dataset
-    from s2p_gym.models.generator import S2PGenerator
-
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     checkpoint = Path(config.checkpoint)

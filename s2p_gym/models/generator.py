@@ -51,17 +51,6 @@ MODULATIONS: tuple[str, ...] = get_args(Modulation)
 # Initial logit of the output_blend mask: sigmoid(-2) ~ 0.12, so a fresh model mostly copies
 # I_{t-1} and learns where to paint instead of starting from a uniform grey image.
 _BLEND_MASK_BIAS = -2.0
-# The value of each field a generator.json written before the field existed lacks: what that
-# model computed (every other field is in every such file).
-_FORMAT_DEFAULTS = {
-    "mapping_lr_multiplier": 0.01,
-    "mapping_input_norm": True,
-    "image_encoder": False,
-    "output_blend": False,
-    "pose_maps": False,
-    "image_skips": False,
-    "body_geoms": 0,
-}
 
 
 @dataclass(kw_only=True)
@@ -261,18 +250,19 @@ class GeneratorConfig(GeneratorArchitecture):
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
-        """Inverse of :meth:`to_dict`, for every ``generator.json`` ever written: a field the file
-        predates takes the value its model was trained with; unknown or missing keys are an
-        error, not silently dropped or defaulted."""
+        """Inverse of :meth:`to_dict`: unknown or missing keys are an error, not silently
+        dropped or defaulted (a default would be another model than the one trained)."""
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
-        missing = sorted(known - set(data) - set(_FORMAT_DEFAULTS))
+        missing = sorted(known - set(data))
         if unknown or missing:
             raise ValueError(
                 f"Not a {GENERATOR_FORMAT} config: unknown keys {unknown}, missing keys "
-                f"{missing}. Pass the config a generator's save() wrote."
+                f"{missing}. A generator.json without them was written by s2p-gym before 0.1.0, "
+                "a layout this release does not read: train the generator again, or re-export "
+                "a zoo entry with `s2p-gym zoo export`, with this release."
             )
-        return cls(**{**_FORMAT_DEFAULTS, **data})
+        return cls(**data)
 
 
 class S2PGenerator(nn.Module):

@@ -28,7 +28,7 @@ losses); it offers
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -64,10 +64,6 @@ __all__ = [
     "load_algorithm",
     "make_algorithm",
 ]
-
-Algo = Literal["bc", "iql", "cql"]
-"""The learners' names."""
-
 
 PIXEL_ENCODER_SETTINGS = ("feature_dim", "encoder_channels", "augment")
 """The :class:`LearnerConfig` fields of the pixel encoder, unused by learners on latents."""
@@ -631,7 +627,11 @@ class CQL(OfflineAlgorithm):
         }
 
 
-ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {"bc": BC, "iql": IQL, "cql": CQL}
+ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {cls.name: cls for cls in (BC, IQL, CQL)}
+"""The learners by name: the one table that the train config's settings groups, its ``algo``
+choices, the command line and the experiment runner are derived from."""
+Algo = Literal[tuple(ALGORITHMS)]
+"""The learners' names."""
 
 
 def make_algorithm(
@@ -648,28 +648,19 @@ def make_algorithm(
     return ALGORITHMS[algo](obs_shape, action_dim, config, device, seed)
 
 
-_LEGACY_NAMES = {
-    "bc": {"lr_q": "lr"},
-    "cql": {
-        "cql_alpha": "alpha",
-        "cql_actions": "sampled_actions",
-        "initial_entropy": "initial_temperature",
-    },
-}
-"""Field names of the single settings dict (``hyper``) of older policy files, per learner."""
+def config_from_saved(algo: Algo, saved: dict[str, Any], source: str = "") -> LearnerConfig:
+    """The learner config of a policy file's JSON (its ``config``).
 
-
-def config_from_saved(algo: Algo, saved: dict[str, Any]) -> LearnerConfig:
-    """The learner config of a policy file's JSON: its ``config``, or the ``hyper`` dict of
-    all learners' settings that older files hold (renamed where a field was)."""
-    config_class = ALGORITHMS[algo].config_class
-    if "config" in saved:
-        return config_class(**saved["config"])
-    renamed = _LEGACY_NAMES.get(algo, {})
-    values = {renamed.get(key, key): value for key, value in saved["hyper"].items()}
-    return config_class(
-        **{f.name: values[f.name] for f in fields(config_class) if f.name in values}
-    )
+    Raises:
+        ValueError: the file holds no ``config``: a policy file written by s2p-gym before 0.1.0.
+    """
+    if "config" not in saved:
+        raise ValueError(
+            f"{source or 'The policy file'} was written by s2p-gym before 0.1.0 (its settings "
+            "are not under 'config'), a layout this release does not read. Train the learner "
+            "again with this release."
+        )
+    return ALGORITHMS[algo].config_class(**saved["config"])
 
 
 def load_algorithm(
@@ -687,7 +678,7 @@ def load_algorithm(
         algo,
         tuple(saved["obs_shape"]),
         saved["action_dim"],
-        config_from_saved(algo, saved),
+        config_from_saved(algo, saved, f"{directory}/{name}.json"),
         device,
     )
     algorithm.load_tensors({k: v.float() for k, v in tensors.items()})

@@ -38,10 +38,21 @@ import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.mixing import MixedSampler
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
+from s2p_gym.models.latent import LatentModel
 from s2p_gym.offline.algorithms import PIXEL_ENCODER_SETTINGS
-from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
+from s2p_gym.offline.latent_features import LatentData, cached_features
+from s2p_gym.offline.train import (
+    BatchSource,
+    Evaluator,
+    OfflineTrainConfig,
+    latent_evaluator,
+    train,
+)
+from s2p_gym.plot import Series, line_plot
 from s2p_gym.training import distributed
 from s2p_gym.training.run import RunConfig
 
@@ -207,8 +218,6 @@ class ExperimentConfig:
 
 def load_dataset_source(dataset: str, progress: bool = True):
     """An :class:`~s2p_gym.data.loader.OfflineData` from a Minari id or a dataset folder."""
-    from s2p_gym.data.loader import load_offline_data
-
     return load_offline_data(dataset, progress=progress)
 
 
@@ -241,8 +250,6 @@ class DatasetBatchSources:
             try:
                 data = load_dataset_source(dataset, self.progress)
                 if self.latent_model is not None:
-                    from s2p_gym.offline.latent_features import LatentData, cached_features
-
                     data = LatentData(data, cached_features(self.latent_model, dataset))
                 self._cache[dataset] = data
             except FileNotFoundError as error:
@@ -262,7 +269,6 @@ class DatasetBatchSources:
                 del self._cache[dataset]
         if variant in ("real+s2p", "s2p", "real+oracle"):
             # Imported here: the mixing module is not needed by the other variants.
-            from s2p_gym.data.mixing import MixedSampler
 
             if variant == "s2p":
                 # An augmented dataset also stores the real context frames (and transitions)
@@ -362,9 +368,6 @@ def _train_or_reuse(
         "latent_model": config.latent_model,
     }
     if evaluator is None and config.latent_model is not None:
-        from s2p_gym.models.latent import LatentModel
-        from s2p_gym.offline.train import latent_evaluator
-
         model = LatentModel.load(config.latent_model)
         evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
@@ -579,7 +582,6 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
 
 
 def _plot_curves(path: Path, config: ExperimentConfig, results: dict[str, dict]) -> None:
-    from s2p_gym.plot import Series, line_plot
 
     series = [
         Series(

@@ -15,7 +15,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from s2p_gym.config import Inline
-from s2p_gym.offline.train import Evaluator, OfflineTrainConfig
+from s2p_gym.data.ids import DatasetId, dataset_name
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.offline.evaluation import return_statistics
+from s2p_gym.offline.latent_features import LatentData
+from s2p_gym.offline.train import Evaluator, OfflineTrainConfig, train
+from s2p_gym.tasks import get_task
 from s2p_gym.training.run import RunConfig
 
 __all__ = ["StatePolicyConfig", "evaluate_state_policy", "train_state_policy"]
@@ -36,7 +41,7 @@ class StatePolicyConfig:
     )
     """The learner (IQL by default) and its schedule."""
     run: Inline[RunConfig] = field(
-        default_factory=lambda: RunConfig(out="runs/eta/reacher-easy-random", threads=1)
+        default_factory=lambda: RunConfig(out="runs/eta/{dataset}", threads=1)
     )
     """The run folder, resume flag, device and threads."""
 
@@ -48,9 +53,6 @@ def evaluate_state_policy(
     ``return_mean``/``return_std`` and the normalised score (as
     :func:`~s2p_gym.offline.evaluation.evaluate_policy` reports them)."""
     import gymnasium as gym
-
-    from s2p_gym.offline.evaluation import return_statistics
-    from s2p_gym.tasks import get_task
 
     spec = get_task(task)
     kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
@@ -79,14 +81,10 @@ def state_evaluator(config: OfflineTrainConfig, task: str, seed: int) -> Evaluat
 
 def train_state_policy(config: StatePolicyConfig) -> dict[str, Any]:
     """Trains the rollout policy of ``config``; returns the run's summary."""
-    from s2p_gym.data.ids import DatasetId
-    from s2p_gym.data.loader import load_offline_data
-    from s2p_gym.offline.latent_features import LatentData
-    from s2p_gym.offline.train import train
-
     task = DatasetId.from_id_or_folder(config.dataset).task
     data = load_offline_data(config.dataset)
     source = LatentData(data, data.states)
     evaluator = state_evaluator(config.train, task, config.seed)
     metadata = {"dataset": config.dataset, "role": "rollout policy eta (state-based)"}
-    return train(config.train, source, config.run, task, config.seed, evaluator, metadata)
+    run = config.run.filled(dataset=dataset_name(config.dataset))
+    return train(config.train, source, run, task, config.seed, evaluator, metadata)

@@ -14,14 +14,14 @@ synthetic transitions, or a sampler mixing both. :func:`train` leaves in the run
 - ``policy.safetensors`` + ``policy.json``: the final learner (reload with
   :func:`s2p_gym.offline.algorithms.load_algorithm`);
 - ``checkpoints/step_<N>/learner.*``: networks, optimisers, RNG states and counters;
-  ``--resume`` continues from the newest bit for bit (and from a ``checkpoint/`` folder, where
-  older run folders keep theirs);
+  ``--resume`` continues from the newest bit for bit;
 - ``summary.json``: written last, so its presence means the run finished.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -36,15 +36,15 @@ import torch
 from s2p_gym.checkpoint import load_tensors, save_tensors
 from s2p_gym.io import atomic_path, write_json
 from s2p_gym.offline.algorithms import (
+    ALGORITHMS,
     Algo,
-    BCConfig,
-    CQLConfig,
-    IQLConfig,
     LearnerConfig,
     OfflineAlgorithm,
     make_algorithm,
 )
 from s2p_gym.offline.evaluation import evaluate_policy
+from s2p_gym.offline.latent_features import LatentPolicy
+from s2p_gym.plot import Series, line_plot
 from s2p_gym.tasks import get_task
 from s2p_gym.training import distributed
 from s2p_gym.training.run import Run, RunConfig
@@ -61,8 +61,6 @@ __all__ = [
 EVAL_HEADER = ["step", "return_mean", "return_std", "normalized_score", "normalized_std"]
 CHECKPOINT = "learner"
 """Name of the checkpoint files in each checkpoint folder (``learner.safetensors``/``.json``)."""
-LEGACY_CHECKPOINT = "checkpoint"
-"""Where older run folders keep their single checkpoint; they resume from it."""
 
 Evaluator = Callable[[OfflineAlgorithm, int], dict[str, Any]]
 
@@ -76,15 +74,13 @@ class BatchSource(Protocol):
 
 
 @dataclass
-class OfflineTrainConfig:
-    """How a learner trains: which one, its settings, the schedule and the evaluation.
-
-    The same for every run of an experiment; what differs between runs (the task, the seed,
-    the run folder) comes as arguments of :func:`train`.
-    """
+class TrainSchedule:
+    """Which learner trains, the schedule and the evaluation: the settings of every learner
+    (:class:`OfflineTrainConfig` adds each learner's own)."""
 
     algo: Algo = "iql"
-    """Learner: ``bc``, ``iql`` or ``cql``; its settings are the group of the same name."""
+    """Learner (a name of :data:`~s2p_gym.offline.algorithms.ALGORITHMS`); its settings are
+    the group of the same name."""
     steps: int = 100_000
     """Gradient steps."""
     batch_size: int = 128
@@ -99,16 +95,10 @@ class OfflineTrainConfig:
     """Gradient steps between resumable checkpoints (unset: at every evaluation)."""
     log_every: int = 1_000
     """Gradient steps between rows of ``train.csv``."""
-    bc: BCConfig = field(default_factory=BCConfig)
-    """Behaviour cloning's settings (used when ``algo`` is ``bc``)."""
-    iql: IQLConfig = field(default_factory=IQLConfig)
-    """IQL's settings (used when ``algo`` is ``iql``)."""
-    cql: CQLConfig = field(default_factory=CQLConfig)
-    """CQL's settings (used when ``algo`` is ``cql``)."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ("bc", "iql", "cql"):
-            raise ValueError(f"Unknown algo {self.algo!r}; choose bc, iql or cql.")
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"Unknown algo {self.algo!r}; choose {', '.join(ALGORITHMS)}.")
         for name in ("steps", "batch_size", "frame_stack", "eval_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
@@ -123,6 +113,23 @@ class OfflineTrainConfig:
     def learner(self) -> LearnerConfig:
         """The settings of the chosen learner."""
         return getattr(self, self.algo)
+
+
+OfflineTrainConfig = dataclasses.make_dataclass(
+    "OfflineTrainConfig",
+    [
+        (name, learner.config_class, field(default_factory=learner.config_class))
+        for name, learner in ALGORITHMS.items()
+    ],
+    bases=(TrainSchedule,),
+)
+OfflineTrainConfig.__module__ = __name__  # where pickle (the workers) and the docs find it
+OfflineTrainConfig.__doc__ = """How a learner trains: :class:`TrainSchedule`, and one group of
+settings per learner of :data:`~s2p_gym.offline.algorithms.ALGORITHMS`, named as it is (only
+the chosen learner's is used).
+
+The same for every run of an experiment; what differs between runs (the task, the seed, the
+run folder) comes as arguments of :func:`train`."""
 
 
 def read_eval_log(path: str | Path) -> list[dict[str, float | None]]:
@@ -179,7 +186,6 @@ def latent_evaluator(config: OfflineTrainConfig, task: str, seed: int, model) ->
     """The real-env evaluator of a learner on ``model``'s latent features
     (:class:`~s2p_gym.offline.latent_features.LatentPolicy`: each frame filtered online), on
     the same episodes as :func:`_real_env_evaluator`'s."""
-    from s2p_gym.offline.latent_features import LatentPolicy
 
     def evaluate(algorithm: OfflineAlgorithm, step: int) -> dict[str, Any]:
         return evaluate_policy(
@@ -267,7 +273,6 @@ def _log_evaluation(run: Run, evaluate: Evaluator, algorithm: OfflineAlgorithm, 
 
 
 def _plot_curve(out: Path, algo: str, seed: int, task: str) -> None:
-    from s2p_gym.plot import Series, line_plot
 
     rows = read_eval_log(out / "eval.csv")
     if not rows:
@@ -340,7 +345,6 @@ def train(
         run_config,
         f"{config.algo.upper()} {spec.name}",
         checkpoint_marker=f"{CHECKPOINT}.json",
-        legacy_checkpoints=(LEGACY_CHECKPOINT,),
     )
     if run.checkpoint is None and (run.out / "summary.json").exists():
         raise FileExistsError(

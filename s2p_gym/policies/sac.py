@@ -11,8 +11,7 @@ policies it leaves are what the expert and mixed datasets are sampled from:
 
 The run folder is the shared one of :class:`~s2p_gym.training.run.Run`. A checkpoint holds
 ``learner.safetensors``/``.json`` (networks, optimisers, counters, both RNGs) and
-``replay.npz``; resuming reloads all of it and starts a fresh episode. Run folders that kept
-their single checkpoint in ``<out>/checkpoint/`` resume the same way.
+``replay.npz``; resuming reloads all of it and starts a fresh episode.
 """
 
 from __future__ import annotations
@@ -44,8 +43,6 @@ from s2p_gym.training.run import Run, RunConfig
 
 CHECKPOINT_MARKER = "learner.json"
 """The file every complete SAC checkpoint holds (with ``learner.safetensors``, ``replay.npz``)."""
-LEGACY_CHECKPOINT = "checkpoint"
-"""The single checkpoint folder of run folders without ``checkpoints/``; they resume from it."""
 
 
 @dataclass
@@ -84,7 +81,7 @@ class SACConfig:
     seed: int = 0
     """Seed of the env resets, the exploration and the network initialisation."""
     run: Inline[RunConfig] = field(
-        default_factory=lambda: RunConfig(out="runs/sac/reacher-easy", device="cpu", threads=1)
+        default_factory=lambda: RunConfig(out="runs/sac/{task}", device="cpu", threads=1)
     )
     """Run folder (checkpoints, replay buffer, ``eval.csv``, ``policy/``), resume, device,
     threads (one per run leaves the other cores to other runs)."""
@@ -298,7 +295,7 @@ def train(config: SACConfig) -> dict:
     import gymnasium as gym
 
     spec = get_task(config.task)
-    run = Run(config.run, f"SAC {spec.name}", CHECKPOINT_MARKER, (LEGACY_CHECKPOINT,))
+    run = Run(config.run.filled(task=spec.name), f"SAC {spec.name}", CHECKPOINT_MARKER)
     env = gym.make(spec.env_id, obs_type="state")
     state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
     torch.manual_seed(config.seed)

@@ -9,9 +9,10 @@ Two splits, for two purposes:
 - **evaluation episodes**: whole episodes (``evaluation_fraction`` of them, via
   :func:`~s2p_gym.data.episodes.split_episodes`) never seen in training; multi-step
   rollouts are scored on them (``split.json``, ``evaluation.json``);
-- **early-stopping holdout** (MOPO): of the remaining transitions, a random 20 % capped at
-  1000. Each epoch scores every member's holdout MSE; a member that improves by more than 1 %
-  is snapshotted, and training stops after ``patience`` epochs in which no member improved.
+- **early-stopping holdout** (MOPO): of the remaining transitions, a random 20 %
+  (``early_stopping_fraction``) capped at 1000 (``early_stopping_max``). Each epoch scores
+  every member's holdout MSE; a member that improves by more than 1 % is snapshotted, and
+  training stops after ``patience`` epochs in which no member improved.
   The snapshots (each member's best) are what is saved.
 
 Loss per step (MOPO): the Gaussian NLL of each member averaged over batch and dimensions,
@@ -47,8 +48,10 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import split_episodes
+from s2p_gym.data.ids import dataset_name
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.devices import resolve_device
+from s2p_gym.evaluation.generator_quality import evaluation_episodes
 from s2p_gym.io import write_json
 from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig, gaussian_nll
 from s2p_gym.training.run import Run, RunConfig
@@ -65,7 +68,7 @@ __all__ = [
 
 MODEL_FILE = "dynamics.json"
 """The ensemble's file (with ``dynamics.safetensors``): in every checkpoint and, once
-trained, in the run folder itself, where run folders without ``checkpoints/`` kept it."""
+trained, in the run folder itself."""
 TRAINER = "trainer"
 """``trainer.safetensors``/``.json``: the optimiser, each member's best and the counters."""
 _ROLLOUT_CHUNK = 4096  # start states rolled out at once: bounds the (N, B, hidden) activations
@@ -87,9 +90,9 @@ class DynamicsTrainConfig:
     """Epochs at most; unset: until early stopping or ``max_steps``."""
     max_steps: int | None = 10_000
     """Gradient steps at most, so that CPU runs stay short; unset: no cap."""
-    holdout_fraction: float = 0.2
+    early_stopping_fraction: float = 0.2
     """Share of the training transitions held out for early stopping (MOPO: 0.2)..."""
-    max_holdout: int = 1000
+    early_stopping_max: int = 1000
     """... capped at this many transitions (MOPO: 1000)."""
     patience: int = 5
     """Stop after this many epochs in which no member's holdout MSE improved (MOPO: 5)."""
@@ -108,16 +111,20 @@ class DynamicsTrainConfig:
     """Gradient steps between checkpoints (taken at the end of the epoch that crosses them)."""
     seed: int = 0
     """Seed of the splits, the initialisation, the shuffles and the evaluation's members."""
-    run: Inline[RunConfig] = field(
-        default_factory=lambda: RunConfig(out="runs/dynamics/reacher-easy-random")
-    )
+    run: Inline[RunConfig] = field(default_factory=lambda: RunConfig(out="runs/dynamics/{dataset}"))
     """Run folder (the ensemble, split, log, evaluation, checkpoints), resume, device, threads."""
 
     def __post_init__(self) -> None:
         members = self.model.members
         if self.elites is not None and not 1 <= self.elites <= members:
             raise ValueError(f"elites must lie in [1, {members}] (or unset), got {self.elites}.")
-        for name in ("batch_size", "max_holdout", "checkpoint_every", "max_epochs", "max_steps"):
+        for name in (
+            "batch_size",
+            "early_stopping_max",
+            "checkpoint_every",
+            "max_epochs",
+            "max_steps",
+        ):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}.")
@@ -170,10 +177,11 @@ class _EnsembleFit:
     ) -> None:
         transitions = np.asarray(transitions, dtype=np.int64)
         count = len(transitions)
-        holdout_size = min(int(config.holdout_fraction * count), config.max_holdout)
+        holdout_size = min(int(config.early_stopping_fraction * count), config.early_stopping_max)
         if holdout_size < 1 or holdout_size >= count:
             raise ValueError(
-                f"{count} transitions with holdout_fraction={config.holdout_fraction} leave "
+                f"{count} transitions with early_stopping_fraction="
+                f"{config.early_stopping_fraction} leave "
                 f"{holdout_size} for early stopping; expected at least one held out and one "
                 "to train on."
             )
@@ -523,14 +531,7 @@ def evaluate(
 def train(config: DynamicsTrainConfig) -> dict:
     """Fits the ensemble of ``config`` in its run folder and evaluates it on the held-out
     episodes; returns the summary (also ``summary.json``)."""
-    # Run folders without checkpoints/ kept the trained ensemble in the folder itself.
-    run = Run(config.run, "dynamics", MODEL_FILE, legacy_checkpoints=(".",))
-    if run.checkpoint is not None and not (run.checkpoint / f"{TRAINER}.json").is_file():
-        raise FileExistsError(
-            f"{run.out} holds a trained ensemble but no training state to resume from. "
-            f"`s2p-gym evaluate dynamics --checkpoint {run.out}` evaluates it; train a new one "
-            "into another --out."
-        )
+    run = Run(config.run.filled(dataset=dataset_name(config.dataset)), "dynamics", MODEL_FILE)
     if run.checkpoint is None:
         # A run that died before its first checkpoint left rows of the log this one restarts.
         (run.out / "log.csv").unlink(missing_ok=True)
@@ -562,8 +563,6 @@ def train(config: DynamicsTrainConfig) -> dict:
 
 def evaluate_checkpoint(config: DynamicsEvaluateConfig) -> dict:
     """Runs :func:`evaluate` for a saved ensemble and writes the JSON."""
-    from s2p_gym.evaluation.generator_quality import evaluation_episodes
-
     checkpoint = Path(config.checkpoint)
     model = DynamicsEnsemble.load(checkpoint, device=config.device)
     data = load_offline_data(config.dataset, progress=config.progress)

@@ -20,8 +20,8 @@ discriminator feature matching is the term that needs none.
 
 The defaults are our body-map generator, sized for a CPU: the narrower architecture of
 :class:`~s2p_gym.models.generator.GeneratorArchitecture` with ``pose_maps``, ``image_encoder``
-and ``image_skips`` (:data:`BODY_MAPS`), the squared pixel error alone (the adversarial term
-was there to keep uncertain limbs sharp; with body maps the limbs are no longer uncertain),
+and ``image_skips`` (:data:`BODY_MAPS`), the squared pixel error alone (an adversarial term
+keeps limbs sharp where their place is uncertain; body maps give that place),
 a few thousand steps at the dataset's resolution, 3 chains of 6 steps (18 frames a step), the
 mapping network learning at the full rate and bfloat16 autocast where the hardware has it.
 The paper's architecture and loss are ``--no-pose-maps --no-image-encoder --no-image-skips
@@ -39,10 +39,8 @@ The run folder (``--out``, a :class:`~s2p_gym.training.run.Run`) holds
 ``checkpoints/step_<N>/trainer.*`` (generator, discriminators, optimisers, step: ``--resume``),
 the drop-in model ``generator.safetensors``/``.json`` (``S2PGenerator.load(out)``),
 ``split.json`` (the held-out episodes), ``log.csv``, ``curve.png``, ``samples/step_*.png`` and,
-once finished, ``summary.json``. Runs written before the run scaffold kept ``trainer.*`` at the
-top of the folder; they resume, and serve as ``--init-from`` sources, as they are.
-``--init-from RUN`` starts a new run from another run's weights with its own schedule
-(fine-tuning, e.g. longer chains at a lower lr).
+once finished, ``summary.json``. ``--init-from RUN`` starts a new run from another run's
+weights with its own schedule (fine-tuning, e.g. longer chains at a lower lr).
 """
 
 from __future__ import annotations
@@ -53,7 +51,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -69,24 +67,32 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
+from s2p_gym.data.ids import dataset_name
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import TRAINING_PRECISIONS, TrainingPrecision, autocast, resolve_precision
-from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
+from s2p_gym.evaluation.generator_quality import (
+    fixed_horizon_rollouts,
+    read_split,
+    trained_on_builds,
+)
+from s2p_gym.evaluation.metrics import psnr
 from s2p_gym.io import write_json
-from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
-from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig
+from s2p_gym.models.discriminator import (
+    DISCRIMINATOR_NORMS,
+    DiscriminatorNorm,
+    MultiScaleDiscriminator,
+)
+from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig, S2PGenerator
+from s2p_gym.models.images import to_model_images, to_uint8_images
+from s2p_gym.models.losses import PerceptualLoss, feature_matching_loss, hinge_d_loss, hinge_g_loss
+from s2p_gym.plot import Series, line_plot
 from s2p_gym.training import distributed
 from s2p_gym.training.keypoints import body_geom_count, fit_keypoints
 from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 
-if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
-    from s2p_gym.plot import Series
-
 TRAINER = "trainer"
 """Name of a checkpoint's files, ``trainer.safetensors``/``.json``: models, optimisers, step."""
 CHECKPOINT_MARKER = f"{TRAINER}.json"
-LEGACY_CHECKPOINTS = (".",)
-"""Where runs written before the run scaffold kept their one checkpoint: the run folder."""
 DISCRIMINATOR_CHANNELS = 32
 """Channels of the discriminators' first conv (pix2pixHD: 64), narrower for CPUs."""
 LOSS_WEIGHTS = (
@@ -173,7 +179,7 @@ class GeneratorTrainConfig:
     )
     """The generator's architecture (its state size and image side come from the dataset)."""
     run: Inline[RunConfig] = field(
-        default_factory=lambda: RunConfig(out="runs/generator/reacher-easy-random")
+        default_factory=lambda: RunConfig(out="runs/generator/{dataset}")
     )
     """The run folder, resume flag, device and threads."""
 
@@ -257,8 +263,6 @@ def chain_batch(
     generated steps, chain-major (``(B * K, ns)``, ``(B * K, 3, S, S)``: chain 0's K steps,
     then chain 1's...), as :func:`unrolled_frames` flattens its output, and the ``(B, 3, S, S)``
     real start frames."""
-    from s2p_gym.models.images import to_model_images
-
     targets = chains[:, 1:].reshape(-1)
     state = torch.from_numpy(data.states[targets]).to(device)
     real = to_model_images(data.frames[targets]).to(device)
@@ -288,8 +292,6 @@ def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Te
     Only pairs whose I_{t-1} has a predecessor in the same episode qualify; the generated
     frame is detached, so the step still trains one generator application.
     """
-    from s2p_gym.models.images import to_model_images
-
     eligible = (index - 1) != data.episode_start[index - 1]
     chosen = np.flatnonzero(eligible & (rng.random(len(index)) < share))
     if len(chosen) == 0:
@@ -307,8 +309,6 @@ def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Te
 def _sample_grid(generator, data, targets, path: Path, device) -> None:
     """Rows of held-out examples: previous real frame | real frame | generated frame."""
     from PIL import Image
-
-    from s2p_gym.models.images import to_model_images, to_uint8_images
 
     generator.eval()  # no spectral-norm power iteration (nor any state change) for a picture
     with torch.inference_mode():
@@ -332,9 +332,6 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
     Float32 ``generate``, as ``s2p-gym evaluate generator``: the figure does not depend on the
     training precision.
     """
-    from s2p_gym.evaluation.generator_quality import fixed_horizon_rollouts
-    from s2p_gym.evaluation.metrics import psnr
-
     generated, copied = [], []
     for start in episode_starts:
         length = int(np.sum(data.episode_start == start))
@@ -360,8 +357,6 @@ def holdout_curve_series(
     log has no held-out scores at ``horizon``."""
     import csv
 
-    from s2p_gym.plot import Series
-
     column, baseline = f"holdout_psnr_h{horizon}", f"copy_prev_psnr_h{horizon}"
     with open(log_path, newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row.get(column)]
@@ -377,8 +372,6 @@ def holdout_curve_series(
 
 def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
-    from s2p_gym.plot import line_plot
-
     series = holdout_curve_series(log_path, horizon, f"generator, {horizon} recurrent steps")
     if series is None:
         return
@@ -457,8 +450,6 @@ class GeneratorTrainer:
 
     def _discriminator_step(self, state, real, fake) -> float:
         """Hinge loss on real against (detached) generated frames, one Adam step."""
-        from s2p_gym.models.losses import hinge_d_loss
-
         with autocast(real.device, self.precision):
             real_scores = self.discriminator(state, real)
             fake_scores = self.discriminator(state, fake)
@@ -470,8 +461,6 @@ class GeneratorTrainer:
 
     def _generator_loss(self, state, real, fake) -> tuple[torch.Tensor, dict[str, float]]:
         """The weighted generator loss of the module docstring, and its terms by name."""
-        from s2p_gym.models.losses import feature_matching_loss, hinge_g_loss
-
         config, device, precision = self.config, real.device, self.precision
         fake32 = fake.float()  # one float32 copy of the bf16 frames for both pixel losses
         l1, squared_error = F.l1_loss(fake32, real), F.mse_loss(fake32, real)
@@ -522,10 +511,8 @@ class GeneratorTrainer:
         L1-only run) leaves this trainer's fresh."""
         tensors, saved = load_tensors(checkpoint, TRAINER)
         # The trainer file carries its own copy of the generator's weights, so that a crash
-        # between the two files' writes never pairs weights with another step's optimiser
-        # moments; legacy checkpoints without that copy hold generator.* beside it.
-        own_copy = module_state_from_tensors(tensors, "generator")
-        self.generator.load_state_dict(own_copy or load_tensors(checkpoint, "generator")[0])
+        # between two files' writes never pairs weights with another step's optimiser moments.
+        self.generator.load_state_dict(module_state_from_tensors(tensors, "generator"))
         with_discriminators = self.discriminator is not None and "d_opt" in saved
         if with_discriminators:
             self.discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
@@ -548,10 +535,6 @@ def build_trainer(
     """The fresh generator of ``model_config``, the discriminators (when ``adversarial_weight``
     is positive) and the VGG loss (when ``perceptual_weight`` is) on ``device``, standardising
     states by the statistics of ``train_states``."""
-    from s2p_gym.models.discriminator import MultiScaleDiscriminator
-    from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.losses import PerceptualLoss
-
     mean, std = train_states.mean(axis=0), train_states.std(axis=0)
     generator = S2PGenerator(model_config)
     generator.set_state_statistics(mean, std)
@@ -571,17 +554,19 @@ def build_trainer(
 
 
 def run_checkpoint(run: str | Path) -> Path:
-    """The newest checkpoint folder of the generator run folder ``run``: its
-    ``checkpoints/step_<N>`` or, for a run written before the run scaffold, the folder itself.
+    """The newest checkpoint folder, ``checkpoints/step_<N>``, of the generator run folder
+    ``run``.
 
     Raises:
         FileNotFoundError: ``run`` holds no generator run.
+        ValueError: ``run`` is a run folder of another layout.
     """
-    checkpoint = latest_checkpoint(run, CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
+    checkpoint = latest_checkpoint(run, CHECKPOINT_MARKER)
     if checkpoint is None:
         raise FileNotFoundError(
-            f"{run} holds no generator run (no {CHECKPOINT_MARKER} in {Path(run) / 'checkpoints'}"
-            " or beside it). Pass the folder a `s2p-gym train generator --out` wrote."
+            f"{run} holds no generator run (no {CHECKPOINT_MARKER} in "
+            f"{Path(run) / 'checkpoints'}). Pass the folder a `s2p-gym train generator --out` "
+            "wrote."
         )
     return checkpoint
 
@@ -641,12 +626,8 @@ def load_training_data(config: GeneratorTrainConfig) -> tuple[OfflineData, Split
 
 
 def _saved_generator_config(checkpoint: Path) -> GeneratorConfig:
-    """The generator config of a checkpoint: in its trainer.json, or, for a checkpoint written
-    before the run scaffold, in the generator.json beside it."""
+    """The generator config of a checkpoint, in its trainer.json."""
     saved = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())
-    if "generator" not in saved:
-        saved = json.loads((checkpoint / "generator.json").read_text())["config"]
-        return GeneratorConfig.from_dict(saved)
     return GeneratorConfig.from_dict(saved["generator"])
 
 
@@ -673,7 +654,7 @@ def check_compatible(
         if getattr(expected, name) != value
     }
     trainer_config = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())["config"]
-    saved_norm = trainer_config.get("discriminator_norm", "none")  # older runs: spectral alone
+    saved_norm = trainer_config["discriminator_norm"]
     if discriminator_norm is not None and saved_norm != discriminator_norm:
         differ["discriminator_norm"] = (saved_norm, discriminator_norm)
     if differ:
@@ -724,8 +705,6 @@ def _sample_chains(
 def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int) -> None:
     """Publishes the checkpoint of ``step``, then the drop-in model at the top of the run."""
     run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step))
-    for suffix in (".safetensors", ".json"):  # a legacy run's checkpoint, now superseded
-        (run.out / f"{TRAINER}{suffix}").unlink(missing_ok=True)
     trainer.generator.save(run.out)
 
 
@@ -784,7 +763,9 @@ def _fit_keypoints(
 def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config`` in the run folder ``config.run.out`` (or resumes it);
     returns the summary (also in ``summary.json``)."""
-    run = Run(config.run, "generator", CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
+    run = Run(
+        config.run.filled(dataset=dataset_name(config.dataset)), "generator", CHECKPOINT_MARKER
+    )
     torch.manual_seed(config.seed)
     precision = resolve_precision(config.precision, run.device)
     data, split = load_training_data(config)

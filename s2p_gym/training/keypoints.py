@@ -16,6 +16,7 @@ import torch
 from tqdm import tqdm
 
 from s2p_gym.data.loader import OfflineData
+from s2p_gym.envs.body_geometry import body_segments, env_for_dataset, moving_geoms
 from s2p_gym.models.pose import KeypointNet
 
 __all__ = ["KeypointFit", "body_geom_count", "fit_keypoints"]
@@ -36,8 +37,6 @@ class KeypointFit:
 
 def body_geom_count(dataset: str) -> int:
     """How many moving geoms (body maps) the task of ``dataset`` has."""
-    from s2p_gym.envs.body_geometry import env_for_dataset, moving_geoms
-
     env = env_for_dataset(dataset)
     try:
         return len(moving_geoms(env))
@@ -57,8 +56,6 @@ def fit_keypoints(
 ) -> KeypointFit:
     """Fits a :class:`KeypointNet` on ``train_frames`` of ``data`` (read ``with_physics``) in
     ``steps`` Adam steps and scores it on ``holdout_frames``."""
-    from s2p_gym.envs.body_geometry import body_segments, env_for_dataset
-
     if data.physics is None or data.scene is None:
         raise ValueError("pose_maps needs the dataset's physics states: load it with_physics.")
     env = env_for_dataset(dataset)

@@ -16,31 +16,39 @@ Checkpoints live in ``<out>/checkpoints/step_<N>/``. Each is written into a hidd
 folder and made visible by one ``rename``, so a crash at any point leaves the previous
 checkpoint complete and never a half-written one; older checkpoints are deleted only after the
 new one is in place. ``summary.json`` is written last: its presence means the run finished.
-
-Runs written before this scheme kept their checkpoint elsewhere (``<out>/checkpoint/`` for SAC
-and the offline learners, ``<out>`` itself for the generator); ``legacy_checkpoints`` names
-those places so that such runs still resume.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from s2p_gym.devices import resolve_device
 from s2p_gym.io import append_csv_row, process_alive, write_json, writer_pid
+from s2p_gym.training import distributed
+from s2p_gym.training.distributed import agree, world_size
 
-__all__ = ["Run", "RunConfig", "latest_checkpoint"]
+__all__ = [
+    "OLD_LAYOUT_MARKERS",
+    "Run",
+    "RunConfig",
+    "latest_checkpoint",
+    "refuse_old_layout",
+]
 
 CHECKPOINTS = "checkpoints"
 """Folder of a run's checkpoints, one ``step_<N>`` folder each."""
 STAGING_PREFIX = ".staging-"
 """Name prefix of a checkpoint being written (hidden; removed if its writer died)."""
 SUMMARY = "summary.json"
+OLD_LAYOUT_MARKERS = ("checkpoint", "checkpoint.old", "trainer.json", "train_summary.json")
+"""What a run folder of s2p-gym before 0.1.0 holds in place of ``checkpoints/``."""
 
 
 @dataclass
@@ -48,7 +56,8 @@ class RunConfig:
     """Where a training run lives and what it runs on (the same for every trainer)."""
 
     out: str = "runs/run"
-    """Run folder: checkpoints, logs, the trained model and ``summary.json``."""
+    """Run folder: checkpoints, logs, the trained model and ``summary.json``. A trainer's
+    default names what it trains on: ``{dataset}`` (or ``{task}``) in it is filled in."""
     resume: bool = False
     """Continue the run in ``out`` from its newest checkpoint instead of refusing to touch it."""
     device: str = "auto"
@@ -66,6 +75,13 @@ class RunConfig:
             raise ValueError(f"threads must be >= 1 (or unset), got {self.threads}.")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0 (or unset), got {self.max_minutes}.")
+
+    def filled(self, **values: str) -> RunConfig:
+        """This config with each ``{name}`` in ``out`` replaced by ``values[name]``."""
+        out = self.out
+        for name, value in values.items():
+            out = out.replace(f"{{{name}}}", value)
+        return dataclasses.replace(self, out=out)
 
 
 def _step_folder(step: int) -> str:
@@ -87,11 +103,10 @@ class Run:
         name: what trains (progress bar and error messages).
         checkpoint_marker: a file every complete checkpoint holds (e.g. ``trainer.json``);
             it tells a run folder with a checkpoint from one without.
-        legacy_checkpoints: folders, relative to ``out``, where older versions of the trainer
-            kept their single checkpoint.
 
     Raises:
         FileExistsError: ``out`` holds a checkpoint or a finished run and ``resume`` is off.
+        ValueError: ``out`` is a run folder of another layout (:func:`refuse_old_layout`).
     """
 
     def __init__(
@@ -99,14 +114,9 @@ class Run:
         config: RunConfig,
         name: str,
         checkpoint_marker: str,
-        legacy_checkpoints: Sequence[str] = (),
     ) -> None:
-        from s2p_gym.devices import resolve_device
-        from s2p_gym.training import distributed
-
         self.config, self.name, self.marker = config, name, checkpoint_marker
         self.out = Path(config.out)
-        self._legacy = tuple(legacy_checkpoints)
         self.device = distributed.init(resolve_device(config.device))
         self.is_main = distributed.is_main()
         """Whether this process writes the run's files: always, but under torchrun only rank 0
@@ -136,16 +146,14 @@ class Run:
         gradients are averaged over the ranks before every step, and each rank draws the
         noise inside updates from its own torch RNG stream of ``seed`` and ``step``. Call it
         after the weights are built or restored (:mod:`s2p_gym.training.distributed`)."""
-        from s2p_gym.training import distributed
-
         distributed.synchronise(optimizers)
         distributed.reseed_per_rank(seed, step)
 
     # Checkpoints -------------------------------------------------------------------------
 
     def latest_checkpoint(self) -> Path | None:
-        """The newest complete checkpoint folder of the run (a legacy one if it has no other)."""
-        return latest_checkpoint(self.out, self.marker, self._legacy)
+        """The newest complete checkpoint folder of the run."""
+        return latest_checkpoint(self.out, self.marker)
 
     def save_checkpoint(self, step: int, write: Callable[[Path], None]) -> Path:
         """Calls ``write(folder)`` on an empty staging folder, then publishes it as the
@@ -175,9 +183,6 @@ class Run:
             old = _folder_step(path)
             if old is not None and path != target:
                 shutil.rmtree(path, ignore_errors=True)
-        for folder in self._legacy:  # superseded; a run folder itself is never deleted
-            if self.out / folder != self.out:
-                shutil.rmtree(self.out / folder, ignore_errors=True)
         return target
 
     def _remove_dead_staging(self) -> None:
@@ -211,8 +216,6 @@ class Run:
         import itertools
 
         from tqdm import tqdm
-
-        from s2p_gym.training.distributed import agree
 
         self._first_step, self._last_step = initial, initial
         self._started = time.perf_counter()
@@ -266,8 +269,6 @@ class Run:
     def finish(self, summary: Mapping[str, Any]) -> dict:
         """Writes ``summary.json`` (with the run's wall time, speed and device; rank 0 alone
         under torchrun) and returns it."""
-        from s2p_gym.training.distributed import world_size
-
         full = {
             "steps": self._last_step,
             "seconds": time.perf_counter() - self._started,
@@ -281,14 +282,36 @@ class Run:
         return full
 
 
-def latest_checkpoint(
-    out: str | os.PathLike, marker: str, legacy_checkpoints: Sequence[str | os.PathLike] = ()
-) -> Path | None:
-    """The newest complete checkpoint folder of the run folder ``out`` (a legacy one, relative
-    to ``out``, if it has no other), or None; for code that reads a run without training it
-    (a fine-tune's source, a lineage). ``marker`` and ``legacy_checkpoints`` as for :class:`Run`.
+def refuse_old_layout(out: str | os.PathLike) -> None:
+    """Refuses a run folder written by s2p-gym before 0.1.0, whose single checkpoint lay
+    elsewhere than ``checkpoints/`` (:data:`OLD_LAYOUT_MARKERS`): this release reads none of
+    it, so resuming or reusing it would start afresh over its files.
+
+    Raises:
+        ValueError: naming what the folder holds and what to do.
     """
     out = Path(out)
+    if (out / CHECKPOINTS).is_dir():
+        return
+    found = [name for name in OLD_LAYOUT_MARKERS if (out / name).exists()]
+    if found:
+        raise ValueError(
+            f"{out} is a run folder written by s2p-gym before 0.1.0 (it holds {found[0]}, not "
+            f"{CHECKPOINTS}/), a layout this release does not read. Train the run again with "
+            "this release, into a new --out."
+        )
+
+
+def latest_checkpoint(out: str | os.PathLike, marker: str) -> Path | None:
+    """The newest complete checkpoint folder of the run folder ``out``, or None; for code that
+    reads a run without training it (a fine-tune's source, a lineage). ``marker`` as for
+    :class:`Run`.
+
+    Raises:
+        ValueError: ``out`` is a run folder of another layout (:func:`refuse_old_layout`).
+    """
+    out = Path(out)
+    refuse_old_layout(out)
     root = out / CHECKPOINTS
     complete = []
     if root.is_dir():
@@ -296,14 +319,4 @@ def latest_checkpoint(
             step = _folder_step(path)
             if step is not None and (path / marker).is_file():
                 complete.append((step, path))
-    if complete:
-        return max(complete)[1]
-    from s2p_gym.checkpoint import recover_interrupted_swap
-
-    for folder in legacy_checkpoints:
-        folder = out / folder
-        if folder != out:  # the run folder itself was never swapped
-            recover_interrupted_swap(folder)
-        if (folder / marker).is_file():
-            return folder
-    return None
+    return max(complete)[1] if complete else None

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from s2p_gym.tasks import TASKS
+
 __all__ = [
     "ZOO_PATH_VARIABLE",
     "ZooEntry",
@@ -134,8 +136,6 @@ def _is_entry(folder: Path) -> bool:
 
 def entries() -> dict[str, ZooEntry]:
     """Every entry found, by task (an entry of ``S2P_GYM_ZOO_PATH`` hides a shipped one)."""
-    from s2p_gym.tasks import TASKS
-
     found: dict[str, ZooEntry] = {}
     for root in _roots():
         for task in TASKS:

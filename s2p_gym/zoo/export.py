@@ -183,7 +183,5 @@ def local_build_identity(dataset: str) -> dict[str, Any] | None:
 
 
 def _dynamics_config(run: Path) -> dict[str, Any]:
-    for name in ("summary.json", "train_summary.json"):  # the latter: runs of older versions
-        if (run / name).is_file():
-            return json.loads((run / name).read_text()).get("config", {})
-    return {}
+    summary = run / "summary.json"
+    return json.loads(summary.read_text()).get("config", {}) if summary.is_file() else {}
