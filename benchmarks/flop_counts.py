@@ -48,7 +48,9 @@ def generator_flops_per_image(name: str, size: int) -> int:
     generator = S2PGenerator(
         GeneratorConfig(state_dim=STATE_DIM, image_size=size, **GENERATORS[name])
     )
-    config = GeneratorTrainConfig(**PAPER_RECIPE, adversarial_weight=1.0)
+    config = GeneratorTrainConfig(
+        **PAPER_RECIPE, adversarial_weight=1.0, feature_matching_weight=10.0
+    )
     discriminator = MultiScaleDiscriminator(STATE_DIM, base_channels=32)
     trainer = GeneratorTrainer(config, generator, discriminator, None, config.precision)
     state = torch.randn(config.batch_size, STATE_DIM)

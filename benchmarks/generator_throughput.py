@@ -33,7 +33,9 @@ CONFIGS = {
     "paper-wide": dict(w_dim=512, base_channels=32, max_channels=256, mat_hidden=64),
 }
 # The adversarial losses the recorded figures were measured with (discriminators included).
-PAPER_LOSSES = dict(l1_weight=10.0, l2_weight=0.0, adversarial_weight=1.0)
+PAPER_LOSSES = dict(
+    l1_weight=10.0, l2_weight=0.0, adversarial_weight=1.0, feature_matching_weight=10.0
+)
 RECIPES = {
     "paper": dict(batch_size=16, unroll=1, precision="fp32", **PAPER_LOSSES),
     "default-fp32": dict(batch_size=3, unroll=6, precision="fp32", **PAPER_LOSSES),

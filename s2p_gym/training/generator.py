@@ -25,11 +25,12 @@ keeps limbs sharp where their place is uncertain; body maps give that place),
 a few thousand steps at the dataset's resolution, 3 chains of 6 steps (18 frames a step), the
 mapping network learning at the full rate and bfloat16 autocast where the hardware has it.
 The paper's architecture and loss are ``--no-pose-maps --no-image-encoder --no-image-skips
---l1-weight 10 --l2-weight 0 --adversarial-weight 1``; its training recipe (Adam 2e-4, 16
-teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at 128 px) adds ``--unroll
-1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its width ``--w-dim 512
---base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md says why the defaults
-differ).
+--l1-weight 10 --l2-weight 0 --perceptual-weight 10 --adversarial-weight 1`` (VGG19 weights
+on disk; ``--feature-matching-weight 10`` in place of the VGG term without them); its training
+recipe (Adam 2e-4, 16 teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at
+128 px) adds ``--unroll 1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its
+width ``--w-dim 512 --base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md
+says why the defaults differ).
 
 Every checkpoint also scores recurrent generation on a few held-out episodes (PSNR after
 ``holdout_eval_horizon`` steps from real frames, next to copying the previous real frame):
