@@ -21,7 +21,6 @@ __all__ = [
     "optimizer_to_tensors",
     "optimizer_from_tensors",
     "random_state",
-    "recover_interrupted_swap",
     "restore_random_state",
 ]
 
@@ -112,12 +111,3 @@ def restore_random_state(tensors: dict, meta: dict, device, rng=None) -> None:
         torch.cuda.set_rng_state(tensors["rng.cuda"], device)
     if rng is not None and "rng" in meta:
         rng.bit_generator.state = meta["rng"]
-
-
-def recover_interrupted_swap(target: Path) -> None:
-    """Runs written before the run scaffold (:mod:`s2p_gym.training.run`) replaced their single
-    checkpoint folder by two renames, ``target`` to ``<target>.old`` then the new copy to
-    ``target``; after a crash between the two, the old copy is the checkpoint."""
-    previous = target.with_name(target.name + ".old")
-    if not target.exists() and previous.exists():
-        previous.rename(target)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 from s2p_gym.config import Positional, shown_as
+from s2p_gym.data.ids import dataset_name
 
 PROG = "s2p-gym"
 USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError)
@@ -190,20 +191,23 @@ def list_zoo(config: ZooListConfig) -> None:
 
 
 def record_zoo_scores(config: ZooScoreConfig) -> None:
-    """Runs :func:`s2p_gym.zoo.record_unseen_scores`."""
+    """Runs :func:`s2p_gym.zoo.export.record_unseen_scores`."""
     from s2p_gym import zoo
+    from s2p_gym.zoo.export import record_unseen_scores
 
-    entry = zoo.record_unseen_scores(config.task, config.unseen)
+    entry = record_unseen_scores(config.task, config.unseen)
     print(f"recorded {len(config.unseen)} unseen evaluations on {entry.folder / zoo.CARD}")
 
 
 def export_zoo_entry(config: ZooExportConfig) -> None:
-    """Runs :func:`s2p_gym.zoo.export_entry` with the card read from the runs."""
+    """Runs :func:`s2p_gym.zoo.export.export_entry` with the card read from the runs."""
     import shlex
 
-    from s2p_gym import zoo
+    from s2p_gym.zoo import export
 
-    card = zoo.card_from_runs(config.generator, config.dynamics, config.evaluation, config.unseen)
+    card = export.card_from_runs(
+        config.generator, config.dynamics, config.evaluation, config.unseen
+    )
     card["strip"] = config.strip
     card["why"] = config.why
     flags = [config.task, "--generator", config.generator, "--dynamics", config.dynamics]
@@ -213,7 +217,7 @@ def export_zoo_entry(config: ZooExportConfig) -> None:
     flags += ["--strip", config.strip] if config.strip else []
     flags += ["--why", config.why] if config.why else []
     card["exported_with"] = shlex.join([PROG, "zoo", "export", *flags])
-    entry = zoo.export_entry(
+    entry = export.export_entry(
         config.task,
         config.generator,
         config.dynamics,
@@ -327,7 +331,7 @@ def _report_eta(summary: dict, config: Any) -> None:
         f"eta: {summary['steps']} steps of {summary['algo'].upper()} on states, return "
         f"{summary['final_return_mean']:.1f}"
         + ("" if score is None else f" (normalised {score:.1f})")
-        + f" -> {config.run.out}"
+        + f" -> {config.run.filled(dataset=dataset_name(config.dataset)).out}"
     )
 
 

@@ -2,7 +2,6 @@ import functools
 import importlib.metadata
 import json
 import os
-import time
 from pathlib import Path
 
 import minari
@@ -11,6 +10,7 @@ import pytest
 import torch
 
 import s2p_gym
+from s2p_gym import first_load
 from s2p_gym.data import build as build_module
 from s2p_gym.data.behaviour import (
     SHIPPED_POLICIES,
@@ -18,6 +18,7 @@ from s2p_gym.data.behaviour import (
     mixed_components,
     policy_folder,
     policy_identity,
+    snapshot_weights,
 )
 from s2p_gym.data.build import (
     BuildConfig,
@@ -30,7 +31,7 @@ from s2p_gym.data.build import (
 from s2p_gym.data.ids import FORM, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.minari_ids import resolve_dataset_id
-from s2p_gym.policies.sac import Actor, save_actor, snapshot_weights
+from s2p_gym.models.actor_critic import Actor, save_actor
 from s2p_gym.tasks import TASKS, get_task
 
 
@@ -397,7 +398,7 @@ def test_download_true_builds_a_missing_dataset_as_the_cli_does(minari_root, tmp
         minari.load_dataset("s2p/cartpole-swingup-random")
     assert "s2p-gym datasets build cartpole-swingup-random" in str(missing.value)
     # The default is the paper's 50k steps; one episode keeps the test short.
-    monkeypatch.setattr(build_module, "BuildConfig", functools.partial(BuildConfig, steps=125))
+    monkeypatch.setattr(first_load, "BuildConfig", functools.partial(BuildConfig, steps=125))
     loaded = minari.load_dataset("s2p/cartpole-swingup-random", download=True)
     assert loaded.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
     assert minari.load_dataset("s2p/cartpole-swingup-random-v0").total_steps == 125
@@ -424,17 +425,13 @@ def test_download_true_names_the_command_for_ids_that_need_models(minari_root):
 def test_dead_builds_staging_folders_are_removed_and_only_those(minari_root):
     dead = minari_root / f"{build_module.STAGING_PREFIX}999999999-abcd1234"
     alive = minari_root / f"{build_module.STAGING_PREFIX}{os.getpid()}-abcd1234"
-    old_unnamed = minari_root / f"{build_module.STAGING_PREFIX}oldabcd1"
-    fresh_unnamed = minari_root / f"{build_module.STAGING_PREFIX}newabcd1"
-    for folder in (dead, alive, old_unnamed, fresh_unnamed):
+    unnamed = minari_root / f"{build_module.STAGING_PREFIX}abcd1234"  # no writer: not ours
+    for folder in (dead, alive, unnamed):
         (folder / "s2p").mkdir(parents=True)
         (folder / "s2p" / "part.hdf5").write_bytes(b"x")
-    long_ago = time.time() - 2 * build_module.LEGACY_STAGING_AGE_S
-    for path in (old_unnamed, old_unnamed / "s2p", old_unnamed / "s2p" / "part.hdf5"):
-        os.utime(path, (long_ago, long_ago))
     assert list_datasets() == []
-    assert not dead.exists() and not old_unnamed.exists()
-    assert alive.exists() and fresh_unnamed.exists()
+    assert not dead.exists()
+    assert alive.exists() and unnamed.exists()
 
 
 def test_a_dataset_id_without_its_namespace_names_the_one_meant():

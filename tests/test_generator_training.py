@@ -2,9 +2,7 @@ import copy
 import dataclasses
 import importlib.metadata
 import json
-import shutil
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +25,7 @@ from s2p_gym.training.generator import (
     BODY_MAPS,
     GeneratorTrainConfig,
     GeneratorTrainer,
+    build_trainer,
     chain_batch,
     chain_indices,
     holdout_curve_series,
@@ -38,11 +37,6 @@ from s2p_gym.training.generator import (
 from s2p_gym.training.run import RunConfig
 
 DATASET = "s2p/cartpole-swingup-random"
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "generator" / "run"
-"""A generator run folder written by the code before the run scaffold (``trainer.*`` beside
-``generator.*``, ``split.json``, ``log.csv``, ``train_summary.json``): 2 L1-only steps of a
-16 px model on :func:`dataset`'s episodes (``make_legacy_run.py`` beside it)."""
-LEGACY_MODEL = dict(w_dim=8, base_channels=4, max_channels=8, mat_hidden=4, pe_frequencies=2)
 
 
 @pytest.fixture(scope="module")
@@ -229,6 +223,33 @@ def test_pixel_loss_weights_set_the_generator_gradient(dataset, l1_weight, l2_we
         torch.testing.assert_close(trained.grad, expected.grad, msg=name)
 
 
+def test_the_default_loss_is_the_same_with_or_without_cached_vgg_weights(tmp_path, monkeypatch):
+    """The perceptual term is on only when asked for by name, and refused without weights."""
+    from s2p_gym.models.backbones import cached_weights_path
+    from s2p_gym.models.generator import GeneratorConfig
+    from s2p_gym.models.losses import VGG19, VGG19Features
+
+    tiny_model = dict(w_dim=16, base_channels=8, max_channels=16, mat_hidden=8)
+    model_config = GeneratorConfig(state_dim=5, image_size=16, **tiny_model)
+    states = np.random.default_rng(0).normal(size=(8, 5)).astype(np.float32)
+    cpu = torch.device("cpu")
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty"))
+    with pytest.raises(FileNotFoundError, match="--vgg-weights"):
+        build_trainer(config_of(perceptual_weight=10.0), model_config, states, cpu, "fp32")
+    without = build_trainer(config_of(), model_config, states, cpu, "fp32")
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "cached"))
+    weights = {k: v.contiguous() for k, v in VGG19Features().state_dict().items()}
+    cached_weights_path(VGG19).parent.mkdir(parents=True)
+    torch.save(weights, cached_weights_path(VGG19))
+    with_cache = build_trainer(config_of(), model_config, states, cpu, "fp32")
+    assert without.perceptual is None and with_cache.perceptual is None
+    assert without.loss_weights == with_cache.loss_weights == {"l2_weight": 10.0}
+    asked = build_trainer(config_of(perceptual_weight=10.0), model_config, states, cpu, "fp32")
+    assert asked.perceptual is not None
+    assert asked.loss_weights == {"l2_weight": 10.0, "perceptual_weight": 10.0}
+
+
 def test_one_bf16_step_keeps_float32_weights(dataset, tmp_path, monkeypatch):
     _, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
@@ -286,6 +307,8 @@ def test_learning_rate_decays_linearly_at_the_end():
         ({"l2_weight": -1.0}, "l2_weight must be a finite number >= 0"),
         ({"l1_weight": float("nan")}, "l1_weight must be a finite number >= 0"),
         ({"l2_weight": 0.0, "adversarial_weight": 0.0}, "nothing would train"),
+        ({"perceptual_weight": -1.0}, "perceptual_weight must be a finite number >= 0"),
+        ({"feature_matching_weight": 1.0}, "--adversarial-weight"),
     ],
 )
 def test_config_rejects_bad_arguments(overrides, message):
@@ -437,15 +460,6 @@ def test_runs_record_every_build_of_their_dataset_and_warn_on_another(
     with pytest.warns(UserWarning, match=differ):
         train(tiny(out, **(settings | dict(steps=2, resume=True))))
     assert json.loads(split_path.read_text())["trained_on_requirements"] == [other, installed]
-    # A run saved before runs recorded them: unknown (None), nothing to warn about.
-    split = json.loads(split_path.read_text())
-    del split["trained_on_requirements"]
-    split_path.write_text(json.dumps(split))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        report = evaluate_generator(EvaluateGeneratorConfig(checkpoint=str(out), **evaluate))
-    assert report["training_dataset_requirements"] == [None]
-    assert not [w for w in caught if "episodes differ" in str(w.message)]
 
 
 def test_resume_takes_the_generator_saved_with_the_trainer_state(dataset, tmp_path, monkeypatch):
@@ -539,10 +553,21 @@ def test_adversarial_training_runs_and_evaluation_reports(
     data, root = dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     out = tmp_path / "generator"
-    summary = train(tiny(out, steps=4, self_conditioning=0.5, unroll=1, precision="fp32"))
+    summary = train(
+        tiny(
+            out,
+            steps=4,
+            self_conditioning=0.5,
+            unroll=1,
+            precision="fp32",
+            feature_matching_weight=2.0,
+        )
+    )
     assert np.isfinite(list(summary["losses"].values())).all()
     assert summary["precision"] == "fp32"
-    assert {"d", "adv", "l1"} <= set(summary["losses"])
+    assert {"d", "adv", "fm", "l1"} <= set(summary["losses"])
+    expected_weights = {"l1_weight": 10.0, "adversarial_weight": 1.0}
+    assert summary["loss_weights"] == expected_weights | {"feature_matching_weight": 2.0}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = evaluate_generator(
@@ -613,45 +638,6 @@ def test_adversarial_training_runs_and_evaluation_reports(
     horizon_1 = with_lpips["horizon_1"]
     assert horizon_1["copy_prev_lpips"] == pytest.approx(horizon_1["copy_first_lpips"])
     assert len(with_lpips["episode_by_step"]["lpips"]) == 125
-
-
-def test_a_run_from_before_the_run_scaffold_loads_fine_tunes_and_resumes(
-    dataset, tmp_path, monkeypatch
-):
-    from safetensors.torch import load_file
-
-    _, root = dataset
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    legacy = tmp_path / "legacy"
-    shutil.copytree(LEGACY, legacy)
-    settings = dict(LEGACY_MODEL, image_size=16, batch_size=2, unroll=2, adversarial_weight=0.0)
-    settings |= dict(holdout_eval_episodes=1, checkpoint_every=1, sample_every=1)
-    # Its drop-in model loads as it was trained.
-    before = S2PGenerator.load(legacy)
-    assert (before.config.w_dim, before.config.image_size) == (8, 16)
-    assert run_checkpoint(legacy) == legacy
-    with pytest.raises(FileExistsError, match="--resume"):
-        train(tiny(legacy, steps=3, **settings))
-    # A --init-from source as it is: the fine-tune starts from its weights and its step.
-    tuned = tmp_path / "tuned"
-    train(tiny(tuned, steps=1, lr=1e-12, init_from=str(legacy), **settings))
-    started = dict(S2PGenerator.load(tuned).named_parameters())
-    for name, value in before.named_parameters():
-        assert torch.allclose(started[name], value, atol=1e-6), name
-    assert run_start_step(tuned) == 2
-    # Resumed, it trains one more step with its optimiser's state and moves to checkpoints/.
-    summary = train(tiny(legacy, steps=3, resume=True, **settings))
-    assert summary["steps"] == 3 and trainer_meta(legacy)["step"] == 3
-    checkpoint = run_checkpoint(legacy)
-    assert checkpoint == legacy / "checkpoints" / "step_000000003"
-    adam_steps = load_file(str(checkpoint / "trainer.safetensors"))["g_opt.0.step"]
-    assert adam_steps.item() == 3  # two saved by the old code, one now
-    assert not (legacy / "trainer.json").exists()  # the superseded legacy checkpoint
-    assert len((legacy / "log.csv").read_text().splitlines()) == 1 + 3
-    after = S2PGenerator.load(legacy)
-    assert any(
-        not torch.equal(a, b) for a, b in zip(before.parameters(), after.parameters(), strict=True)
-    )
 
 
 def test_a_time_budget_stops_training_with_a_checkpoint(dataset, tmp_path, monkeypatch):

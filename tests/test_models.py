@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import math
 import warnings
 
@@ -265,7 +264,7 @@ def test_instance_norm_discriminator_standardises_inner_features():
         MultiScaleDiscriminator(STATE_DIM, norm="batch")
 
 
-def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
+def test_vgg_weights_load_or_fail_naming_where_to_put_them(tmp_path, monkeypatch):
     from safetensors.torch import save_file
 
     torch.manual_seed(0)
@@ -287,9 +286,8 @@ def test_vgg_weights_load_and_fallback(tmp_path, monkeypatch, caplog):
 
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty_torch_home"))
     assert find_vgg19_weights() is None
-    with caplog.at_level(logging.WARNING, logger="s2p_gym.models.losses"):
-        assert PerceptualLoss.from_local() is None
-    assert "feature matching" in caplog.text and "downloaded" in caplog.text
+    with pytest.raises(FileNotFoundError, match="--vgg-weights PATH"):
+        PerceptualLoss.from_local()
 
 
 def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
@@ -312,19 +310,13 @@ def test_mapping_lr_multiplier_changes_the_step_size_not_the_function():
     assert moved[1] / moved[0] == pytest.approx(100, rel=0.05)
 
 
-def test_checkpoints_from_before_the_new_options_load_as_trained():
+def test_a_generator_config_loads_only_with_every_field():
     config = tiny_generator().config.to_dict()
-    config["positional_encoding"] = False
-    for field in ("mapping_lr_multiplier", "image_encoder", "output_blend", "mapping_input_norm"):
-        del config[field]  # saved before these fields existed
-    loaded = GeneratorConfig.from_dict(config)
-    assert loaded.mapping_lr_multiplier == 0.01 and loaded.image_encoder is False
-    assert loaded.output_blend is False and loaded.mapping_input_norm is True
+    assert GeneratorConfig.from_dict(config) == tiny_generator().config
     with pytest.raises(ValueError, match="mapping_lr_multiplier"):
         GeneratorConfig(state_dim=3, mapping_lr_multiplier=0.0)
-    # Every other field is in every generator.json: its absence is no old file but a wrong one.
-    del config["w_dim"]
-    with pytest.raises(ValueError, match=r"missing keys \['w_dim'\]"):
+    del config["w_dim"], config["image_skips"]
+    with pytest.raises(ValueError, match=r"missing keys \['image_skips', 'w_dim'\].*before 0.1.0"):
         GeneratorConfig.from_dict(config)
     with pytest.raises(ValueError, match=r"unknown keys \['width'\]"):
         GeneratorConfig.from_dict({**tiny_generator().config.to_dict(), "width": 3})

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from s2p_gym.data.loader import OfflineData
+from s2p_gym.envs.wrappers import FrameStacker
 from s2p_gym.offline.adapters import d3rlpy_arrays, export_arrays, load_npz, to_d3rlpy, to_npz
 from s2p_gym.offline.algorithms import (
     BCConfig,
@@ -26,7 +26,7 @@ from s2p_gym.offline.algorithms import (
     make_algorithm,
 )
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
-from s2p_gym.offline.evaluation import FrameStacker, evaluate_policy
+from s2p_gym.offline.evaluation import evaluate_policy
 from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
 from s2p_gym.plot import PALETTE, Series, line_plot, nice_ticks
@@ -36,12 +36,6 @@ from s2p_gym.training.run import RunConfig
 SIZE = 32
 TINY = {"hidden": 32, "feature_dim": 16, "encoder_channels": 8}
 CONFIGS = {"bc": BCConfig, "iql": IQLConfig, "cql": CQLConfig}
-LEGACY = Path(__file__).parent / "fixtures" / "legacy" / "offline"
-"""Folders written by the code before per-learner configs and the shared run scaffold
-(made by ``make_legacy_runs.py`` there)."""
-LEGACY_IQL = {"hidden": 16, "feature_dim": 8, "encoder_channels": 4}
-LEGACY_IQL |= {"expectile": 0.8, "temperature": 2.0, "max_weight": 50.0, "gamma": 0.9}
-"""The settings of the legacy IQL runs."""
 
 
 def tiny_data(
@@ -137,7 +131,7 @@ def test_learner_losses_are_finite_and_fall(algo, loss_key, overrides):
 
 
 def test_the_critics_per_state_query_is_the_plain_query_on_repeated_states():
-    from s2p_gym.policies.sac import TwinCritic
+    from s2p_gym.models.actor_critic import TwinCritic
 
     torch.manual_seed(0)
     critic = TwinCritic(5, 2, 16)
@@ -160,28 +154,27 @@ def test_learner_save_and_load_act_the_same(tmp_path):
         np.testing.assert_array_equal(loaded.act(pixels), learner.act(pixels))
 
 
-def test_legacy_policy_files_load_with_their_settings():
-    """Policy files whose JSON holds one ``hyper`` dict of every learner's settings."""
-    expected = {
-        "bc": BCConfig(hidden=16, feature_dim=8, encoder_channels=4, lr=3e-3, augment=False),
-        "cql": CQLConfig(
-            hidden=16,
-            feature_dim=8,
-            encoder_channels=4,
-            alpha=2.0,
-            sampled_actions=4,
-            initial_temperature=0.2,
-            tau=0.01,
-        ),
-    }
-    actions = json.loads((LEGACY / "policies" / "actions.json").read_text())
-    pixels = tiny_data().batch(np.arange(4))["pixels"]
-    for algo, config in expected.items():
-        loaded = load_algorithm(LEGACY / "policies", algo)
-        assert loaded.config == config
-        np.testing.assert_allclose(loaded.act(pixels), actions[algo], rtol=0, atol=1e-6)
-    iql = load_algorithm(LEGACY / "iql-run-3-steps")
-    assert iql.config == IQLConfig(**LEGACY_IQL)
+def test_a_policy_file_of_the_layout_before_0_1_0_is_refused_naming_the_release(tmp_path):
+    learner = make_algorithm("bc", (9, SIZE, SIZE), 2, BCConfig(**TINY))
+    learner.save(tmp_path, "policy", {})
+    saved = json.loads((tmp_path / "policy.json").read_text())
+    saved["hyper"] = saved.pop("config")
+    (tmp_path / "policy.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="policy.json was written by s2p-gym before 0.1.0"):
+        load_algorithm(tmp_path)
+
+
+def test_every_learner_of_the_registry_has_its_settings_group_and_algo_choice():
+    import typing
+
+    from s2p_gym.offline.algorithms import ALGORITHMS, Algo
+
+    assert set(typing.get_args(Algo)) == set(ALGORITHMS) == {"bc", "iql", "cql"}
+    for name, learner in ALGORITHMS.items():
+        config = OfflineTrainConfig(algo=name)
+        assert learner.name == name and type(config.learner()) is learner.config_class
+    with pytest.raises(ValueError, match="choose bc, iql, cql"):
+        OfflineTrainConfig(algo="sac")
 
 
 def test_learner_rejects_a_config_of_another_learner():
@@ -278,6 +271,12 @@ def tiny_train(config: OfflineTrainConfig, out, resume: bool = False) -> dict:
     return train(config, tiny_data(), tiny_run(out, resume), "reacher-easy", 0, fake_evaluator)
 
 
+@pytest.mark.parametrize("bad", [{"checkpoint_every": 0}, {"eval_episodes": 0}, {"steps": 0}])
+def test_train_config_refuses_a_zero_interval(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        tiny_config(**bad)
+
+
 def test_train_writes_logs_and_resumes_exactly(tmp_path):
     straight = tiny_train(tiny_config(), tmp_path / "a")
     assert straight["steps"] == 6
@@ -304,28 +303,6 @@ def assert_same_policy(a, b, atol: float) -> None:
     second_tensors = second.tensors(optimizers=False)[0]
     for key, value in first.tensors(optimizers=False)[0].items():
         torch.testing.assert_close(second_tensors[key], value, rtol=0, atol=atol)
-
-
-def test_legacy_run_folder_resumes_bit_for_bit(tmp_path):
-    """A run folder of the old trainer (its checkpoint in ``checkpoint/``) resumes from its
-    step 3 to step 6 as if it had never stopped."""
-    old = tmp_path / "old"
-    shutil.copytree(LEGACY / "iql-run-3-steps", old)
-    config = tiny_config(iql=IQLConfig(**LEGACY_IQL))
-    with pytest.raises(FileExistsError, match="--resume"):
-        tiny_train(config, old)
-    resumed = tiny_train(config, old, resume=True)
-    assert [row["step"] for row in resumed["evaluations"]] == [3, 6]
-    assert not (old / "checkpoint").exists()  # superseded by checkpoints/step_000000006
-    assert [p.name for p in (old / "checkpoints").iterdir()] == ["step_000000006"]
-    assert [row["step"] for row in read_eval_log(old / "eval.csv")] == [3, 6]
-
-    tiny_train(config, tmp_path / "straight")
-    # Bit for bit on the CPU that wrote the fixtures; elsewhere its first 3 steps round
-    # differently, so to float rounding.
-    assert_same_policy(tmp_path / "straight", old, atol=1e-6)
-    # The old trainer's own 6-step run: the same networks (to float rounding across CPUs).
-    assert_same_policy(LEGACY / "iql-run-6-steps", old, atol=1e-6)
 
 
 # -- experiment runner -------------------------------------------------------------------------
@@ -388,6 +365,52 @@ def test_experiment_runs_variants_seeds_and_resumes(tmp_path):
     assert "| real+s2p | " in (out / "results.md").read_text()
     with pytest.raises(FileNotFoundError, match="no experiment"):
         run_experiment(tiny_experiment(tmp_path / "none", report_only=True))
+
+
+def test_experiment_resume_continues_a_run_stopped_by_max_minutes(tmp_path, monkeypatch):
+    import s2p_gym.training.run as run_module
+
+    clock = iter(range(0, 10_000_000, 30))  # every reading half a minute after the last
+
+    class Clock:
+        @staticmethod
+        def perf_counter() -> float:
+            return float(next(clock))
+
+    calls = []
+
+    def make_source(variant, config):
+        calls.append(variant)
+        return tiny_data()
+
+    config = tiny_experiment(tmp_path / "exp", variants=("real",), seeds=1)
+    stopped = dataclasses.replace(config, run=dataclasses.replace(config.run, max_minutes=1.0))
+    with monkeypatch.context() as patch:
+        patch.setattr(run_module, "time", Clock)
+        run_experiment(stopped, make_source, fake_evaluator)
+    summary = tmp_path / "exp" / "real" / "seed0" / "summary.json"
+    assert json.loads(summary.read_text())["steps"] < config.train.steps
+    resumed = dataclasses.replace(config, run=dataclasses.replace(config.run, resume=True))
+    results = run_experiment(resumed, make_source, fake_evaluator)
+    assert len(calls) == 2, "the stopped run trains on"
+    assert json.loads(summary.read_text())["steps"] == config.train.steps
+    assert results["variants"]["real"]["runs"][0]["steps"] == config.train.steps
+
+
+def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
+    config = tiny_experiment(tmp_path / "exp", variants=("real",), seeds=1)
+    run_experiment(config, lambda variant, config: tiny_data(), fake_evaluator)
+    resume = dataclasses.replace(config.run, resume=True)
+    other = dataclasses.replace(
+        config, ratio=0.25, train=dataclasses.replace(config.train, steps=6), run=resume
+    )
+    with pytest.raises(ValueError, match=r"ratio: saved 0.5, asked 0.25.*train.steps"):
+        run_experiment(other, lambda variant, config: tiny_data(), fake_evaluator)
+    record = json.loads((tmp_path / "exp" / "experiment.json").read_text())
+    assert record["ratio"] == 0.5 and record["train"]["steps"] == 3
+    # How it runs may change: threads, device, workers.
+    same = dataclasses.replace(config, run=dataclasses.replace(resume, threads=2))
+    run_experiment(same, lambda variant, config: tiny_data(), fake_evaluator)
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):

@@ -38,11 +38,22 @@ import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import DatasetId
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.mixing import MixedSampler
 from s2p_gym.devices import resolve_device
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
+from s2p_gym.models.latent import LatentModel
 from s2p_gym.offline.algorithms import PIXEL_ENCODER_SETTINGS
-from s2p_gym.offline.train import BatchSource, Evaluator, OfflineTrainConfig, train
+from s2p_gym.offline.latent_features import LatentData, cached_features
+from s2p_gym.offline.train import (
+    BatchSource,
+    Evaluator,
+    OfflineTrainConfig,
+    latent_evaluator,
+    train,
+)
+from s2p_gym.plot import Series, line_plot
 from s2p_gym.training import distributed
 from s2p_gym.training.run import RunConfig
 
@@ -208,8 +219,6 @@ class ExperimentConfig:
 
 def load_dataset_source(dataset: str, progress: bool = True):
     """An :class:`~s2p_gym.data.loader.OfflineData` from a Minari id or a dataset folder."""
-    from s2p_gym.data.loader import load_offline_data
-
     return load_offline_data(dataset, progress=progress)
 
 
@@ -245,8 +254,6 @@ class DatasetBatchSources:
             try:
                 data = load_dataset_source(dataset, self.progress)
                 if self.latent_model is not None:
-                    from s2p_gym.offline.latent_features import LatentData, cached_features
-
                     features = cached_features(self.latent_model, dataset, device=self.device)
                     data = LatentData(data, features)
                 self._cache[dataset] = data
@@ -267,7 +274,6 @@ class DatasetBatchSources:
                 del self._cache[dataset]
         if variant in ("real+s2p", "s2p", "real+oracle"):
             # Imported here: the mixing module is not needed by the other variants.
-            from s2p_gym.data.mixing import MixedSampler
 
             if variant == "s2p":
                 # An augmented dataset also stores the real context frames (and transitions)
@@ -367,9 +373,6 @@ def _train_or_reuse(
         "latent_model": config.latent_model,
     }
     if evaluator is None and config.latent_model is not None:
-        from s2p_gym.models.latent import LatentModel
-        from s2p_gym.offline.train import latent_evaluator
-
         model = LatentModel.load(config.latent_model, device=resolve_device(config.run.device))
         evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
@@ -406,6 +409,29 @@ def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list
     }
 
 
+RESUMABLE_SETTINGS = frozenset(
+    {"report_only", "workers", "parallel", "run.resume", "run.device", "run.threads"}
+    | {"run.max_minutes"}
+)
+"""Settings that say how an experiment runs, not what it trains: ``--resume`` may change them.
+Every other setting must match the experiment's record, or its seeds would mix settings."""
+
+
+def _flat_settings(settings: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"run.out": ..., "train.iql.hidden": ...}`` of a nested config dict, JSON-normalised
+    (tuples as lists), without :data:`RESUMABLE_SETTINGS`."""
+    flat: dict[str, Any] = {}
+    for key, value in json.loads(json.dumps(settings)).items():
+        name = f"{prefix}{key}"
+        if name in RESUMABLE_SETTINGS:
+            continue
+        if isinstance(value, dict):
+            flat |= _flat_settings(value, f"{name}.")
+        else:
+            flat[name] = value
+    return flat
+
+
 def _start_experiment(config: ExperimentConfig) -> Path:
     """The experiment folder, made or, with ``--resume``, checked to hold this experiment."""
     out = config.out_dir()
@@ -419,15 +445,22 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{out} holds an experiment; pass --resume to continue it (finished runs are "
                 "skipped, interrupted ones resume), or choose another --out."
             )
-        saved = json.loads(record.read_text())
-        saved_algo = saved.get("train", saved).get("algo")  # flat in older experiment.json
-        if (saved.get("dataset"), saved_algo) != (config.dataset, config.train.algo):
-            raise ValueError(
-                f"{out} holds the experiment of {saved_algo} on {saved.get('dataset')}, not of "
-                f"{config.train.algo} on {config.dataset}; choose another --out."
+        saved = _flat_settings(json.loads(record.read_text()))
+        asked = _flat_settings(asdict(config))
+        differ = sorted(
+            name for name in saved.keys() | asked.keys() if saved.get(name) != asked.get(name)
+        )
+        if differ:
+            details = "; ".join(
+                f"{name}: saved {saved.get(name)!r}, asked {asked.get(name)!r}" for name in differ
             )
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(record, asdict(config))
+            raise ValueError(
+                f"{out} holds an experiment with other settings ({details}). Resume it with "
+                "its own settings (experiment.json), or choose another --out."
+            )
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(record, asdict(config))
     distributed.barrier()
     return out
 
@@ -486,8 +519,13 @@ def run_experiment(
 
 
 def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
+    """The summary of a run that trained all its steps (None for one not begun, or stopped
+    early by ``--max-minutes``, which ``--resume`` continues)."""
     path = Path(config.run_config(variant, seed).out) / "summary.json"
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    return summary if summary["steps"] >= config.train.steps else None
 
 
 def _earlier_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
@@ -557,7 +595,6 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
 
 
 def _plot_curves(path: Path, config: ExperimentConfig, results: dict[str, dict]) -> None:
-    from s2p_gym.plot import Series, line_plot
 
     series = [
         Series(

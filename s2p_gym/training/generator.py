@@ -12,22 +12,25 @@ forcing never shows the model its own outputs, so at inference, where each outpu
 input, errors compound (ghost limbs, a smeared floor); unrolled chains train exactly the
 recurrence that ``generate`` and ``s2p-gym evaluate generator`` run.
 
-Loss: ``l1 * L1 + l2 * MSE + perceptual * L_VGG + adversarial * L_hinge``; the paper's
-(section 3.1) is ``10 L1 + 10 L_VGG + 1 L_hinge``, and without local VGG19 weights the
-perceptual term is replaced by pix2pixHD's discriminator feature matching (logged).
+Loss: ``l1 * L1 + l2 * MSE + perceptual * L_VGG + adversarial * L_hinge + feature_matching *
+L_FM``, each term on only when its weight is positive, so a run is the same on every machine;
+the paper's (section 3.1) is ``10 L1 + 10 L_VGG + 1 L_hinge``. The VGG term needs VGG19
+ImageNet weights on disk (nothing is downloaded) and is refused without them; pix2pixHD's
+discriminator feature matching is the term that needs none.
 
 The defaults are our body-map generator, sized for a CPU: the narrower architecture of
 :class:`~s2p_gym.models.generator.GeneratorArchitecture` with ``pose_maps``, ``image_encoder``
-and ``image_skips`` (:data:`BODY_MAPS`), the squared pixel error alone (the adversarial term
-was there to keep uncertain limbs sharp; with body maps the limbs are no longer uncertain),
+and ``image_skips`` (:data:`BODY_MAPS`), the squared pixel error alone (an adversarial term
+keeps limbs sharp where their place is uncertain; body maps give that place),
 a few thousand steps at the dataset's resolution, 3 chains of 6 steps (18 frames a step), the
 mapping network learning at the full rate and bfloat16 autocast where the hardware has it.
 The paper's architecture and loss are ``--no-pose-maps --no-image-encoder --no-image-skips
---l1-weight 10 --l2-weight 0 --adversarial-weight 1``; its training recipe (Adam 2e-4, 16
-teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at 128 px) adds ``--unroll
-1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its width ``--w-dim 512
---base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md says why the defaults
-differ).
+--l1-weight 10 --l2-weight 0 --perceptual-weight 10 --adversarial-weight 1`` (VGG19 weights
+on disk; ``--feature-matching-weight 10`` in place of the VGG term without them); its training
+recipe (Adam 2e-4, 16 teacher-forced pairs a step, mapping lr multiplier 0.01, 30 epochs at
+128 px) adds ``--unroll 1 --batch-size 16 --mapping-lr-multiplier 0.01 --precision fp32``, its
+width ``--w-dim 512 --base-channels 32 --max-channels 256 --mat-hidden 64`` (docs/design.md
+says why the defaults differ).
 
 Every checkpoint also scores recurrent generation on a few held-out episodes (PSNR after
 ``holdout_eval_horizon`` steps from real frames, next to copying the previous real frame):
@@ -37,10 +40,8 @@ The run folder (``--out``, a :class:`~s2p_gym.training.run.Run`) holds
 ``checkpoints/step_<N>/trainer.*`` (generator, discriminators, optimisers, step: ``--resume``),
 the drop-in model ``generator.safetensors``/``.json`` (``S2PGenerator.load(out)``),
 ``split.json`` (the held-out episodes), ``log.csv``, ``curve.png``, ``samples/step_*.png`` and,
-once finished, ``summary.json``. Runs written before the run scaffold kept ``trainer.*`` at the
-top of the folder; they resume, and serve as ``--init-from`` sources, as they are.
-``--init-from RUN`` starts a new run from another run's weights with its own schedule
-(fine-tuning, e.g. longer chains at a lower lr).
+once finished, ``summary.json``. ``--init-from RUN`` starts a new run from another run's
+weights with its own schedule (fine-tuning, e.g. longer chains at a lower lr).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -69,26 +70,42 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
+from s2p_gym.data.ids import dataset_name
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast
-from s2p_gym.evaluation.generator_quality import read_split, trained_on_builds
+from s2p_gym.evaluation.generator_quality import (
+    fixed_horizon_rollouts,
+    read_split,
+    trained_on_builds,
+)
+from s2p_gym.evaluation.metrics import psnr
 from s2p_gym.io import write_json
-from s2p_gym.models.discriminator import DISCRIMINATOR_NORMS, DiscriminatorNorm
-from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig
+from s2p_gym.models.discriminator import (
+    DISCRIMINATOR_NORMS,
+    DiscriminatorNorm,
+    MultiScaleDiscriminator,
+)
+from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig, S2PGenerator
+from s2p_gym.models.images import to_model_images, to_uint8_images
+from s2p_gym.models.losses import PerceptualLoss, feature_matching_loss, hinge_d_loss, hinge_g_loss
+from s2p_gym.plot import Series, line_plot
 from s2p_gym.training import distributed
 from s2p_gym.training.keypoints import body_geom_count, fit_keypoints
 from s2p_gym.training.run import Run, RunConfig, latest_checkpoint
 
-if TYPE_CHECKING:  # the plot module loads lazily, at the first curve
-    from s2p_gym.plot import Series
-
 TRAINER = "trainer"
 """Name of a checkpoint's files, ``trainer.safetensors``/``.json``: models, optimisers, step."""
 CHECKPOINT_MARKER = f"{TRAINER}.json"
-LEGACY_CHECKPOINTS = (".",)
-"""Where runs written before the run scaffold kept their one checkpoint: the run folder."""
 DISCRIMINATOR_CHANNELS = 32
 """Channels of the discriminators' first conv (pix2pixHD: 64), narrower for CPUs."""
+LOSS_WEIGHTS = (
+    "l1_weight",
+    "l2_weight",
+    "perceptual_weight",
+    "adversarial_weight",
+    "feature_matching_weight",
+)
+"""The weights of the generator loss's terms (each term is computed only when positive)."""
 BODY_MAPS = {"pose_maps": True, "image_encoder": True, "image_skips": True}
 """The architecture options of a new run by default: the paper's generator conditioned on
 body maps, with U-Net skips (docs/design.md, "Body maps")."""
@@ -121,12 +138,14 @@ class GeneratorTrainConfig:
     nearly right background pixels outvote the few badly drawn body pixels, and under
     uncertainty its optimum, the per-pixel median, drops a thin limb altogether; the squared
     error weighs each pixel by its error and its optimum is the mean. Not in the paper (0)."""
-    perceptual_weight: float = 10.0
-    """Weight of the VGG19 perceptual loss (when weights exist locally)."""
+    perceptual_weight: float = 0.0
+    """Weight of the VGG19 perceptual loss (the paper: 10); needs VGG19 weights on disk
+    (``vgg_weights`` or torchvision's cache), refused without them."""
     adversarial_weight: float = 0.0
     """Weight of the hinge adversarial loss (the paper: 1); 0 trains without discriminators."""
-    feature_matching_weight: float = 10.0
-    """Weight of discriminator feature matching, the perceptual fallback without VGG."""
+    feature_matching_weight: float = 0.0
+    """Weight of pix2pixHD's discriminator feature matching, a perceptual term without
+    pretrained weights; needs the discriminators (``adversarial_weight`` > 0)."""
     discriminator_norm: DiscriminatorNorm = "none"
     """Normalisation after the discriminators' inner convs: ``none`` (spectral norm alone) or
     ``instance`` (spectral norm then instance norm, SPADE's ``spectralinstance``)."""
@@ -160,7 +179,7 @@ class GeneratorTrainConfig:
     )
     """The generator's architecture (its state size and image side come from the dataset)."""
     run: Inline[RunConfig] = field(
-        default_factory=lambda: RunConfig(out="runs/generator/reacher-easy-random")
+        default_factory=lambda: RunConfig(out="runs/generator/{dataset}")
     )
     """The run folder, resume flag, device and threads."""
 
@@ -186,7 +205,7 @@ class GeneratorTrainConfig:
             )
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}.")
-        for name in ("l1_weight", "l2_weight", "adversarial_weight"):
+        for name in LOSS_WEIGHTS:
             weight = getattr(self, name)
             if not (math.isfinite(weight) and weight >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {weight}.")
@@ -194,6 +213,12 @@ class GeneratorTrainConfig:
             raise ValueError(
                 "l1_weight, l2_weight and adversarial_weight are all 0: nothing would train the "
                 "generator. Give at least one of them a positive weight."
+            )
+        if self.feature_matching_weight > 0 and self.adversarial_weight == 0:
+            raise ValueError(
+                "feature_matching_weight matches the discriminators' features, and "
+                "adversarial_weight 0 trains none: give --adversarial-weight a positive weight, "
+                "or drop --feature-matching-weight."
             )
         if not 0 <= self.self_conditioning <= 1:
             raise ValueError(f"self_conditioning must be in [0, 1], got {self.self_conditioning}.")
@@ -234,8 +259,6 @@ def chain_batch(
     generated steps, chain-major (``(B * K, ns)``, ``(B * K, 3, S, S)``: chain 0's K steps,
     then chain 1's...), as :func:`unrolled_frames` flattens its output, and the ``(B, 3, S, S)``
     real start frames."""
-    from s2p_gym.models.images import to_model_images
-
     targets = chains[:, 1:].reshape(-1)
     state = torch.from_numpy(data.states[targets]).to(device)
     # uint8 crosses to the device, a quarter of the float32 bytes, and is converted there.
@@ -266,8 +289,6 @@ def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Te
     Only pairs whose I_{t-1} has a predecessor in the same episode qualify; the generated
     frame is detached, so the step still trains one generator application.
     """
-    from s2p_gym.models.images import to_model_images
-
     eligible = (index - 1) != data.episode_start[index - 1]
     chosen = np.flatnonzero(eligible & (rng.random(len(index)) < share))
     if len(chosen) == 0:
@@ -285,8 +306,6 @@ def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Te
 def _sample_grid(generator, data, targets, path: Path, device) -> None:
     """Rows of held-out examples: previous real frame | real frame | generated frame."""
     from PIL import Image
-
-    from s2p_gym.models.images import to_model_images, to_uint8_images
 
     generator.eval()  # no spectral-norm power iteration (nor any state change) for a picture
     with torch.inference_mode():
@@ -310,9 +329,6 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
     Float32 ``generate``, as ``s2p-gym evaluate generator``: the figure does not depend on the
     training precision.
     """
-    from s2p_gym.evaluation.generator_quality import fixed_horizon_rollouts
-    from s2p_gym.evaluation.metrics import psnr
-
     generated, copied = [], []
     for start in episode_starts:
         length = int(np.sum(data.episode_start == start))
@@ -338,8 +354,6 @@ def holdout_curve_series(
     log has no held-out scores at ``horizon``."""
     import csv
 
-    from s2p_gym.plot import Series
-
     column, baseline = f"holdout_psnr_h{horizon}", f"copy_prev_psnr_h{horizon}"
     with open(log_path, newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row.get(column)]
@@ -355,8 +369,6 @@ def holdout_curve_series(
 
 def plot_holdout_curve(log_path: Path, horizon: int, path: Path) -> None:
     """``curve.png``: held-out PSNR against the step, copying the previous frame dashed."""
-    from s2p_gym.plot import line_plot
-
     series = holdout_curve_series(log_path, horizon, f"generator, {horizon} recurrent steps")
     if series is None:
         return
@@ -402,9 +414,10 @@ class GeneratorTrainer:
         return [o for o in (self.generator_optimizer, self.discriminator_optimizer) if o]
 
     @property
-    def perceptual_kind(self) -> str:
-        """``vgg19``, or ``feature_matching`` where no VGG19 weights were found."""
-        return "vgg19" if self.perceptual is not None else "feature_matching"
+    def loss_weights(self) -> dict[str, float]:
+        """The terms this trainer's loss is made of, by weight name (the positive ones)."""
+        weights = {name: getattr(self.config, name) for name in LOSS_WEIGHTS}
+        return {name: weight for name, weight in weights.items() if weight > 0}
 
     def set_learning_rate(self, lr: float) -> None:
         """Sets the learning rate of every optimiser."""
@@ -434,8 +447,6 @@ class GeneratorTrainer:
 
     def _discriminator_step(self, state, real, fake) -> float:
         """Hinge loss on real against (detached) generated frames, one Adam step."""
-        from s2p_gym.models.losses import hinge_d_loss
-
         with autocast(real.device, self.precision):
             real_scores = self.discriminator(state, real)
             fake_scores = self.discriminator(state, fake)
@@ -447,8 +458,6 @@ class GeneratorTrainer:
 
     def _generator_loss(self, state, real, fake) -> tuple[torch.Tensor, dict[str, float]]:
         """The weighted generator loss of the module docstring, and its terms by name."""
-        from s2p_gym.models.losses import feature_matching_loss, hinge_g_loss
-
         config, device, precision = self.config, real.device, self.precision
         fake32 = fake.float()  # one float32 copy of the bf16 frames for both pixel losses
         l1, squared_error = F.l1_loss(fake32, real), F.mse_loss(fake32, real)
@@ -460,7 +469,7 @@ class GeneratorTrainer:
             adversarial = hinge_g_loss(fake_outputs)
             g_loss = g_loss + config.adversarial_weight * adversarial
             losses["adv"] = adversarial.item()
-            if self.perceptual is None:
+            if config.feature_matching_weight > 0:
                 with torch.no_grad(), autocast(device, precision):
                     real_outputs = self.discriminator(state, real)
                 matching = feature_matching_loss(real_outputs, fake_outputs)
@@ -488,7 +497,7 @@ class GeneratorTrainer:
             "generator": self.generator.config.to_dict(),
             "g_opt": g_meta,
             "precision": self.precision,
-            "perceptual": self.perceptual_kind,
+            "loss_weights": self.loss_weights,
         }
         if self.discriminator is not None:
             tensors |= module_to_tensors(self.discriminator, "d")
@@ -503,10 +512,8 @@ class GeneratorTrainer:
         fresh."""
         tensors, saved = load_tensors(checkpoint, TRAINER)
         # The trainer file carries its own copy of the generator's weights, so that a crash
-        # between the two files' writes never pairs weights with another step's optimiser
-        # moments; legacy checkpoints without that copy hold generator.* beside it.
-        own_copy = module_state_from_tensors(tensors, "generator")
-        self.generator.load_state_dict(own_copy or load_tensors(checkpoint, "generator")[0])
+        # between two files' writes never pairs weights with another step's optimiser moments.
+        self.generator.load_state_dict(module_state_from_tensors(tensors, "generator"))
         with_discriminators = self.discriminator is not None and "d_opt" in saved
         if with_discriminators:
             self.discriminator.load_state_dict(module_state_from_tensors(tensors, "d"))
@@ -529,12 +536,8 @@ def build_trainer(
     precision: str,
 ) -> GeneratorTrainer:
     """The fresh generator of ``model_config``, the discriminators (when ``adversarial_weight``
-    is positive) and the VGG loss (when its weights are local) on ``device``, standardising
+    is positive) and the VGG loss (when ``perceptual_weight`` is) on ``device``, standardising
     states by the statistics of ``train_states``."""
-    from s2p_gym.models.discriminator import MultiScaleDiscriminator
-    from s2p_gym.models.generator import S2PGenerator
-    from s2p_gym.models.losses import PerceptualLoss
-
     mean, std = train_states.mean(axis=0), train_states.std(axis=0)
     generator = S2PGenerator(model_config)
     generator.set_state_statistics(mean, std)
@@ -547,24 +550,26 @@ def build_trainer(
         )
         discriminator.set_state_statistics(mean, std)
         discriminator.to(device)
-    perceptual = PerceptualLoss.from_local(config.vgg_weights)
-    if perceptual is not None:
-        perceptual = perceptual.to(device)
+    perceptual = None
+    if config.perceptual_weight > 0:
+        perceptual = PerceptualLoss.from_local(config.vgg_weights).to(device)
     return GeneratorTrainer(config, generator.to(device), discriminator, perceptual, precision)
 
 
 def run_checkpoint(run: str | Path) -> Path:
-    """The newest checkpoint folder of the generator run folder ``run``: its
-    ``checkpoints/step_<N>`` or, for a run written before the run scaffold, the folder itself.
+    """The newest checkpoint folder, ``checkpoints/step_<N>``, of the generator run folder
+    ``run``.
 
     Raises:
         FileNotFoundError: ``run`` holds no generator run.
+        ValueError: ``run`` is a run folder of another layout.
     """
-    checkpoint = latest_checkpoint(run, CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
+    checkpoint = latest_checkpoint(run, CHECKPOINT_MARKER)
     if checkpoint is None:
         raise FileNotFoundError(
-            f"{run} holds no generator run (no {CHECKPOINT_MARKER} in {Path(run) / 'checkpoints'}"
-            " or beside it). Pass the folder a `s2p-gym train generator --out` wrote."
+            f"{run} holds no generator run (no {CHECKPOINT_MARKER} in "
+            f"{Path(run) / 'checkpoints'}). Pass the folder a `s2p-gym train generator --out` "
+            "wrote."
         )
     return checkpoint
 
@@ -624,12 +629,8 @@ def load_training_data(config: GeneratorTrainConfig) -> tuple[OfflineData, Split
 
 
 def _saved_generator_config(checkpoint: Path) -> GeneratorConfig:
-    """The generator config of a checkpoint: in its trainer.json, or, for a checkpoint written
-    before the run scaffold, in the generator.json beside it."""
+    """The generator config of a checkpoint, in its trainer.json."""
     saved = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())
-    if "generator" not in saved:
-        saved = json.loads((checkpoint / "generator.json").read_text())["config"]
-        return GeneratorConfig.from_dict(saved)
     return GeneratorConfig.from_dict(saved["generator"])
 
 
@@ -656,7 +657,7 @@ def check_compatible(
         if getattr(expected, name) != value
     }
     trainer_config = json.loads((checkpoint / CHECKPOINT_MARKER).read_text())["config"]
-    saved_norm = trainer_config.get("discriminator_norm", "none")  # older runs: spectral alone
+    saved_norm = trainer_config["discriminator_norm"]
     if discriminator_norm is not None and saved_norm != discriminator_norm:
         differ["discriminator_norm"] = (saved_norm, discriminator_norm)
     if differ:
@@ -707,8 +708,6 @@ def _sample_chains(
 def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int, rng) -> None:
     """Publishes the checkpoint of ``step``, then the drop-in model at the top of the run."""
     run.save_checkpoint(step, lambda folder: trainer.write_checkpoint(folder, step, rng))
-    for suffix in (".safetensors", ".json"):  # a legacy run's checkpoint, now superseded
-        (run.out / f"{TRAINER}{suffix}").unlink(missing_ok=True)
     trainer.generator.save(run.out)
 
 
@@ -767,7 +766,9 @@ def _fit_keypoints(
 def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config`` in the run folder ``config.run.out`` (or resumes it);
     returns the summary (also in ``summary.json``)."""
-    run = Run(config.run, "generator", CHECKPOINT_MARKER, LEGACY_CHECKPOINTS)
+    run = Run(
+        config.run.filled(dataset=dataset_name(config.dataset)), "generator", CHECKPOINT_MARKER
+    )
     torch.manual_seed(config.seed)
     precision = run.precision
     data, split = load_training_data(config)
@@ -820,7 +821,7 @@ def train(config: GeneratorTrainConfig) -> dict:
             "losses": losses,
             "images_per_s": run.steps_per_s * frames_per_step,
             "precision": precision,
-            "perceptual": trainer.perceptual_kind,
+            "loss_weights": trainer.loss_weights,
             "parameters": sum(p.numel() for p in trainer.generator.parameters()),
         }
     )
