@@ -35,7 +35,6 @@ from s2p_gym.data.build import (
 )
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.devices import resolve_compute
 from s2p_gym.envs.synthetic_env import Imagination
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.tasks import get_task
@@ -363,6 +362,8 @@ def _prepare(
 
     spec = get_task(task) if task else task_of_dataset(config.dataset)
     generator, dynamics = resolve_models(config, spec.name)
+    from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
+
     compute = resolve_compute(config.compute)
     source = minari.load_dataset(config.dataset)
     data = load_offline_data(source, progress=progress) if data is None else data

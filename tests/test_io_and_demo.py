@@ -91,7 +91,15 @@ def _field_docstrings(config_class: type) -> dict[str, str]:
 
 
 def _own_field_docstrings(config_class: type) -> dict[str, str]:
-    source = textwrap.dedent(inspect.getsource(config_class))
+    try:
+        source = textwrap.dedent(inspect.getsource(config_class))
+    except OSError:  # made by dataclasses.make_dataclass: each field holds a documented config
+        hints = typing.get_type_hints(config_class)
+        return {
+            field.name: hints[field.name].__doc__ or ""
+            for field in dataclasses.fields(config_class)
+            if dataclasses.is_dataclass(hints[field.name])
+        }
     body = ast.parse(source).body[0].body
     docs = {}
     for statement, following in zip(body, body[1:], strict=False):
@@ -181,8 +189,8 @@ def test_demo_reruns_over_an_unfinished_demo_but_not_a_finished_one(tmp_path):
 def test_the_demo_times_bf16_where_its_imagination_runs_natively(monkeypatch):
     import torch
 
-    from s2p_gym import demo, devices
+    from s2p_gym import demo
 
-    monkeypatch.setattr(devices, "bf16_is_fast", lambda device: device.type == "cuda")
+    monkeypatch.setattr(demo, "bf16_is_fast", lambda device: device.type == "cuda")
     assert demo._fast_precisions(torch.device("cuda", 0)) == ["fp32", "bf16"]
     assert demo._fast_precisions(torch.device("cpu")) == ["fp32"]

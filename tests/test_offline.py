@@ -477,7 +477,7 @@ def test_an_experiment_encodes_latent_features_on_its_runs_device(tmp_path, monk
         return latent_features.LatentFeatures(np.zeros((frames, 4), np.float32), None)
 
     monkeypatch.setattr(experiment, "load_dataset_source", lambda dataset, progress: tiny_data())
-    monkeypatch.setattr(latent_features, "cached_features", fake_features)
+    monkeypatch.setattr(experiment, "cached_features", fake_features)
     config = ExperimentConfig(dataset="s2p/reacher-easy-random", latent_model="m")
     experiment.DatasetBatchSources(False, "m", device="cuda:1")("real", config)
     assert encoded_on == ["cuda:1"]

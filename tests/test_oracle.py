@@ -1,5 +1,7 @@
 """The oracle: imagined states rendered by MuJoCo instead of the generator."""
 
+import dataclasses
+
 import minari
 import numpy as np
 import pytest
@@ -72,7 +74,10 @@ def test_the_oracle_variant_needs_its_dataset_and_mixes_it(monkeypatch):
         from tiny_models import tiny_offline_data
 
         loaded.append(dataset)
-        return tiny_offline_data(6, 2)
+        data = tiny_offline_data(6, 2)
+        if "oracle" in dataset:  # an augmentation's transitions carry the synthetic flag
+            data = dataclasses.replace(data, synthetic=np.ones(len(data), bool))
+        return data
 
     monkeypatch.setattr(experiment, "load_dataset_source", fake_load)
     config.oracle_dataset = "s2p/reacher-easy-random-oracle-v0"

@@ -123,7 +123,9 @@ def test_config_parses_with_the_flags_of_the_cli():
     )
     assert (config.task, config.total_steps) == ("walker-walk", 20_000)
     assert (config.run.out, config.run.resume, config.run.threads) == ("o", True, 1)
-    assert SACConfig().run.out == "runs/sac/reacher-easy"
+    default = SACConfig().run
+    assert default.out == "runs/sac/{task}"  # named after the task the run trains
+    assert default.filled(task="walker-walk").out == "runs/sac/walker-walk"
     for bad, message in [
         ({"total_steps": 100, "learning_starts": 100}, "learning_starts"),
         ({"batch_size": 0}, "batch_size"),
