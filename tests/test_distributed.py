@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -30,20 +31,10 @@ def run_cli(args: list[str], env: dict, ranks: int = 1) -> subprocess.CompletedP
 
 
 @pytest.fixture
-def dataset_env(tmp_path):
-    from s2p_gym.data.build import BuildConfig, build_dataset
-
-    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"), "OMP_NUM_THREADS": "1"}
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]
-    try:
-        build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16))
-    finally:
-        if previous is None:
-            del os.environ["MINARI_DATASETS_PATH"]
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = previous
-    return env
+def dataset_env(tmp_path, tiny_cartpole_root):
+    """The environment of a CLI run on a copy of the session's tiny cartpole dataset."""
+    shutil.copytree(tiny_cartpole_root, tmp_path / "minari")
+    return {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"), "OMP_NUM_THREADS": "1"}
 
 
 def eta_args(out, steps: int, *extra: str) -> list[str]:

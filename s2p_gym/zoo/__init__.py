@@ -107,11 +107,14 @@ class ZooEntry:
                 card.get("dynamics", {}).get("dataset_build"),
             ),
         }
+        today_by_id: dict[str, dict] = {}  # both models often share one dataset
         for model, (dataset, build) in recorded.items():
             if build is None:
                 problems.append(f"{model}: the build of {dataset or 'its dataset'} is unrecorded")
                 continue
-            today = default_build_identity(build["dataset_id"])
+            if build["dataset_id"] not in today_by_id:
+                today_by_id[build["dataset_id"]] = default_build_identity(build["dataset_id"])
+            today = today_by_id[build["dataset_id"]]
             differ = [key for key, value in today.items() if build.get(key) != value]
             if differ:
                 problems.append(
