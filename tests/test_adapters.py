@@ -205,6 +205,23 @@ def test_d3rlpy_arrays_cut_augmented_episodes_into_real_and_imagined_runs():
         d3rlpy_arrays(MixedSampler(real_data(), data))
 
 
+def test_d3rlpy_arrays_of_states_hold_each_rows_state_and_refuse_unknown_kinds():
+    data = flagged_data(episodes=2, steps=8, context=3)
+    arrays = d3rlpy_arrays(data, observation="state")
+    pixels = d3rlpy_arrays(data)
+    real = ~arrays["is_padding"]
+    assert arrays["observations"].dtype == np.float32 and arrays["observations"].ndim == 2
+    np.testing.assert_array_equal(arrays["observations"][real], data.batch(np.arange(16))["state"])
+    # the final observation of the first run is the next state of its last transition
+    np.testing.assert_array_equal(
+        arrays["observations"][3], data.batch(np.array([2]))["next_state"][0]
+    )
+    for key in ("actions", "rewards", "terminals", "timeouts", "synthetic"):
+        np.testing.assert_array_equal(arrays[key], pixels[key])
+    with pytest.raises(ValueError, match="'pixels' or 'state'"):
+        d3rlpy_arrays(data, observation="latent")
+
+
 def test_to_d3rlpy_names_the_extra_when_d3rlpy_is_missing(monkeypatch):
     monkeypatch.setitem(sys.modules, "d3rlpy", None)
     with pytest.raises(ImportError, match=r"s2p-gym\[d3rlpy\]"):

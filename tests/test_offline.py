@@ -15,7 +15,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from s2p_gym.data.loader import OfflineData
+from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.envs.wrappers import FrameStacker
 from s2p_gym.offline.adapters import d3rlpy_arrays, export_arrays, load_npz, to_d3rlpy, to_npz
 from s2p_gym.offline.algorithms import (
@@ -483,6 +483,27 @@ def test_an_experiment_encodes_latent_features_on_its_runs_device(tmp_path, monk
     assert encoded_on == ["cuda:1"]
 
 
+def test_an_experiment_on_states_trains_and_scores_on_the_state_vectors(tmp_path, tiny_cartpole):
+    train_config = OfflineTrainConfig(steps=4, eval_every=4, eval_episodes=1, log_every=2)
+    train_config.iql.hidden = 8
+    config = ExperimentConfig(
+        dataset="s2p/cartpole-swingup-random",
+        observation="state",
+        variants=("real",),
+        seeds=1,
+        train=train_config,
+        run=RunConfig(out=str(tmp_path / "exp"), threads=1),
+    )
+    results = run_experiment(config)
+    assert results["observation"] == "state"
+    summary = json.loads((tmp_path / "exp/real/seed0/summary.json").read_text())
+    assert summary["obs_shape"] == [5] and summary["metadata"]["observation"] == "state"
+    assert np.isfinite(results["variants"]["real"]["mean"])
+    assert "state vectors" in (tmp_path / "exp/results.md").read_text()
+    with pytest.raises(ValueError, match="drop --latent-model"):
+        dataclasses.replace(config, latent_model="runs/latent")
+
+
 def test_experiment_config_ids_and_errors():
     config = ExperimentConfig(dataset="s2p/walker-walk-expert-v0")
     assert parse_dataset("s2p/walker-walk-expert-v0") == ("walker-walk", "expert")
@@ -606,9 +627,30 @@ def test_learners_train_and_act_on_latent_features(algo, tmp_path):
         learner.update(
             {**{k: v for k, v in batch.items() if k != "latent"}, "pixels": batch["latent"]}
         )
+    learner.fit_standardizer(batch["latent"] * 5.0 + 3.0)
     learner.save(tmp_path)
     loaded = load_algorithm(tmp_path)
     np.testing.assert_allclose(loaded.act(batch["next_latent"]), learner.act(batch["next_latent"]))
+    # the statistics travel with the policy file
+    np.testing.assert_allclose(
+        loaded.networks["encoder"].mean.numpy(), (batch["latent"] * 5.0 + 3.0).mean(0), rtol=1e-5
+    )
+
+
+def test_vector_learners_standardise_with_the_training_datas_statistics():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    observations = rng.normal([0.0, 10.0, -3.0], [0.1, 3.0, 1.0], size=(4000, 3))
+    learner = make_algorithm("iql", (3,), 1, IQLConfig(hidden=8))
+    learner.fit_standardizer(observations)
+    standardised = learner.networks["encoder"](torch.as_tensor(observations, dtype=torch.float32))
+    np.testing.assert_allclose(standardised.mean(0).numpy(), 0.0, atol=1e-4)
+    np.testing.assert_allclose(standardised.std(0).numpy(), 1.0, atol=0.02)
+    with pytest.raises(ValueError, match=r"\(N >= 2, 3\)"):
+        learner.fit_standardizer(observations[:, :2])
+    plain = make_algorithm("iql", (3,), 1, IQLConfig(hidden=8, standardize=False))
+    plain.fit_standardizer(observations)  # off: the observations reach the MLPs as they are
+    assert isinstance(plain.networks["encoder"], torch.nn.Identity)
 
 
 def test_eta_is_an_offline_policy_on_the_datasets_states_that_augment_takes(
@@ -623,6 +665,12 @@ def test_eta_is_an_offline_policy_on_the_datasets_states_that_augment_takes(
     assert main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["obs_shape"] == [5] and np.isfinite(summary["final_return_mean"])
+    # train() fitted the standardisation on the dataset's states
+    learner = load_algorithm(out)
+    states = load_offline_data("s2p/cartpole-swingup-random", progress=False).states
+    np.testing.assert_allclose(
+        learner.networks["encoder"].mean.numpy(), states.mean(0), atol=0.1 * states.std(0).max()
+    )
     policy = rollout_policy(str(out), 1)
     actions = policy(np.zeros((4, 5), np.float32), np.random.default_rng(0))
     assert actions.shape == (4, 1) and np.all(np.abs(actions) <= 1)

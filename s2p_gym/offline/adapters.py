@@ -35,7 +35,7 @@ import functools
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -194,7 +194,10 @@ def _segments(data: Any) -> list[tuple[np.ndarray, bool]]:
 
 
 def d3rlpy_arrays(
-    data: Any, frame_stack: int = 3, synthetic_only: bool = False
+    data: Any,
+    frame_stack: int = 3,
+    synthetic_only: bool = False,
+    observation: Literal["pixels", "state"] = "pixels",
 ) -> dict[str, np.ndarray]:
     """The step-aligned arrays of a d3rlpy 2.x ``MDPDataset`` for an ``OfflineData``.
 
@@ -213,7 +216,12 @@ def d3rlpy_arrays(
     alone (all runs when ``data`` has no flags, as :class:`~s2p_gym.data.mixing.MixedSampler`
     reads it).
 
-    Returns ``observations`` ``(R, 3k, H, W)`` uint8, ``actions`` ``(R, na)``, ``rewards``
+    ``observation="state"`` stores each row's state vector instead of its frame stack (the
+    learner of a state-based baseline; ``frame_stack`` is then unused, and a dataset without
+    frames can be exported).
+
+    Returns ``observations`` ``(R, 3k, H, W)`` uint8 (``(R, ns)`` float32 for states),
+    ``actions`` ``(R, na)``, ``rewards``
     ``(R, 1)``, ``terminals`` ``(R,)`` and ``timeouts`` ``(R,)`` float32, ``is_padding``
     ``(R,)`` bool marking the appended rows and ``synthetic`` ``(R,)`` bool, the flag of each
     row's run.
@@ -223,8 +231,10 @@ def d3rlpy_arrays(
             "d3rlpy_arrays needs an OfflineData (whole episodes); for a MixedSampler call "
             "to_d3rlpy(sampler), which builds a d3rlpy MixedReplayBuffer."
         )
-    if data.frames_chw is None:
-        raise ValueError("This dataset stores states only; the d3rlpy export writes pixels.")
+    if observation not in ("pixels", "state"):
+        raise ValueError(f"observation is 'pixels' or 'state', got {observation!r}.")
+    if observation == "pixels" and data.frames_chw is None:
+        raise ValueError("This dataset stores states only: export it with observation='state'.")
     frames, transition, padding, flags = [], [], [], []
     for rows, synthetic in _segments(data):
         if synthetic_only and data.synthetic is not None and not synthetic:
@@ -247,8 +257,12 @@ def d3rlpy_arrays(
     actions[real] = data.actions[source_rows[real]]
     rewards[real, 0] = data.rewards[source_rows[real]]
     terminals[real] = data.terminals[source_rows[real]]
+    if observation == "state":
+        observations = np.asarray(data.states[frame_rows], np.float32)
+    else:
+        observations = data.stack_frames(frame_rows, frame_stack)
     return {
-        "observations": data.stack_frames(frame_rows, frame_stack),
+        "observations": observations,
         "actions": actions,
         "rewards": rewards,
         "terminals": terminals,
@@ -296,7 +310,9 @@ def _mixed_buffer_class():
     return MixedBuffer
 
 
-def to_d3rlpy(source: Any, frame_stack: int = 3):
+def to_d3rlpy(
+    source: Any, frame_stack: int = 3, observation: Literal["pixels", "state"] = "pixels"
+):
     """A d3rlpy 2.x dataset of an ``OfflineData`` or a ``MixedSampler``.
 
     An ``OfflineData`` becomes an ``MDPDataset`` of :func:`d3rlpy_arrays` (its episodes in
@@ -311,19 +327,23 @@ def to_d3rlpy(source: Any, frame_stack: int = 3):
     uint8 frames to [0, 1] (without it the networks see 0-255); the observations are already
     frame-stacked, so use no ``FrameStackTransitionPicker`` (it pads short histories with
     zeros, where the s2p datasets repeat the first frame), and evaluate on
-    :func:`~s2p_gym.envs.wrappers.make_stacked` envs.
+    :func:`~s2p_gym.envs.wrappers.make_stacked` envs. ``observation="state"`` exports the
+    state vectors instead (:func:`d3rlpy_arrays`): d3rlpy's learners on states, evaluated on
+    the env made with ``obs_type="state"``.
 
     Raises:
         ImportError: d3rlpy is not installed (it is not a dependency of s2p-gym).
     """
     d3rlpy = _import_d3rlpy()
     if not _is_mixed_sampler(source):
-        return _mdp_dataset(d3rlpy, d3rlpy_arrays(source, frame_stack))
+        return _mdp_dataset(d3rlpy, d3rlpy_arrays(source, frame_stack, observation=observation))
     real_fraction = source.real_fraction
-    real = None if real_fraction == 0.0 else d3rlpy_arrays(source.real, frame_stack)
+    real = None
+    if real_fraction > 0.0:
+        real = d3rlpy_arrays(source.real, frame_stack, observation=observation)
     imagined = None
     if real_fraction < 1.0:
-        imagined = d3rlpy_arrays(source.synthetic, frame_stack, synthetic_only=True)
+        imagined = d3rlpy_arrays(source.synthetic, frame_stack, True, observation)
     if imagined is None or real is None:
         return _mdp_dataset(d3rlpy, real if imagined is None else imagined)
     return _mixed_buffer_class()(

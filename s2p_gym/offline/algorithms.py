@@ -67,6 +67,9 @@ __all__ = [
 
 PIXEL_ENCODER_SETTINGS = ("feature_dim", "encoder_channels", "augment")
 """The :class:`LearnerConfig` fields of the pixel encoder, unused by learners on latents."""
+STANDARDIZE_EPSILON = 1e-3
+"""Added to the std of a vector observation, so that a constant entry stays finite
+(d3rlpy's ``eps``)."""
 
 
 @dataclass
@@ -86,6 +89,11 @@ class LearnerConfig:
     """Channels of each of the encoder's four stride-2 convolutions."""
     augment: bool = True
     """Random-shift (pad 4, random crop) both observations of every batch, as in DrQ."""
+    standardize: bool = True
+    """On vector observations (states, latent features): feed the MLPs ``(x - mean) / std``
+    with the mean and std of the training data (:meth:`OfflineAlgorithm.fit_standardizer`;
+    d3rlpy's ``StandardObservationScaler``). States mix scales: reacher's target offset
+    varies by 0.16, its unbounded shoulder angle by 3. Unused on pixels."""
 
 
 @dataclass
@@ -180,6 +188,20 @@ class _Scalar(nn.Module):
     def __init__(self, value: float) -> None:
         super().__init__()
         self.value = nn.Parameter(torch.tensor(float(value)))
+
+
+class Standardizer(nn.Module):
+    """``(x - mean) / std`` per entry, the encoder of vector observations. The statistics are
+    buffers: they travel with checkpoints and policy files, so a loaded policy acts on raw
+    observations as the trained one did. Identity until fitted."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
 
 
 class GaussianPolicy(nn.Module):
@@ -302,8 +324,8 @@ class OfflineAlgorithm:
         return self.obs_shape[0] if self.on_latents else self.config.feature_dim
 
     def _encoder(self) -> nn.Module:
-        if self.on_latents:
-            return nn.Identity()  # the pretrained latent is the feature (the paper's protocol)
+        if self.on_latents:  # the vector is the feature (the paper's protocol on latents)
+            return Standardizer(self.obs_shape[0]) if self.config.standardize else nn.Identity()
         return PixelEncoder(
             self.obs_shape[0],
             self.obs_shape[1],
@@ -319,6 +341,23 @@ class OfflineAlgorithm:
         self.networks["critic_target"] = TwinCritic(feature, self.action_dim, hidden)
         self.networks["critic_target"].load_state_dict(self.networks["critic"].state_dict())
         self.networks["critic_target"].requires_grad_(False)
+
+    def fit_standardizer(self, observations: np.ndarray) -> None:
+        """Sets the vector observations' standardisation to the mean and std (plus
+        :data:`STANDARDIZE_EPSILON`) of ``observations`` ``(N, D)``, a sample of the training
+        data; a no-op on pixels or with ``standardize`` off."""
+        encoder = self.networks["encoder"]
+        if not isinstance(encoder, Standardizer):
+            return
+        values = np.asarray(observations, np.float64)
+        if values.ndim != 2 or values.shape[1] != self.obs_shape[0] or len(values) < 2:
+            raise ValueError(
+                f"Expected (N >= 2, {self.obs_shape[0]}) observations to standardise with, got "
+                f"{values.shape}."
+            )
+        with torch.no_grad():
+            encoder.mean.copy_(torch.as_tensor(values.mean(0)))
+            encoder.std.copy_(torch.as_tensor(values.std(0) + STANDARDIZE_EPSILON))
 
     def _tensors_of(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         """The batch on the device as ``obs``/``next_obs``: pixels stay uint8 (4x fewer bytes

@@ -16,7 +16,24 @@ import numpy as np
 from s2p_gym.envs.wrappers import FrameStacker
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
-__all__ = ["evaluate_policy", "return_statistics", "score_of"]
+__all__ = [
+    "EVALUATION_SEED_BASE",
+    "evaluate_policy",
+    "evaluate_state_policy",
+    "evaluation_seed",
+    "return_statistics",
+    "score_of",
+]
+
+EVALUATION_SEED_BASE = 1_000_000
+"""Episode seeds of evaluations start here: far from the seeds that built the datasets."""
+
+
+def evaluation_seed(seed: int) -> int:
+    """The first episode seed of a run of training seed ``seed``: the same episodes at every
+    evaluation of a run (a less noisy curve) and across variants, observations and libraries
+    of one seed (a paired comparison)."""
+    return EVALUATION_SEED_BASE + 1000 * seed
 
 
 def _pixels_of(observation: Any) -> np.ndarray:
@@ -115,3 +132,29 @@ def return_statistics(spec: TaskSpec, returns: list[float]) -> dict[str, Any]:
         "normalized_score": score,
         "normalized_std": None if scale is None else std * scale,
     }
+
+
+def evaluate_state_policy(
+    policy: Any, task: str, episodes: int, seed: int, max_episode_steps: int | None = None
+) -> dict[str, Any]:
+    """Episodes of ``policy.act(state)`` on the task's real env with state observations:
+    ``return_mean``/``return_std`` and the normalised score (as
+    :func:`~s2p_gym.offline.evaluation.evaluate_policy` reports them)."""
+    import gymnasium as gym
+
+    spec = get_task(task)
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env = gym.make(spec.env_id, obs_type="state", **kwargs)
+    returns = []
+    try:
+        for episode in range(episodes):
+            state, _ = env.reset(seed=seed + episode)
+            total, done = 0.0, False
+            while not done:
+                state, reward, terminated, truncated, _ = env.step(policy.act(state))
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+    finally:
+        env.close()
+    return return_statistics(spec, returns)

@@ -23,6 +23,13 @@ Variants (``--variants real real+s2p real100k``):
 - ``real+oracle``: as ``real+s2p``, with the same kind of imagined transitions rendered by
   MuJoCo instead of the generator (``s2p-gym augment --oracle``; reacher, cartpole,
   ball-in-cup): what the generator's image errors cost, apart from the dynamics model's.
+
+Observations (``--observation``): ``pixels`` trains on frames (end to end, or in a latent
+model's space with ``--latent-model``); ``state`` trains on the datasets' state vectors and
+scores on the real env's state observations, the rungs of the ladder that ask whether the
+learner is sound and whether imagined transitions help before any picture is drawn. On
+states, ``real+s2p`` and ``real+oracle`` read the same imagined states (their frames are
+not used).
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ from s2p_gym.offline.train import (
     Evaluator,
     OfflineTrainConfig,
     latent_evaluator,
+    state_evaluator,
     train,
 )
 from s2p_gym.plot import Series, line_plot
@@ -68,6 +76,8 @@ __all__ = [
     "run_experiment",
 ]
 
+Observation = Literal["pixels", "state"]
+"""What the learners see: frames (or their latent features), or the state vectors."""
 Variant = Literal["real", "real+s2p", "real100k", "s2p", "real+oracle"]
 """The data a run of the experiment trains on (see the module docstring)."""
 VARIANTS: tuple[Variant, ...] = ("real", "real+s2p", "real100k", "s2p", "real+oracle")
@@ -123,6 +133,9 @@ class ExperimentConfig:
     for ``real+oracle``; required by it."""
     ratio: float = 0.5
     """Share f of real transitions in each ``real+s2p`` batch (paper: 0.5)."""
+    observation: Observation = "pixels"
+    """``pixels``: frames (end to end, or through ``latent_model``); ``state``: the datasets'
+    state vectors, scored on the real env's states (see the module docstring)."""
     latent_model: str | None = None
     """Run folder of a pretrained latent model (``s2p-gym train latent``): the learners train
     in its latent space, on every dataset's frames encoded once and cached, and act through
@@ -155,6 +168,13 @@ class ExperimentConfig:
             raise ValueError(f"workers must be >= 1, got {self.workers}.")
         if not 0.0 <= self.ratio <= 1.0:
             raise ValueError(f"ratio is a share of each batch, in [0, 1]; got {self.ratio}.")
+        if self.observation not in ("pixels", "state"):
+            raise ValueError(f"observation is pixels or state, got {self.observation!r}.")
+        if self.observation == "state" and self.latent_model is not None:
+            raise ValueError(
+                "A latent model encodes frames; with --observation state the learners read the "
+                "states: drop --latent-model, or train on pixels."
+            )
         parse_dataset(self.dataset)  # a dataset the runner cannot name fails here
 
     @property
@@ -230,10 +250,15 @@ class DatasetBatchSources:
     """
 
     def __init__(
-        self, progress: bool = True, latent_model: str | None = None, device: str = "auto"
+        self,
+        progress: bool = True,
+        latent_model: str | None = None,
+        device: str = "auto",
+        observation: Observation = "pixels",
     ) -> None:
         self.progress, self.latent_model, self.device = progress, latent_model, device
         """``device``: where the latent model encodes the frames (the runs' device)."""
+        self.observation = observation
         self._cache: dict[str, Any] = {}
 
     def _datasets(self, variant: str, config: ExperimentConfig) -> list[str]:
@@ -253,7 +278,9 @@ class DatasetBatchSources:
         if dataset not in self._cache:
             try:
                 data = load_dataset_source(dataset, self.progress)
-                if self.latent_model is not None:
+                if self.observation == "state":
+                    data = LatentData(data, data.states)  # the states are the features
+                elif self.latent_model is not None:
                     features = cached_features(self.latent_model, dataset, device=self.device)
                     data = LatentData(data, features)
                 self._cache[dataset] = data
@@ -332,12 +359,14 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
             f"{'-' if paper is None else f'{paper:.2f}'} |"
         )
     learner = asdict(train_config.learner())
-    if config.latent_model is not None:  # no pixel encoder to describe
+    if config.latent_model is not None or config.observation == "state":  # no pixel encoder
         learner = {k: v for k, v in learner.items() if k not in PIXEL_ENCODER_SETTINGS}
     settings = ", ".join(
         f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in learner.items()
     )
-    if config.latent_model is None:
+    if config.observation == "state":
+        protocol = "on the datasets' state vectors, scored on the real env's states."
+    elif config.latent_model is None:
         protocol = (
             f"frame stack {train_config.frame_stack}. A small DrQ-style encoder trained end to "
             "end by the critic, not the paper's pretrained SLAC latent model, so scores are "
@@ -371,8 +400,11 @@ def _train_or_reuse(
         "transitions": len(source) if hasattr(source, "__len__") else None,
         "experiment": str(config.out_dir()),
         "latent_model": config.latent_model,
+        "observation": config.observation,
     }
-    if evaluator is None and config.latent_model is not None:
+    if evaluator is None and config.observation == "state":
+        evaluator = state_evaluator(config.train, config.task, seed)
+    elif evaluator is None and config.latent_model is not None:
         model = LatentModel.load(config.latent_model, device=resolve_device(config.run.device))
         evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
@@ -500,7 +532,7 @@ def run_experiment(
     out = _start_experiment(config)
     if config.workers == 1 and config.parallel.executor == "local":
         make_batch_source = make_batch_source or DatasetBatchSources(
-            latent_model=config.latent_model, device=str(device)
+            latent_model=config.latent_model, device=str(device), observation=config.observation
         )
         summaries = [
             _train_or_reuse(config, variant, seed, make_batch_source, evaluator)
@@ -546,7 +578,12 @@ def _write_results(
         if of_variant:
             results[variant] = _variant_results(config, variant, of_variant)
 
-    payload = {"config": asdict(config), "dataset": config.dataset_name, "variants": results}
+    payload = {
+        "config": asdict(config),
+        "dataset": config.dataset_name,
+        "observation": config.observation,
+        "variants": results,
+    }
     write_json(out / "results.json", payload)
     with atomic_path(out / "results.md", overwrite=True) as temp:
         temp.write_text(_results_markdown(config, results))
@@ -558,8 +595,8 @@ _WORKER: dict[str, Any] = {}
 """A worker's batch sources, built once and reused by the runs it trains."""
 
 
-def _init_worker(latent_model: str | None, device: str) -> None:
-    _WORKER["sources"] = DatasetBatchSources(False, latent_model, device)
+def _init_worker(latent_model: str | None, device: str, observation: Observation) -> None:
+    _WORKER["sources"] = DatasetBatchSources(False, latent_model, device, observation)
 
 
 def _train_job(job: tuple[ExperimentConfig, Variant, int]) -> dict[str, Any]:
@@ -584,7 +621,7 @@ def _train_in_workers(config: ExperimentConfig, jobs: list[tuple[Variant, int]])
         config.workers,
         config.parallel,
         _init_worker,
-        (config.latent_model, config.run.device),
+        (config.latent_model, config.run.device, config.observation),
         device=config.run.device,
     )
     for (_, variant, seed), summary in zip(pending, trained, strict=True):

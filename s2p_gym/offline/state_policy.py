@@ -17,13 +17,11 @@ from typing import Any
 from s2p_gym.config import Inline
 from s2p_gym.data.ids import DatasetId, dataset_name
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.offline.evaluation import return_statistics
 from s2p_gym.offline.latent_features import LatentData
-from s2p_gym.offline.train import Evaluator, OfflineTrainConfig, train
-from s2p_gym.tasks import get_task
+from s2p_gym.offline.train import OfflineTrainConfig, state_evaluator, train
 from s2p_gym.training.run import RunConfig
 
-__all__ = ["StatePolicyConfig", "evaluate_state_policy", "train_state_policy"]
+__all__ = ["StatePolicyConfig", "train_state_policy"]
 
 
 @dataclass
@@ -44,39 +42,6 @@ class StatePolicyConfig:
         default_factory=lambda: RunConfig(out="runs/eta/{dataset}", threads=1)
     )
     """The run folder, resume flag, device and threads."""
-
-
-def evaluate_state_policy(
-    policy: Any, task: str, episodes: int, seed: int, max_episode_steps: int | None = None
-) -> dict[str, Any]:
-    """Episodes of ``policy.act(state)`` on the task's real env with state observations:
-    ``return_mean``/``return_std`` and the normalised score (as
-    :func:`~s2p_gym.offline.evaluation.evaluate_policy` reports them)."""
-    import gymnasium as gym
-
-    spec = get_task(task)
-    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
-    env = gym.make(spec.env_id, obs_type="state", **kwargs)
-    returns = []
-    try:
-        for episode in range(episodes):
-            state, _ = env.reset(seed=seed + episode)
-            total, done = 0.0, False
-            while not done:
-                state, reward, terminated, truncated, _ = env.step(policy.act(state))
-                total += float(reward)
-                done = terminated or truncated
-            returns.append(total)
-    finally:
-        env.close()
-    return return_statistics(spec, returns)
-
-
-def state_evaluator(config: OfflineTrainConfig, task: str, seed: int) -> Evaluator:
-    """The real-env evaluator of a learner on states, the same episodes at every evaluation."""
-    return lambda learner, step: evaluate_state_policy(
-        learner, task, config.eval_episodes, 1_000_000 + 1000 * seed
-    )
 
 
 def train_state_policy(config: StatePolicyConfig) -> dict[str, Any]:

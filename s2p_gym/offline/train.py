@@ -42,7 +42,7 @@ from s2p_gym.offline.algorithms import (
     OfflineAlgorithm,
     make_algorithm,
 )
-from s2p_gym.offline.evaluation import evaluate_policy
+from s2p_gym.offline.evaluation import evaluate_policy, evaluate_state_policy, evaluation_seed
 from s2p_gym.offline.latent_features import LatentPolicy
 from s2p_gym.plot import Series, line_plot
 from s2p_gym.tasks import get_task
@@ -55,12 +55,18 @@ __all__ = [
     "OfflineTrainConfig",
     "latent_evaluator",
     "read_eval_log",
+    "state_evaluator",
     "train",
 ]
 
 EVAL_HEADER = ["step", "return_mean", "return_std", "normalized_score", "normalized_std"]
 CHECKPOINT = "learner"
 """Name of the checkpoint files in each checkpoint folder (``learner.safetensors``/``.json``)."""
+
+STANDARDIZER_SAMPLE = 10_000
+"""Transitions drawn (with replacement) to fit a vector learner's standardisation."""
+STANDARDIZER_STREAM = 1
+"""Second word of the seed of the standardisation's sample."""
 
 Evaluator = Callable[[OfflineAlgorithm, int], dict[str, Any]]
 
@@ -168,13 +174,11 @@ def _real_env_evaluator(
     config: OfflineTrainConfig, task: str, seed: int, image_size: int
 ) -> Evaluator:
     def evaluate(algorithm: OfflineAlgorithm, step: int) -> dict[str, Any]:
-        # The same episodes at every evaluation of a seed (a less noisy curve), and the same
-        # across variants of one seed (a paired comparison).
         return evaluate_policy(
             algorithm,
             task,
             episodes=config.eval_episodes,
-            seed=1_000_000 + 1000 * seed,
+            seed=evaluation_seed(seed),
             frame_stack=config.frame_stack,
             image_size=image_size,
         )
@@ -192,12 +196,20 @@ def latent_evaluator(config: OfflineTrainConfig, task: str, seed: int, model) ->
             LatentPolicy(model, algorithm),
             task,
             episodes=config.eval_episodes,
-            seed=1_000_000 + 1000 * seed,
+            seed=evaluation_seed(seed),
             frame_stack=1,
             image_size=model.config.image_size,
         )
 
     return evaluate
+
+
+def state_evaluator(config: OfflineTrainConfig, task: str, seed: int) -> Evaluator:
+    """The real-env evaluator of a learner on states (the env's ``obs_type="state"``), on the
+    same episodes as :func:`_real_env_evaluator`'s."""
+    return lambda learner, step: evaluate_state_policy(
+        learner, task, config.eval_episodes, evaluation_seed(seed)
+    )
 
 
 def _build_learner(
@@ -213,9 +225,15 @@ def _build_learner(
         )
     obs_shape = tuple(int(n) for n in probe[key].shape[1:])
     torch.manual_seed(seed)
-    return make_algorithm(
+    algorithm = make_algorithm(
         config.algo, obs_shape, int(probe["action"].shape[-1]), config.learner(), device, seed
     )
+    if algorithm.on_latents:
+        # A stream of its own: the batches stay those of a learner without standardisation.
+        sample_rng = np.random.default_rng([seed, STANDARDIZER_STREAM])
+        sample = batch_source.sample(STANDARDIZER_SAMPLE, sample_rng, config.frame_stack)
+        algorithm.fit_standardizer(sample["latent"])
+    return algorithm
 
 
 def _checkpoint_writer(
