@@ -411,6 +411,15 @@ def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
     # How it runs may change: threads, device, workers.
     same = dataclasses.replace(config, run=dataclasses.replace(resume, threads=2))
     run_experiment(same, lambda variant, config: tiny_data(), fake_evaluator)
+    # It may grow: a variant with the dataset only it reads, and a seed; the record keeps all.
+    grown = dataclasses.replace(
+        same, variants=("real+s2p",), seeds=2, synthetic_dataset="s2p/reacher-easy-random-x"
+    )
+    results = run_experiment(grown, lambda variant, config: tiny_data(), fake_evaluator)
+    assert results["variants"]["real+s2p"]["finished"] == 2
+    record = json.loads((tmp_path / "exp" / "experiment.json").read_text())
+    assert record["variants"] == ["real", "real+s2p"] and record["seeds"] == 2
+    assert (tmp_path / "exp" / "real" / "seed0" / "summary.json").is_file()
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):
@@ -508,6 +517,7 @@ def test_experiment_config_ids_and_errors():
     config = ExperimentConfig(dataset="s2p/walker-walk-expert-v0")
     assert parse_dataset("s2p/walker-walk-expert-v0") == ("walker-walk", "expert")
     assert parse_dataset("runs/d100k/s2p/cheetah-run-mixed-v0") == ("cheetah-run", "mixed")
+    assert parse_dataset("s2p/reacher-easy-random-states-v0") == ("reacher-easy", "random")
     assert config.synthetic_id() == "s2p/walker-walk-expert-s2p"
     assert config.task == "walker-walk"
     assert config.out_dir() == Path("runs/offline/walker-walk-expert-iql")

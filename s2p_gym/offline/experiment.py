@@ -44,7 +44,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
-from s2p_gym.data.ids import DatasetId
+from s2p_gym.data.ids import STATES_SUFFIX, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.mixing import MixedSampler
 from s2p_gym.devices import resolve_device
@@ -105,9 +105,12 @@ MakeBatchSource = Callable[[str, "ExperimentConfig"], BatchSource]
 
 def parse_dataset(dataset: str) -> tuple[str, str]:
     """``"s2p/reacher-easy-random[-v0]"`` (or a dataset folder) -> ``("reacher-easy",
-    "random")``; the kind is whatever follows the task (``"random-s2p"`` for synthetic ids)."""
+    "random")``; the kind is whatever follows the task (``"random-s2p"`` for synthetic ids).
+    A states-only build names the cell of its pixel build (``s2p/reacher-easy-random-states``
+    -> ``"random"``): the same recipe, the same transitions, without the frames."""
     parsed = DatasetId.from_id_or_folder(dataset)
-    return parsed.task, parsed.name.removeprefix(f"{parsed.task}-")
+    kind = parsed.name.removeprefix(f"{parsed.task}-").replace(STATES_SUFFIX, "", 1)
+    return parsed.task, kind
 
 
 OUT_TEMPLATE = "runs/offline/{dataset}-{algo}"
@@ -443,10 +446,18 @@ def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list
 
 RESUMABLE_SETTINGS = frozenset(
     {"report_only", "workers", "parallel", "run.resume", "run.device", "run.threads"}
-    | {"run.max_minutes"}
+    | {"run.max_minutes", "variants", "seeds"}
 )
-"""Settings that say how an experiment runs, not what it trains: ``--resume`` may change them.
-Every other setting must match the experiment's record, or its seeds would mix settings."""
+"""Settings that say how an experiment runs, or how many runs it holds, not what a run
+trains: ``--resume`` may change them (more variants or seeds grow the experiment: the ladder
+adds a rung's variant to the runs of the rungs before it). Every other setting must match the
+experiment's record, or its seeds would mix settings."""
+VARIANT_DATASETS = {
+    "synthetic_dataset": ("real+s2p", "s2p"),
+    "real100k_dataset": ("real100k",),
+    "oracle_dataset": ("real+oracle",),
+}
+"""The settings that only some variants read: free to set while the record has none of them."""
 
 
 def _flat_settings(settings: dict, prefix: str = "") -> dict[str, Any]:
@@ -477,8 +488,11 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{out} holds an experiment; pass --resume to continue it (finished runs are "
                 "skipped, interrupted ones resume), or choose another --out."
             )
-        saved = _flat_settings(json.loads(record.read_text()))
-        asked = _flat_settings(asdict(config))
+        saved_record = json.loads(record.read_text())
+        saved, asked = _flat_settings(saved_record), _flat_settings(asdict(config))
+        for name, readers in VARIANT_DATASETS.items():
+            if not set(readers) & set(saved_record["variants"]):
+                saved.pop(name, None), asked.pop(name, None)
         differ = sorted(
             name for name in saved.keys() | asked.keys() if saved.get(name) != asked.get(name)
         )
@@ -490,6 +504,12 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 f"{out} holds an experiment with other settings ({details}). Resume it with "
                 "its own settings (experiment.json), or choose another --out."
             )
+        # What the folder holds: every variant and seed ever asked.
+        grown = json.loads(json.dumps(asdict(config)))
+        grown["variants"] = list(dict.fromkeys([*saved_record["variants"], *config.variants]))
+        grown["seeds"] = max(saved_record["seeds"], config.seeds)
+        if grown != saved_record:
+            write_json(record, grown)
     else:
         out.mkdir(parents=True, exist_ok=True)
         write_json(record, asdict(config))
