@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# The Table 1 ladder (docs/results/offline-rl.md#the-ladder): runs or resumes every rung of
+# every cell whose inputs can be made here, then rewrites the report from whatever finished.
+#
+#   bash benchmarks/table1_ladder.sh OUT [RUNG...]
+#   bash benchmarks/table1_ladder.sh runs/ladder 0          # rung 0 alone
+#   PEER_PYTHON=/path/to/d3rlpy-venv/bin/python bash benchmarks/table1_ladder.sh runs/ladder peer
+#
+# Rung 0 (is the learner sound?): IQL on each cell's 50k real states (variant real) and on
+# 100k (real100k, cells in CELLS_100K), SEEDS seeds of STEPS updates. "peer", its check:
+# d3rlpy's IQL on the same states (PEER_PYTHON: a venv with d3rlpy, which pins its own
+# gymnasium; .ci/d3rlpy_tests makes one), seeds PEER_SEEDS, scored by the same evaluation.
+# The two are separate jobs so that they can run side by side, one core each.
+#
+# Every input is rebuilt from its id and seed where missing: the states-only datasets
+# (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
+# 100k ones in a Minari root of their own under OUT. Every run resumes from its checkpoint
+# (`experiment --resume`; a peer run restarts), and each experiment's results.json is copied
+# to benchmarks/results/table1/ as it finishes, so a later sitting continues where this one
+# stopped, on this machine or an empty one.
+set -euo pipefail
+out=${1:?usage: table1_ladder.sh OUT [RUNG...]}
+shift
+rungs=("${@:-0}")
+cells=(${CELLS:-reacher-easy-random cartpole-swingup-random ball-in-cup-catch-random cheetah-run-mixed})
+cells_100k=" ${CELLS_100K:-reacher-easy-random cartpole-swingup-random} "
+seeds=${SEEDS:-3}
+steps=${STEPS:-100000}
+peer_seeds=(${PEER_SEEDS:-0})
+results=benchmarks/results/table1
+export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
+S2P="python -m s2p_gym"
+mkdir -p "$out" "$results/peer"
+
+has_dataset() {  # has_dataset ID [ROOT]
+  MINARI_DATASETS_PATH=${2:-${MINARI_DATASETS_PATH:-$HOME/.minari/datasets}} python -c \
+    "import minari, s2p_gym, sys; minari.load_dataset(sys.argv[1])" "$1" >/dev/null 2>&1
+}
+
+states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k states datasets
+  local cell=$1
+  has_dataset "s2p/$cell-states" || $S2P datasets build "$cell" --states-only
+  if [[ $cells_100k == *" $cell "* ]]; then
+    has_dataset "s2p/$cell-states" "$out/datasets-100k" ||
+      MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --states-only \
+        --steps 100000
+  fi
+}
+
+experiment() {  # experiment CELL NAME VARIANT... : one experiment folder, resumed if begun
+  local cell=$1 name=$2
+  shift 2
+  local folder=$out/$name/$cell-iql extra=()
+  [ -f "$folder/experiment.json" ] && extra+=(--resume)
+  [[ " $* " == *" real100k "* ]] &&
+    extra+=(--real100k-dataset "$out/datasets-100k/s2p/$cell-states-v0")
+  $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$seeds" \
+    --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
+  cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
+}
+
+for rung in "${rungs[@]}"; do
+  case $rung in
+  0)
+    # real on every cell first (the column every later rung compares with), then real100k.
+    for cell in "${cells[@]}"; do
+      states_inputs "$cell"
+      experiment "$cell" state real
+    done
+    for cell in "${cells[@]}"; do
+      [[ $cells_100k == *" $cell "* ]] && experiment "$cell" state real real100k
+    done
+    ;;
+  peer)
+    for cell in "${cells[@]}"; do
+      states_inputs "$cell"
+      for seed in "${peer_seeds[@]}"; do
+        "${PEER_PYTHON:?set PEER_PYTHON to a python with d3rlpy}" benchmarks/peer_learners.py \
+          "s2p/$cell-states" --algo iql --seed "$seed" --steps "$steps" --out "$results/peer"
+      done
+    done
+    ;;
+  *) echo "rung $rung: not prepared yet (rungs: 0, peer)" >&2 && exit 2 ;;
+  esac
+done
+python benchmarks/table1_report.py --ladder "$results" --out docs/results/table1-ladder.md
