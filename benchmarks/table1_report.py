@@ -9,6 +9,17 @@ copied to ``--copy-to`` as ``<prefix><dataset>_<algo>_<file>``.
 
 python benchmarks/table1_report.py runs/table1/reacher-easy-random-iql \
     --copy-to benchmarks/results/table1 --prefix latent_
+
+``--ladder DIR --out FILE`` writes the ladder's report instead (issue 32: the rungs states,
+oracle pixels, S2P pixels on four cells) from the results JSONs committed under DIR
+(``<rung>_<cell>_iql.json`` as ``benchmarks/table1_ladder.sh`` copies them, and d3rlpy's check
+in ``DIR/peer/``): per cell and variant the final score over seeds, the mean of each seed's
+evaluations from half way on, the paper's figure, and the difference to ``real`` with a 95 %
+bootstrap interval over seeds, read as "helps" (the interval above 0), "hurts" (below) or
+"no evidence"; one plot per cell with every rung's curves (``docs/images/``).
+
+python benchmarks/table1_report.py --ladder benchmarks/results/table1 \
+    --out docs/results/table1-ladder.md
 """
 
 from __future__ import annotations
@@ -65,12 +76,144 @@ def cell_table(results: dict) -> list[str]:
     return lines
 
 
+LADDER_CELLS = (
+    "reacher-easy-random",
+    "cartpole-swingup-random",
+    "ball-in-cup-catch-random",
+    "cheetah-run-mixed",
+)
+RUNGS = {"state": "states", "pixel": "pixels"}
+"""The prefix of a ladder results file and the observation it names."""
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def bootstrap_difference(values: list[float], reference: list[float], seed: int = 0):
+    """The difference of the means and its 95 % bootstrap interval, seeds resampled with
+    replacement within each variant."""
+    rng = np.random.default_rng(seed)
+    values, reference = np.asarray(values), np.asarray(reference)
+    draws = rng.choice(values, (BOOTSTRAP_RESAMPLES, len(values))).mean(1)
+    draws -= rng.choice(reference, (BOOTSTRAP_RESAMPLES, len(reference))).mean(1)
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return float(values.mean() - reference.mean()), float(low), float(high)
+
+
+def reading(low: float, high: float) -> str:
+    return "helps" if low > 0 else "hurts" if high < 0 else "no evidence"
+
+
+def run_scores(run: dict, start: int) -> tuple[float, float]:
+    """A run's final score and the mean of its evaluations from ``start`` on."""
+    late = [row["normalized_score"] for row in run["evaluations"] if row["step"] >= start]
+    return run["final_normalized_score"], float(np.mean(late))
+
+
+def ladder_rows(results: dict, observation: str) -> list[str]:
+    """The rows of one results file: one per variant."""
+    start = results["config"]["train"]["steps"] // 2
+    variants, rows = results["variants"], []
+    for name, entry in variants.items():
+        finals, lates = zip(*(run_scores(run, start) for run in entry["runs"]), strict=True)
+        per_seed = ", ".join(f"{value:.1f}" for value in finals)
+        against = ""
+        if name != "real" and "real" in variants and len(finals) > 1:
+            reference = [run["final_normalized_score"] for run in variants["real"]["runs"]]
+            difference, low, high = bootstrap_difference(list(finals), reference)
+            against = f"{difference:+.1f} [{low:+.1f}, {high:+.1f}]: {reading(low, high)}"
+        paper = "-" if entry["paper"] is None else f"{entry['paper']:.2f}"
+        rows.append(
+            f"| {observation} | {name} | {len(finals)} | {np.mean(finals):.1f} +- "
+            f"{np.std(finals):.1f} ({per_seed}) | {np.mean(lates):.1f} +- {np.std(lates):.1f} "
+            f"| {paper} | {against} |"
+        )
+    return rows
+
+
+def peer_rows(peers: list[dict]) -> list[str]:
+    if not peers:
+        return []
+    finals = [peer["final_normalized_score"] for peer in peers]
+    lates = [peer["late_mean"] for peer in peers]
+    per_seed = ", ".join(f"{value:.1f}" for value in finals)
+    return [
+        f"| states | {peers[0]['library']} {peers[0]['algo'].upper()} (check) | {len(peers)} | "
+        f"{np.mean(finals):.1f} +- {np.std(finals):.1f} ({per_seed}) | {np.mean(lates):.1f} "
+        f"+- {np.std(lates):.1f} | | |"
+    ]
+
+
+def ladder_plot(path: Path, cell: str, files: dict[str, dict], peers: list[dict]) -> None:
+    from s2p_gym.plot import Series, line_plot
+
+    series = []
+    for observation, results in files.items():
+        for name, entry in results["variants"].items():
+            curve = entry["curve"]
+            series.append(
+                Series(f"{observation}: {name}", curve["steps"], curve["mean"], std=curve["std"])
+            )
+    if peers:
+        steps = [row["step"] for row in peers[0]["curve"]]
+        scores = np.mean([[row["normalized_score"] for row in p["curve"]] for p in peers], 0)
+        series.append(Series(f"states: d3rlpy {peers[0]['algo'].upper()}", steps, list(scores)))
+    line_plot(
+        path,
+        series,
+        title=f"{cell}: IQL, mean +- std over seeds",
+        xlabel="gradient steps",
+        ylabel="normalised score",
+    )
+
+
+def ladder_report(directory: Path, out: Path) -> None:
+    lines = [
+        "# The Table 1 ladder: results so far",
+        "",
+        "Written by `python benchmarks/table1_report.py --ladder benchmarks/results/table1 "
+        "--out docs/results/table1-ladder.md` from the committed results; what the rungs are "
+        "and how to read them: [offline-rl.md](offline-rl.md#the-ladder). Scores are "
+        "normalised; final = the last evaluation (10 real episodes); late = each seed's mean "
+        "over its evaluations from half way on; against real = difference of the final means "
+        "with its 95 % bootstrap interval over seeds.",
+        "",
+    ]
+    for cell in LADDER_CELLS:
+        key = cell.replace("-", "_")
+        files = {
+            observation: json.loads(path.read_text())
+            for prefix, observation in RUNGS.items()
+            if (path := directory / f"{prefix}_{key}_iql.json").is_file()
+        }
+        peers = [json.loads(p.read_text()) for p in sorted(directory.glob(f"peer/{cell}_iql_*"))]
+        lines += [f"## {cell}", ""]
+        if not files and not peers:
+            lines += ["Not run yet.", ""]
+            continue
+        lines += [
+            "| observation | variant | seeds | final: mean +- std (per seed) | late | paper "
+            "(pixels) | against real |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for observation, results in files.items():
+            lines += ladder_rows(results, observation)
+        lines += peer_rows(peers)
+        image = out.parent.parent / "images" / f"table1_ladder_{key}.png"
+        ladder_plot(image, cell, files, peers)
+        lines += ["", f"![{cell}](../images/{image.name})", ""]
+    out.write_text("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("experiments", nargs="+")
+    parser.add_argument("experiments", nargs="*")
     parser.add_argument("--copy-to", default=None)
     parser.add_argument("--prefix", default="")
+    parser.add_argument("--ladder", default=None, help="folder of the ladder's results JSONs")
+    parser.add_argument("--out", default="docs/results/table1-ladder.md")
     args = parser.parse_args()
+    if args.ladder:
+        ladder_report(Path(args.ladder), Path(args.out))
+        return
     for folder in map(Path, args.experiments):
         results = json.loads((folder / "results.json").read_text())
         print("\n".join(cell_table(results)) + "\n")

@@ -429,6 +429,11 @@ def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list
             "final_normalized_score": s["final_normalized_score"],
             "final_return_mean": s["final_return_mean"],
             "transitions": s.get("metadata", {}).get("transitions"),
+            # each seed's curve, so that a report needs no run folder (late means, plots)
+            "evaluations": [
+                {key: row[key] for key in ("step", "normalized_score", "return_mean")}
+                for row in s["evaluations"]
+            ],
         }
         for s in summaries
     ]
