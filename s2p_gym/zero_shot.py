@@ -269,12 +269,11 @@ def walker_run(config: WalkerRunConfig) -> dict:
     renderer = FrameRenderer(S2PGenerator.load(generator_folder, device=device), compute.precision)
     count = config.episodes or source.total_episodes
     spec = get_task("walker-run")
-    env_spec = gym.spec(spec.env_id)
-    env_spec.kwargs = {
-        **env_spec.kwargs,
-        "image_size": renderer.image_size,
-        "obs_type": "pixels_state",
-    }
+    registered = gym.spec(spec.env_id)  # the registry's own object: replaced, not mutated
+    env_spec = replace(
+        registered,
+        kwargs={**registered.kwargs, "image_size": renderer.image_size, "obs_type": "pixels_state"},
+    )
     returns: list[float] = []
     lengths: list[int] = []
     start = time.perf_counter()

@@ -65,8 +65,11 @@ def test_cheetah_jump_relabels_and_augments_from_high_states(tmp_path):
 
 
 def test_walker_run_pixels_start_from_the_real_reset_frame(tmp_path):
+    import gymnasium as gym
+
     build_dataset(BuildConfig(name="walker-run-random", steps=500, states_only=True))
     generator, _ = save_tiny_models(tmp_path, 24, 6)
+    registered = dict(gym.spec("S2P/WalkerRun-v0").kwargs)
     card = walker_run(
         WalkerRunConfig(states_dataset="s2p/walker-run-random-states", generator=generator)
     )
@@ -78,7 +81,8 @@ def test_walker_run_pixels_start_from_the_real_reset_frame(tmp_path):
     np.testing.assert_array_equal(episode.observations["state"], states.observations)
     np.testing.assert_array_equal(episode.rewards, states.rewards)
     assert not episode.infos["synthetic"][0] and episode.infos["synthetic"][1:].all()
-    import gymnasium as gym
+    # the dataset's env spec is a copy: the registered env keeps its own settings
+    assert gym.spec("S2P/WalkerRun-v0").kwargs == registered
 
     env = gym.make("S2P/WalkerRun-v0", image_size=SIZE).unwrapped
     real_first = env.render_physics_state(states.infos["physics"][0], states.infos["scene"][0])
