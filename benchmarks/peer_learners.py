@@ -11,7 +11,8 @@ gymnasium, so this runs in the d3rlpy venv (``.ci/d3rlpy_tests`` makes one):
         --out benchmarks/results/table1/peer
 
 One JSON per run, ``<out>/<task>-<kind>_<algo>_seed<k>.json``, written when the run ends
-(a finished run is skipped): the curve (return and normalised score every ``--eval-every``
+(a finished run is skipped; ``.partial.json`` holds the curve so far while it runs, and a run
+cut short starts again): the curve (return and normalised score every ``--eval-every``
 updates), the final score, the mean of the evaluations from half way on, and updates/s.
 """
 
@@ -70,6 +71,7 @@ def main() -> None:
     source = DatasetId.from_id_or_folder(args.dataset)
     cell = f"{source.task}-{source.kind}"
     path = Path(args.out) / f"{cell}_{args.algo}_seed{args.seed}.json"
+    partial = path.with_suffix(".partial.json")
     if path.is_file():
         print(f"{path} exists: finished earlier")
         return
@@ -94,28 +96,33 @@ def main() -> None:
         step = epoch * args.eval_every
         curve.append({"step": step} | {k: result[k] for k in ("return_mean", "normalized_score")})
         score = result["normalized_score"]
-        print(f"{cell} {args.algo} seed {args.seed}: {step} updates, score {score:.1f}")
+        print(f"{cell} {args.algo} seed {args.seed}: {step} updates, score {score:.1f}", flush=True)
+        # The curve so far, after every evaluation: a run cut short still reports.
+        write_json(partial, _record(args, d3rlpy.__version__, curve, step / update_seconds))
         started = time.perf_counter()
+    write_json(path, _record(args, d3rlpy.__version__, curve, args.steps / update_seconds))
+    partial.unlink()
+    print(json.dumps({"final": curve[-1]["normalized_score"]}))
+
+
+def _record(args, version: str, curve: list[dict], updates_per_s: float) -> dict:
     scores = [row["normalized_score"] for row in curve]
     late = [row["normalized_score"] for row in curve if row["step"] >= args.steps // 2]
-    write_json(
-        path,
-        {
-            "dataset": args.dataset,
-            "observation": "state",
-            "library": f"d3rlpy {d3rlpy.__version__}",
-            "algo": args.algo,
-            "seed": args.seed,
-            "config": {"batch_size": 256, "observation_scaler": "standard", "defaults": True},
-            "steps": args.steps,
-            "eval_episodes": args.eval_episodes,
-            "curve": curve,
-            "final_normalized_score": scores[-1],
-            "late_mean": float(np.mean(late)),
-            "updates_per_s": args.steps / update_seconds,
-        },
-    )
-    print(json.dumps({"final": scores[-1], "late_mean": float(np.mean(late))}))
+    return {
+        "dataset": args.dataset,
+        "observation": "state",
+        "library": f"d3rlpy {version}",
+        "algo": args.algo,
+        "seed": args.seed,
+        "config": {"batch_size": 256, "observation_scaler": "standard", "defaults": True},
+        "steps": args.steps,
+        "finished": curve[-1]["step"] >= args.steps,
+        "eval_episodes": args.eval_episodes,
+        "curve": curve,
+        "final_normalized_score": scores[-1],
+        "late_mean": float(np.mean(late)) if late else None,
+        "updates_per_s": updates_per_s,
+    }
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@
 # Rung 0 (is the learner sound?): IQL on each cell's 50k real states (variant real) and on
 # 100k (real100k, cells in CELLS_100K), SEEDS seeds of STEPS updates. "peer", its check:
 # d3rlpy's IQL on the same states (PEER_PYTHON: a venv with d3rlpy, which pins its own
-# gymnasium; .ci/d3rlpy_tests makes one), seeds PEER_SEEDS, scored by the same evaluation.
+# gymnasium; .ci/d3rlpy_tests makes one), seeds PEER_SEEDS, PEER_STEPS updates (d3rlpy's
+# batch is 256: half our speed per update), scored by the same evaluation.
 # The two are separate jobs so that they can run side by side, one core each.
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
@@ -76,7 +77,8 @@ for rung in "${rungs[@]}"; do
       states_inputs "$cell"
       for seed in "${peer_seeds[@]}"; do
         "${PEER_PYTHON:?set PEER_PYTHON to a python with d3rlpy}" benchmarks/peer_learners.py \
-          "s2p/$cell-states" --algo iql --seed "$seed" --steps "$steps" --out "$results/peer"
+          "s2p/$cell-states" --algo iql --seed "$seed" --steps "${PEER_STEPS:-$steps}" \
+          --out "$results/peer"
       done
     done
     ;;

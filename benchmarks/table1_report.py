@@ -130,16 +130,32 @@ def ladder_rows(results: dict, observation: str) -> list[str]:
 
 
 def peer_rows(peers: list[dict]) -> list[str]:
+    """One row for d3rlpy's runs; runs still going (or cut short) say how far they got."""
     if not peers:
         return []
     finals = [peer["final_normalized_score"] for peer in peers]
-    lates = [peer["late_mean"] for peer in peers]
-    per_seed = ", ".join(f"{value:.1f}" for value in finals)
+    lates = [peer["late_mean"] for peer in peers if peer["late_mean"] is not None]
+    per_seed = ", ".join(
+        f"{peer['final_normalized_score']:.1f}"
+        + ("" if peer["finished"] else f" at {peer['curve'][-1]['step'] // 1000}k")
+        for peer in peers
+    )
+    late = f"{np.mean(lates):.1f} +- {np.std(lates):.1f}" if lates else "-"
     return [
-        f"| states | {peers[0]['library']} {peers[0]['algo'].upper()} (check) | {len(peers)} | "
-        f"{np.mean(finals):.1f} +- {np.std(finals):.1f} ({per_seed}) | {np.mean(lates):.1f} "
-        f"+- {np.std(lates):.1f} | | |"
+        f"| states | {peers[0]['library']} {peers[0]['algo'].upper()}, "
+        f"{peers[0]['steps'] // 1000}k updates (check) | {len(peers)} | {np.mean(finals):.1f} "
+        f"+- {np.std(finals):.1f} ({per_seed}) | {late} | | |"
     ]
+
+
+def peer_runs(directory: Path, cell: str) -> list[dict]:
+    """d3rlpy's runs of a cell: each seed's finished JSON, or its curve so far."""
+    runs = {}
+    for path in sorted(directory.glob(f"peer/{cell}_iql_seed*.json")):
+        seed = path.name.split("seed")[1].split(".")[0]
+        if seed not in runs or not path.name.endswith(".partial.json"):
+            runs[seed] = json.loads(path.read_text())
+    return list(runs.values())
 
 
 def ladder_plot(path: Path, cell: str, files: dict[str, dict], peers: list[dict]) -> None:
@@ -184,7 +200,7 @@ def ladder_report(directory: Path, out: Path) -> None:
             for prefix, observation in RUNGS.items()
             if (path := directory / f"{prefix}_{key}_iql.json").is_file()
         }
-        peers = [json.loads(p.read_text()) for p in sorted(directory.glob(f"peer/{cell}_iql_*"))]
+        peers = peer_runs(directory, cell)
         lines += [f"## {cell}", ""]
         if not files and not peers:
             lines += ["Not run yet.", ""]
