@@ -11,6 +11,12 @@ imagined rollout, preceded by up to ``context_frames - 1`` real frames of the so
 history as on real data. ``infos["synthetic"]`` marks the imagined observations;
 :func:`s2p_gym.data.loader.load_offline_data` turns it into ``OfflineData.synthetic``, which
 :class:`s2p_gym.data.mixing.MixedSampler` draws from.
+
+``--states-only`` keeps the imagined transitions and draws no frame: the ensemble alone, from
+the states of a pixel or states-only dataset, into ``s2p/<task>-<kind>-states-s2p-v0``, whose
+observations are state vectors as in ``s2p-gym datasets build --states-only`` (same episode
+layout and infos). It asks whether model-based augmentation helps a state-based learner
+before any picture is drawn: the states rung of the Table 1 ladder.
 """
 
 from __future__ import annotations
@@ -51,10 +57,11 @@ class AugmentConfig:
     """Arguments of ``s2p-gym augment``."""
 
     dataset: str = "s2p/reacher-easy-random"
-    """Real dataset D: start frames and the env spec of the output."""
+    """Real dataset D: start frames (start states with ``--states-only``, which also takes a
+    states-only ``s2p/<task>-<kind>-states``) and the env spec of the output."""
     generator: str | None = None
     """Folder of the trained generator (``s2p-gym train generator --out``); unset: the zoo's
-    generator of the dataset's task (``s2p-gym zoo list``)."""
+    generator of the dataset's task (``s2p-gym zoo list``). Not with ``--states-only``."""
     dynamics: str | None = None
     """Folder of the trained dynamics ensemble (``s2p-gym train dynamics --out``); unset: the
     zoo's ensemble of the dataset's task."""
@@ -77,15 +84,24 @@ class AugmentConfig:
     cartpole-swingup, ball-in-cup-catch, whose observed state determines the physics): the
     same imagined transitions with true frames, which separates what the generator's image
     errors cost from what the dynamics model's cost. Not in the paper."""
+    states_only: bool = False
+    """Store the imagined transitions without frames: no generator is loaded and nothing is
+    drawn, only the dynamics ensemble runs. The output (default
+    ``s2p/<task>-<kind>-states-s2p``) holds state observations only, like ``s2p-gym datasets
+    build --states-only``, for the states rung of the Table 1 ladder: does model-based
+    augmentation help a state-based learner before any picture is drawn? The start states
+    come from the dataset's states, so a states-only dataset is a valid source. Not in the
+    paper."""
     context_frames: int = 3
     """Real frames stored in front of each rollout (up to and including I_t): the frame stack
-    learners will use."""
+    learners will use (real states with ``--states-only``, for the same episode layout)."""
     batch_size: int = 256
     """Rollouts generated in parallel."""
     compile: bool = False
     """``torch.compile`` the generator: a one-off compile time for faster steps after it."""
     name: str | None = None
-    """Output dataset id without version; unset: ``s2p/<task>-<kind>-s2p``."""
+    """Output dataset id without version; unset: ``s2p/<task>-<kind>-s2p``
+    (``s2p/<task>-<kind>-states-s2p`` with ``--states-only``)."""
     seed: int = 0
     """Seed of the start frames, the members, the policy and the dataset's bytes."""
     workers: int = 1
@@ -109,15 +125,23 @@ class AugmentConfig:
         return self.workers > 1 or self.parallel.executor != "local"
 
 
-def augmented_dataset_name(dataset_id: str) -> str:
-    """``s2p/cheetah-run-mixed(-v0)`` -> ``s2p/cheetah-run-mixed-s2p``."""
+def augmented_dataset_name(dataset_id: str, states_only: bool = False) -> str:
+    """``s2p/cheetah-run-mixed(-v0)`` -> ``s2p/cheetah-run-mixed-s2p``; with ``states_only``,
+    ``s2p/cheetah-run-mixed(-states)(-v0)`` -> ``s2p/cheetah-run-mixed-states-s2p``."""
     source = DatasetId.parse(dataset_id)
-    if source.augmented or source.states_only:
+    real = f"s2p/{source.task}-{source.kind}"
+    if source.augmented:
         raise ValueError(
-            f"{dataset_id} is not a real pixel dataset; augment one such as "
-            f"s2p/{source.task}-{source.kind}, or name the output with --name."
+            f"{dataset_id} is an augmented dataset; augment a real one such as {real} (or "
+            f"{real}-states with --states-only), or name the output with --name."
         )
-    return str(replace(source, augmented=True, version=None))
+    if source.states_only and not states_only:
+        raise ValueError(
+            f"{dataset_id} stores states only, which the generator cannot start from: pass "
+            f"--states-only (-> {real}-states-s2p), or augment the pixel dataset {real}, or "
+            "name the output with --name."
+        )
+    return str(replace(source, states_only=states_only, augmented=True, version=None))
 
 
 def rollout_policy(policy: str, action_dim: int) -> BatchPolicy:
@@ -183,12 +207,14 @@ def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> lis
     for row in range(size):
         context = _context(data, int(frames[row]), config.context_frames)
         real_steps = transition_of_frame[context[:-1]]
-        pixels = np.concatenate(
-            [data.frames[context], np.stack([r["pixels"][row] for _, r in steps])]
-        )
-        observed_states = np.concatenate(
+        observations = np.concatenate(
             [data.states[context], np.stack([r["state"][row] for _, r in steps])]
         )
+        if not imagination.states_only:
+            pixels = np.concatenate(
+                [data.frames[context], np.stack([r["pixels"][row] for _, r in steps])]
+            )
+            observations = {"pixels": pixels, "state": observations}
         actions = np.concatenate([data.actions[real_steps], np.stack([a[row] for a, _ in steps])])
         rewards = np.concatenate(
             [data.rewards[real_steps], [r["reward"][row] for _, r in steps]]
@@ -202,7 +228,7 @@ def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> lis
         episodes.append(
             EpisodeBuffer(
                 id=row,
-                observations={"pixels": pixels, "state": observed_states},
+                observations=observations,
                 actions=actions,
                 rewards=rewards,
                 terminations=np.zeros(length, bool),
@@ -221,6 +247,15 @@ def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> lis
             )
         )
     return episodes
+
+
+def _state_env_spec(env_spec):
+    """The source's env spec observing states only, as ``datasets build --states-only`` pins
+    it: Minari takes the output's observation space from it, and ``recover_environment()``
+    then gives an env whose observations are the stored state vectors."""
+    if env_spec is None:
+        return None
+    return replace(env_spec, kwargs={**env_spec.kwargs, "obs_type": "state"})
 
 
 def _batch_sizes(count: int, batch_size: int) -> list[int]:
@@ -281,14 +316,20 @@ def _check(config: AugmentConfig) -> None:
     for name in ("horizon", "context_frames", "batch_size", "workers"):
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}.")
+    if config.states_only and (config.oracle or config.generator):
+        given = "--oracle" if config.oracle else f"--generator {config.generator}"
+        raise ValueError(
+            f"--states-only draws no frames, so it takes no {given}: drop it to imagine "
+            "states alone (only --dynamics is used), or drop --states-only to draw frames."
+        )
     if config.transitions is not None and config.transitions < 1:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
 
 
 def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str]:
     """The generator and dynamics folders: the config's, or the zoo's entry of ``task``
-    (no generator for the oracle)."""
-    if config.oracle:  # MuJoCo draws the frames: no generator to find
+    (no generator for the oracle nor for states only)."""
+    if config.oracle or config.states_only:  # MuJoCo draws the frames, or none is drawn
         return None, folder_or_entry(config.dynamics, task, "--dynamics")
     generator = folder_or_entry(config.generator, task, "--generator")
     return generator, folder_or_entry(config.dynamics, task, "--dynamics")
@@ -367,6 +408,13 @@ def _prepare(
     compute = resolve_compute(config.compute)
     source = minari.load_dataset(config.dataset)
     data = load_offline_data(source, progress=progress) if data is None else data
+    if config.states_only:  # held for nothing: the start states are all it reads
+        data = replace(data, frames_chw=None)
+    elif data.frames_chw is None:
+        raise ValueError(
+            f"{config.dataset} stores states only, with no frame to start the generator from: "
+            "pass --states-only to imagine states alone, or augment its pixel dataset."
+        )
     renderer = generator
     if config.oracle:
         from s2p_gym.envs.state_physics import OracleRenderer
@@ -384,6 +432,7 @@ def _prepare(
         precision=compute.precision,
         compile=config.compile,
         device=compute.device,
+        states_only=config.states_only,
     )
     return {
         "compute": compute,
@@ -424,7 +473,8 @@ def augment(
             "An oracle dataset is not the S2P one: name it, e.g. --name "
             f"{augmented_dataset_name(config.dataset).removesuffix('-s2p')}-oracle."
         )
-    output = (config.name or augmented_dataset_name(config.dataset)) + f"-v{DATASET_VERSION}"
+    name = config.name or augmented_dataset_name(config.dataset, config.states_only)
+    output = f"{name}-v{DATASET_VERSION}"
     refuse_overwrite(output, config.force)  # before minutes of generation, not after
     prepared = _prepare(config, data, policy, start_frames, reward_fn, task)
     spec, source, imagination = prepared["spec"], prepared["source"], prepared["imagination"]
@@ -443,13 +493,20 @@ def augment(
         card = stats.card(config, output, spec.name, imagination, rollouts, seconds)
         return card | {"compute": prepared["compute"].describe()}
 
+    env_spec = _state_env_spec(source.env_spec) if config.states_only else source.env_spec
+    if config.oracle:
+        drawn_by = "and MuJoCo's rendering (the oracle)"
+    elif config.states_only:
+        drawn_by = "alone: state observations, no frames"
+    else:
+        drawn_by = f"and the S2P generator ({generator})"
     return write_minari_dataset(
         output,
         episodes(),
         card,
         force=config.force,
-        env=source.env_spec,
-        eval_env=source.env_spec,
+        env=env_spec,
+        eval_env=env_spec,
         algorithm_name=(
             f"S2P augmentation (Algorithm 1): {config.policy} rollouts of horizon "
             f"{config.horizon}, penalty {imagination.penalty} x {config.uncertainty}"
@@ -458,14 +515,7 @@ def augment(
         ref_max_score=spec.expert_score,
         description=(
             f"S2P-synthetic transitions imagined from {config.dataset}: a dynamics ensemble "
-            f"({dynamics}) and "
-            + (
-                "MuJoCo's rendering (the oracle)"
-                if config.oracle
-                else f"the S2P generator ({generator})"
-            )
-            + ". Each episode "
-            "is one rollout after up to "
+            f"({dynamics}) {drawn_by}. Each episode is one rollout after up to "
             f"{config.context_frames - 1} real context transitions; infos['synthetic'] marks "
             "the imagined observations, infos['raw_reward'] the unpenalised rewards."
         ),

@@ -3,9 +3,11 @@ dataset that is not built yet (the datasets are simulated, not hosted).
 
 A real id is built as ``s2p-gym datasets build <task>-<kind>`` builds it (the same bytes), one
 worker per core, with a progress bar; an augmented id (``-s2p``) is augmented from its real
-dataset (built first if need be) with the zoo's models of its task. ``import s2p_gym``
-installs :func:`build_on_first_load` as the builder of :mod:`s2p_gym.data.minari_ids`: it runs
-the pipeline, which sits above the data layer that resolves the ids.
+dataset (built first if need be) with the zoo's models of its task, and a ``-states-s2p`` id
+from its states-only dataset with the zoo's dynamics alone (``augment --states-only``).
+``import s2p_gym`` installs :func:`build_on_first_load` as the builder of
+:mod:`s2p_gym.data.minari_ids`: it runs the pipeline, which sits above the data layer that
+resolves the ids.
 """
 
 from __future__ import annotations
@@ -26,16 +28,19 @@ __all__ = ["build_on_first_load"]
 
 def build_on_first_load(dataset_id: str) -> str:
     """Makes the dataset ``dataset_id`` names and returns its versioned id: a real one is built
-    at its default size, one worker per core; an augmented one (``-s2p``) is augmented from
-    its real dataset (built first if need be) with the zoo's models of its task.
+    at its default size, one worker per core; an augmented one (``-s2p``, ``-states-s2p``) is
+    augmented from its real dataset (``-states`` for ``-states-s2p``; built first if need
+    be) with the zoo's models of its task.
 
     Raises:
         FileNotFoundError: for an id this cannot make (zero-shot ids, an augmented id whose
             task the zoo lacks), naming the command that does.
     """
     target = DatasetId.parse(dataset_id)
-    zero_shot = target.task == "cheetah-jump" or (target.task == "walker-run" and target.augmented)
-    augmentable = not target.states_only and zoo.has_entry(target.task)
+    zero_shot = target.task == "cheetah-jump" or (
+        target.task == "walker-run" and target.augmented and not target.states_only
+    )
+    augmentable = zoo.has_entry(target.task)
     if (
         zero_shot
         or target.version not in (None, DATASET_VERSION)
@@ -59,4 +64,5 @@ def _build(target: DatasetId) -> str:
 def _augment_with_zoo(target: DatasetId) -> str:
     source = dataclasses.replace(target, augmented=False, version=None)
     minari.load_dataset(str(source), download=True)  # built first when missing
-    return augment(AugmentConfig(dataset=str(source)))["dataset_id"]
+    config = AugmentConfig(dataset=str(source), states_only=target.states_only)
+    return augment(config)["dataset_id"]

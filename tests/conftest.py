@@ -99,3 +99,14 @@ def fake_lpips_weights(tmp_path, no_local_lpips):
         return backbone, lin
 
     return write
+
+
+@pytest.fixture
+def tiny_cartpole_states(tiny_cartpole) -> Path:
+    """:func:`tiny_cartpole`'s root with ``s2p/cartpole-swingup-random-states-v0`` built beside
+    the pixel dataset: the same transitions (same seed), state observations only."""
+    from s2p_gym.data.build import BuildConfig, build_dataset
+
+    config = BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16, states_only=True)
+    build_dataset(config)
+    return tiny_cartpole

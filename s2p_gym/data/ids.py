@@ -4,7 +4,11 @@
   that collected the data: random, mixed or expert (paper, section 4.1).
 - ``-states``: states only, no pixels (``s2p-gym datasets build --states-only``); the zero-shot
   walker-run starts from such a dataset.
-- ``-s2p``: pixels drawn by the S2P generator (``s2p-gym augment``, ``s2p-gym zero-shot``).
+- ``-s2p``: S2P's imagined data: transitions imagined by the dynamics ensemble with pixels
+  drawn by the generator (``s2p-gym augment``), or real states with generated pixels
+  (``s2p-gym zero-shot walker-run``).
+- ``-states-s2p``: imagined transitions stored as states only (``s2p-gym augment
+  --states-only``, from ``<task>-<kind>`` or ``<task>-<kind>-states``): no generator.
 - ``-v<N>``: Minari's version. Without it, ``minari.load_dataset`` resolves the newest local
   version (:mod:`s2p_gym.data.minari_ids`).
 
@@ -56,7 +60,8 @@ class DatasetId:
         task: A task of :data:`s2p_gym.tasks.TASKS` (``"walker-walk"``).
         kind: The behaviour policy: one of :data:`s2p_gym.data.behaviour.KINDS`.
         states_only: ``-states``: observations are state vectors, no pixels.
-        augmented: ``-s2p``: the pixels come from the S2P generator.
+        augmented: ``-s2p``: S2P made it (augmentation or zero-shot); with ``states_only``, the
+            imagined transitions of ``augment --states-only``, without pixels.
         version: Minari's ``-v<N>``; ``None``: the newest local version when loading.
     """
 

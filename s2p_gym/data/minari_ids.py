@@ -68,7 +68,10 @@ def command_that_makes(dataset_id: str) -> str:
     real = f"{NAMESPACE}/cheetah-run-{target.kind}"
     if target.task == "cheetah-jump":
         return f"s2p-gym zero-shot cheetah-jump --dataset {real} --generator ... --dynamics ..."
-    if target.augmented and target.task == "walker-run" and not target.states_only:
+    if target.augmented and target.states_only:
+        source = dataclasses.replace(target, augmented=False, version=None)
+        return f"s2p-gym augment --dataset {source} --states-only --dynamics ..."
+    if target.augmented and target.task == "walker-run":
         states = f"{NAMESPACE}/walker-run-{target.kind}-states"
         return f"s2p-gym zero-shot walker-run --states-dataset {states} --generator ..."
     if target.augmented:

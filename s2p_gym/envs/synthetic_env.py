@@ -36,7 +36,8 @@ RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class Imagination:
-    """Steps imagined transitions: ``s' ~ ensemble(s, a)``, ``I' = G(s', I)``.
+    """Steps imagined transitions: ``s' ~ ensemble(s, a)``, then ``I' = G(s', I)`` unless
+    ``states_only``.
 
     Args:
         dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder;
@@ -59,6 +60,11 @@ class Imagination:
         precision, compile: generator speed-ups, see :mod:`s2p_gym.models.inference`.
         device: torch device of both models (``"auto"``: CUDA when present).
         reset_starts: real resets rendered as the start distribution when ``dataset`` is None.
+        states_only: draw no frames: only the ensemble runs (``generator`` must be None and
+            no generator is loaded), ``dataset`` may store states only, and the frame and
+            pixel entries of :meth:`start` and :meth:`step` are None. Model-based
+            augmentation for a state-based learner (``s2p-gym augment --states-only``) reads
+            no picture, so it needs neither the generator nor the dataset's frames.
     """
 
     def __init__(
@@ -75,6 +81,7 @@ class Imagination:
         compile: bool = False,
         device: str = "auto",
         reset_starts: int = 256,
+        states_only: bool = False,
     ) -> None:
         from s2p_gym.devices import resolve_device
         from s2p_gym.models.dynamics import UNCERTAINTY_TYPES
@@ -86,13 +93,23 @@ class Imagination:
             )
         from s2p_gym.envs.state_physics import OracleRenderer
 
+        if states_only and generator is not None:
+            raise ValueError(
+                "A states-only imagination draws no frames: pass generator=None, or "
+                "states_only=False to render the imagined states."
+            )
         self.device = resolve_device(device)
         self.task = _task_of(dataset, task)
+        self.states_only = bool(states_only)
         dynamics, generator = self._models(dynamics, generator)
-        dataset = self._start_data(dataset, generator.config.image_size, reset_starts)
+        # states only: real resets are still drawn by the env, at its default size
+        image_size = 64 if generator is None else generator.config.image_size
+        dataset = self._start_data(dataset, image_size, reset_starts)
         self._check_sizes(dynamics, generator, dataset, self.task)
         self.dynamics = dynamics.to(self.device).eval()
-        if isinstance(generator, OracleRenderer):  # MuJoCo draws the imagined states
+        if generator is None:
+            self.renderer = None
+        elif isinstance(generator, OracleRenderer):  # MuJoCo draws the imagined states
             generator.device = self.device  # its frames join the imagination's tensors
             self.renderer = generator
         else:
@@ -113,16 +130,18 @@ class Imagination:
         self.start_frames = start_frames
 
     def _models(self, dynamics, generator):
-        """The two models, loaded from their folders or, where None, from the zoo."""
+        """The two models, loaded from their folders or, where None, from the zoo (no
+        generator when states only)."""
         from s2p_gym.models.dynamics import DynamicsEnsemble
         from s2p_gym.models.generator import S2PGenerator
 
-        if dynamics is None or generator is None:
+        if dynamics is None or (generator is None and not self.states_only):
             from s2p_gym import zoo
 
             entry = zoo.entry(self.task.model_task)
             dynamics = entry.load_dynamics(self.device) if dynamics is None else dynamics
-            generator = entry.load_generator(self.device) if generator is None else generator
+            if generator is None and not self.states_only:
+                generator = entry.load_generator(self.device)
         if isinstance(dynamics, str | os.PathLike):
             dynamics = DynamicsEnsemble.load(dynamics, device=self.device)
         if isinstance(generator, str | os.PathLike):
@@ -142,28 +161,31 @@ class Imagination:
                 f"dataset must be a Minari dataset id, an OfflineData or None (the real env's "
                 f"resets), got {type(dataset)}."
             )
-        if dataset.frames_chw is None:
+        if dataset.frames_chw is None and not self.states_only:
             raise ValueError(
-                "The start dataset stores states only; the synthetic env needs frames."
+                "The start dataset stores states only; an imagination that draws frames needs "
+                "them (pass states_only=True to imagine states alone)."
             )
         return dataset
 
     @staticmethod
     def _check_sizes(dynamics, generator, data, task: TaskSpec) -> None:
         state_dim = data.states.shape[1]
-        sizes = (dynamics.config.state_dim, generator.config.state_dim, task.state_dim)
+        sizes = (dynamics.config.state_dim, task.state_dim)
+        if generator is not None:
+            sizes += (generator.config.state_dim,)
         if any(size != state_dim for size in sizes):
+            drawn = "" if generator is None else f", generator {generator.config.state_dim}"
             raise ValueError(
                 f"State sizes differ: dataset {state_dim}, task {task.name} {task.state_dim}, "
-                f"dynamics "
-                f"{dynamics.config.state_dim}, generator {generator.config.state_dim}."
+                f"dynamics {dynamics.config.state_dim}{drawn}."
             )
         if dynamics.config.action_dim != data.actions.shape[1]:
             raise ValueError(
                 f"The dynamics take {dynamics.config.action_dim} actions, the dataset has "
                 f"{data.actions.shape[1]}."
             )
-        if generator.config.image_size != data.frames_chw.shape[-1]:
+        if generator is not None and generator.config.image_size != data.frames_chw.shape[-1]:
             raise ValueError(
                 f"The generator draws {generator.config.image_size} px frames, the dataset "
                 f"holds {data.frames_chw.shape[-1]} px; resize the data (OfflineData.resized)."
@@ -180,15 +202,16 @@ class Imagination:
         return self.data.actions.shape[1]
 
     @property
-    def image_size(self) -> int:
-        """Side of the frames."""
-        return self.renderer.image_size
+    def image_size(self) -> int | None:
+        """Side of the frames (None when states only)."""
+        return None if self.renderer is None else self.renderer.image_size
 
     def start(self, rng: np.random.Generator, count: int, frames: np.ndarray | None = None):
         """Draws ``count`` start frames (or takes ``frames``).
 
         Returns ``(frame index, state (count, ns), initial state of the source episode,
-        previous frame tensor (count, 3, S, S) in [-1, 1], pixels uint8 (count, S, S, 3))``.
+        previous frame tensor (count, 3, S, S) in [-1, 1], pixels uint8 (count, S, S, 3))``;
+        the last two are None when states only.
         """
         import torch
 
@@ -196,6 +219,8 @@ class Imagination:
             frames = self.start_frames[rng.integers(0, len(self.start_frames), count)]
         states = self.data.states[frames]  # fancy indexing copies: callers may write
         initial = self.data.states[self.data.episode_start[frames]]
+        if self.renderer is None:
+            return frames, states, initial, None, None
         chw = torch.from_numpy(self.data.frames_chw[frames]).to(self.device)
         previous = chw.float().div_(127.5).sub_(1.0)
         return frames, states, initial, previous, self.data.frames[frames]
@@ -212,7 +237,7 @@ class Imagination:
 
         Returns a dict: ``state`` (B, ns), ``frame`` (tensor, the next conditioning image),
         ``pixels`` uint8 (B, S, S, 3), ``reward`` (penalised), ``raw_reward``,
-        ``uncertainty``, ``member``.
+        ``uncertainty``, ``member``; ``frame`` and ``pixels`` are None when states only.
         """
         import torch
 
@@ -225,11 +250,14 @@ class Imagination:
         else:
             raw_reward = np.asarray(self.reward_fn(next_states, initial_states), np.float32)
         uncertainty = np.asarray(prediction.uncertainty[self.uncertainty], dtype=np.float32)
-        frame = self.renderer(torch.from_numpy(next_states).to(self.device), previous)
+        frame = pixels = None
+        if self.renderer is not None:
+            frame = self.renderer(torch.from_numpy(next_states).to(self.device), previous)
+            pixels = to_uint8_images(frame)
         return {
             "state": next_states,
             "frame": frame,
-            "pixels": to_uint8_images(frame),
+            "pixels": pixels,
             "reward": raw_reward - self.penalty * uncertainty,
             "raw_reward": raw_reward,
             "uncertainty": uncertainty,
@@ -240,7 +268,14 @@ class Imagination:
 def _spaces(imagination: Imagination, obs_type: str):
     if obs_type not in OBS_TYPES:
         raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}.")
-    observation = observation_space_for(obs_type, imagination.image_size, imagination.state_dim)
+    if imagination.states_only and obs_type != "state":
+        raise ValueError(
+            f"A states-only imagination draws no frames: pass obs_type='state', not "
+            f"{obs_type!r}, or an imagination with a generator."
+        )
+    # a states-only imagination has no image size, which only the pixel spaces read
+    size = imagination.image_size or 1
+    observation = observation_space_for(obs_type, size, imagination.state_dim)
     action = spaces.Box(-1.0, 1.0, (imagination.action_dim,), np.float32)
     return observation, action
 
@@ -251,6 +286,11 @@ def _observations(obs_type: str, pixels: np.ndarray, states: np.ndarray):
     if obs_type == "state":
         return states
     return {"pixels": pixels, "state": states}
+
+
+def _first(pixels: np.ndarray | None) -> np.ndarray | None:
+    """The one env's frame of a batch of one (None: a states-only imagination)."""
+    return None if pixels is None else pixels[0]
 
 
 def _check_limits(horizon: int | None, threshold: float | None, task: TaskSpec) -> int:
@@ -308,10 +348,10 @@ class SyntheticEnv(gym.Env):
     ## Arguments
 
     ``dynamics``, ``generator``, ``dataset``, ``task``, ``penalty``, ``uncertainty``,
-    ``start_frames``, ``reward_fn``, ``precision``, ``compile``, ``device``, ``reset_starts``: see
-    :class:`Imagination` (or pass ``imagination=`` to share loaded models between envs);
-    ``obs_type`` (``pixels_state``, ``pixels``, ``state``), ``horizon``,
-    ``uncertainty_threshold``.
+    ``start_frames``, ``reward_fn``, ``precision``, ``compile``, ``device``, ``reset_starts``,
+    ``states_only``: see :class:`Imagination` (or pass ``imagination=`` to share loaded models
+    between envs); ``obs_type`` (``pixels_state``, ``pixels``, ``state``; a states-only
+    imagination takes ``state`` alone), ``horizon``, ``uncertainty_threshold``.
 
     ## Version history
 
@@ -352,7 +392,7 @@ class SyntheticEnv(gym.Env):
         self._source, self._state, self._initial, self._frame, self._pixels = start
         self._steps, self._needs_reset = 0, False
         info = {"start_frame": int(self._source[0])}
-        return _observations(self.obs_type, self._pixels[0], self._state[0]), info
+        return _observations(self.obs_type, _first(self._pixels), self._state[0]), info
 
     def step(self, action):
         if self._needs_reset:
@@ -374,14 +414,14 @@ class SyntheticEnv(gym.Env):
             "uncertainty": uncertainty,
             "member": int(result["member"][0]),
         }
-        observation = _observations(self.obs_type, self._pixels[0], self._state[0])
+        observation = _observations(self.obs_type, _first(self._pixels), self._state[0])
         return observation, float(result["reward"][0]), False, truncated, info
 
     def render(self) -> np.ndarray | None:
         """The current imagined frame (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array" or self._needs_reset and not hasattr(self, "_pixels"):
             return None
-        return self._pixels[0].copy()
+        return None if self._pixels is None else self._pixels[0].copy()
 
 
 class SyntheticVectorEnv(VectorEnv):
@@ -434,7 +474,8 @@ class SyntheticVectorEnv(VectorEnv):
         return self._batch_observations(), infos
 
     def _batch_observations(self):
-        return _observations(self.obs_type, self._pixels.copy(), self._state.copy())
+        pixels = None if self._pixels is None else self._pixels.copy()
+        return _observations(self.obs_type, pixels, self._state.copy())
 
     def step(self, actions):
         if self._state is None:
@@ -482,11 +523,12 @@ class SyntheticVectorEnv(VectorEnv):
         import torch
 
         self._source[mask], self._state[mask], self._initial[mask] = source, state, initial
-        rows = torch.from_numpy(mask.nonzero()[0]).to(self._frame.device)
-        # the renderer's outputs are inference tensors: update them under inference mode
-        with torch.inference_mode():
-            self._frame[rows] = frame.to(self._frame.dtype)
-        self._pixels[mask] = pixels
+        if frame is not None:  # None: a states-only imagination
+            rows = torch.from_numpy(mask.nonzero()[0]).to(self._frame.device)
+            # the renderer's outputs are inference tensors: update them under inference mode
+            with torch.inference_mode():
+                self._frame[rows] = frame.to(self._frame.dtype)
+            self._pixels[mask] = pixels
         self._steps[mask] = 0
         infos["start_frame"] = np.where(mask, self._source, -1)
         infos["_start_frame"] = mask.copy()

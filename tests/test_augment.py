@@ -1,0 +1,138 @@
+"""``s2p-gym augment --states-only``: Algorithm 1's imagined transitions without frames."""
+
+import functools
+
+import minari
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from tiny_models import tiny_dynamics, tiny_generator, tiny_offline_data
+
+from s2p_gym import augment as augment_module
+from s2p_gym import first_load
+from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
+from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.minari_ids import command_that_makes
+from s2p_gym.data.mixing import MixedSampler
+from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
+
+STATES = "s2p/cartpole-swingup-random-states"
+PIXELS = "s2p/cartpole-swingup-random"
+
+
+def states_only_config(tmp_path, **overrides) -> AugmentConfig:
+    if not (tmp_path / "dynamics").exists():  # one model for every config of a test
+        tiny_dynamics(5, 1, members=3).save(tmp_path / "dynamics")
+    fields = dict(dataset=STATES, dynamics=str(tmp_path / "dynamics"), states_only=True)
+    return AugmentConfig(
+        **{**fields, "horizon": 2, "transitions": 12, "batch_size": 4, **overrides}
+    )
+
+
+def test_a_states_only_augmentation_stores_flagged_imagined_states(tmp_path, tiny_cartpole_states):
+    config = states_only_config(tmp_path)
+    card = augment(config)
+    assert card["dataset_id"] == "s2p/cartpole-swingup-random-states-s2p-v0"
+    assert card["synthetic_transitions"] == 12 and card["image_size"] is None
+    assert card["penalty"] == 2.0 and np.isfinite(card["uncertainty_mean"])
+    dataset = minari.load_dataset(card["dataset_id"])
+    assert dataset.observation_space.shape == (5,)  # state vectors, as a states-only build
+    assert dataset.env_spec.kwargs["obs_type"] == "state"
+    real = load_offline_data(STATES, progress=False)
+    data = load_offline_data(dataset, progress=False)
+    assert data.frames_chw is None and data.synthetic.sum() == 12
+    rewards, raws, uncertainties = [], [], []
+    for episode in dataset.iterate_episodes():
+        flags = episode.infos["synthetic"]
+        context = int((~flags).sum())
+        assert 1 <= context <= 3 and flags[context:].all() and len(flags) == context + 2
+        source = int(episode.infos["source_frame"][0])
+        np.testing.assert_array_equal(episode.observations[context - 1], real.states[source])
+        rewards.append(episode.rewards[context - 1 :])
+        raws.append(episode.infos["raw_reward"][context:])
+        uncertainties.append(episode.infos["uncertainty"][context:])
+    rewards, raws, uncertainties = map(np.concatenate, (rewards, raws, uncertainties))
+    np.testing.assert_allclose(rewards, raws - 2.0 * uncertainties, rtol=1e-5, atol=1e-6)
+    assert card["reward_mean"] == pytest.approx(rewards.mean())
+    assert card["raw_reward_mean"] == pytest.approx(raws.mean())
+    batch = MixedSampler(real, data, 0.5).sample(64, np.random.default_rng(0))
+    assert 0 < batch["synthetic"].sum() < 64 and "pixels" not in batch
+    # The pixel build holds the same states: starting from it gives the same transitions.
+    from_pixels = augment(states_only_config(tmp_path, dataset=PIXELS, name="s2p/from-pixels"))
+    assert from_pixels["image_size"] is None
+    other = load_offline_data("s2p/from-pixels-v0", progress=False)
+    assert other.frames_chw is None
+    np.testing.assert_array_equal(other.states, data.states)
+    np.testing.assert_array_equal(other.rewards, data.rewards)
+
+
+def test_split_work_imagines_states_only_in_its_workers(
+    tmp_path, tiny_cartpole_states, monkeypatch
+):
+    # A worker's set-up and one job, in this process: the pool itself is the pixel path's.
+    monkeypatch.setattr(augment_module, "_WORKER", {})
+    config = states_only_config(tmp_path, workers=2)
+    augment_module._init_worker(config)
+    assert augment_module._WORKER["error"] is None
+    episodes = augment_module._generate_batch((1, 3))
+    assert len(episodes) == 3
+    for episode in episodes:
+        assert episode.observations.shape[1:] == (5,) and episode.infos["synthetic"][-1]
+
+
+def test_states_only_takes_no_frames_and_a_states_source_needs_it(tmp_path, tiny_cartpole_states):
+    for given in ({"oracle": True}, {"generator": str(tmp_path / "generator")}):
+        with pytest.raises(ValueError, match="--states-only draws no frames"):
+            augment(states_only_config(tmp_path, **given))
+    with pytest.raises(ValueError, match="pass --states-only"):
+        augment(states_only_config(tmp_path, states_only=False))  # default name
+    with pytest.raises(ValueError, match="pass --states-only"):
+        augment(states_only_config(tmp_path, states_only=False, name="s2p/x"))
+    assert not list((tiny_cartpole_states / "s2p").glob("x-v*"))
+
+
+def test_the_states_only_augmented_id():
+    for source in ("s2p/cheetah-run-mixed-v0", "s2p/cheetah-run-mixed-states"):
+        assert (
+            augmented_dataset_name(source, states_only=True) == "s2p/cheetah-run-mixed-states-s2p"
+        )
+    with pytest.raises(ValueError, match="augmented"):
+        augmented_dataset_name("s2p/cheetah-run-mixed-states-s2p", states_only=True)
+    command = command_that_makes("s2p/reacher-easy-random-states-s2p")
+    assert command.startswith("s2p-gym augment --dataset s2p/reacher-easy-random-states ")
+    assert "--states-only" in command and "--generator" not in command
+    assert "zero-shot walker-run" in command_that_makes("s2p/walker-run-mixed-s2p")
+    assert "--states-only" in command_that_makes("s2p/walker-run-mixed-states-s2p")
+
+
+def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    tiny = functools.partial(first_load.BuildConfig, steps=250, image_size=16)
+    monkeypatch.setattr(first_load, "BuildConfig", tiny)
+    augmented = minari.load_dataset("s2p/cartpole-swingup-random-states-s2p", download=True)
+    assert augmented.spec.dataset_id == "s2p/cartpole-swingup-random-states-s2p-v0"
+    assert minari.load_dataset(STATES).total_steps == 250  # its source, states only
+    assert load_offline_data(augmented, progress=False).synthetic.sum() == 250
+    with pytest.raises(FileNotFoundError, match="--states-only"):  # no walker-run models
+        minari.load_dataset("s2p/walker-run-random-states-s2p", download=True)
+
+
+def test_a_states_only_imagination_steps_without_a_generator():
+    data = tiny_offline_data(6, 2)
+    data.frames_chw = None
+    dynamics = tiny_dynamics(6, 2, members=3)
+    with pytest.raises(ValueError, match="states_only=True"):
+        Imagination(dynamics, tiny_generator(6), data, task="reacher-easy")
+    with pytest.raises(ValueError, match="generator=None"):
+        Imagination(dynamics, tiny_generator(6), data, task="reacher-easy", states_only=True)
+    imagination = Imagination(dynamics, None, data, task="reacher-easy", states_only=True)
+    assert imagination.image_size is None
+    env = SyntheticEnv(imagination=imagination, obs_type="state", horizon=3)
+    check_env(env, skip_render_check=True)
+    vector = SyntheticVectorEnv(4, imagination=imagination, obs_type="state", horizon=2)
+    observations, _ = vector.reset(seed=0)
+    for _ in range(3):  # through an autoreset
+        observations, *_ = vector.step(np.zeros((4, 2)))
+    assert observations.shape == (4, 6)
+    with pytest.raises(ValueError, match="obs_type='state'"):
+        SyntheticEnv(imagination=imagination)
