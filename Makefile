@@ -20,7 +20,7 @@ demo:
 	$(INSTALL) . && s2p-gym demo --out runs/demo
 
 test:
-	$(INSTALL) ".[dev,torchrl,ray]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest $(PYTEST_WORKERS)
+	$(INSTALL) ".[dev,torchrl,ray]" && ruff check . && ruff format --check . && $(PYTHON) -m pytest $(PYTEST_WORKERS) --durations=15
 
 # A wheel, installed in a fresh environment outside the checkout, builds and loads a dataset
 # (CI runs it after `make test`).

@@ -93,16 +93,12 @@ def test_bad_executor_settings_name_the_fix():
         list(ordered_map(str, [1], 0))
 
 
-def test_an_experiment_sweep_gives_the_same_runs_through_ray(
-    tmp_path, tiny_cartpole, monkeypatch, local_ray
-):
+def test_an_experiment_sweep_gives_the_same_runs_through_ray(tmp_path, tiny_cartpole, local_ray):
     from s2p_gym.cli import main
-    from s2p_gym.models.latent import LatentModel, LatentModelConfig
 
-    monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
-    sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
-    LatentModel(LatentModelConfig(action_dim=1, image_size=16, **sizes)).save(tmp_path / "latent")
-    args = ["experiment", "s2p/cartpole-swingup-random", "--latent-model", str(tmp_path / "latent")]
+    # On states: the workers' batch sources and evaluators are what goes through Ray; the
+    # latent model's encoding is tested in a process of its own (tests/test_latent.py).
+    args = ["experiment", "s2p/cartpole-swingup-random", "--observation", "state"]
     args += ["--variants", "real", "--seeds", "2", "--steps", "4", "--eval-every", "4"]
     args += ["--eval-episodes", "1", "--iql.hidden", "8"]
     finals = {}
