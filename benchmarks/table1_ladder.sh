@@ -15,10 +15,12 @@
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
 # (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
-# 100k ones in a Minari root of their own under OUT. Every run resumes from its checkpoint
-# (`experiment --resume`; a peer run restarts), and each experiment's results.json is copied
-# to benchmarks/results/table1/ as it finishes, so a later sitting continues where this one
-# stopped, on this machine or an empty one.
+# 100k ones in a Minari root of their own under OUT (keep OUT relative, e.g. runs/ladder: the
+# records name it). Every run resumes from its checkpoint (`experiment --resume`; a peer run
+# restarts). Seeds train one at a time, and after each the experiment's record, every finished
+# run's summary and results.json are copied under benchmarks/results/table1/ (commit them):
+# on an empty machine the committed summaries are restored first, so finished runs are not
+# trained again and a later sitting continues where this one stopped.
 set -euo pipefail
 out=${1:?usage: table1_ladder.sh OUT [RUNG...]}
 shift
@@ -48,16 +50,45 @@ states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k state
   fi
 }
 
-experiment() {  # experiment CELL NAME VARIANT... : one experiment folder, resumed if begun
+saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
+  echo "$results/runs/$1/$2"
+}
+
+restore() {  # restore FOLDER SAVED: an experiment begun on another machine continues here
+  local folder saved
+  folder=$(realpath -m "$1") saved=$(realpath -m "$2")
+  [ -f "$folder/experiment.json" ] || [ ! -f "$saved/experiment.json" ] && return 0
+  mkdir -p "$folder"
+  (cd "$saved" && find . -name '*.json' -print0 | xargs -0 -I{} cp --parents {} "$folder")
+}
+
+save() {  # save FOLDER SAVED: the record, each finished run's summary and the results
+  local folder saved
+  folder=$(realpath -m "$1") saved=$(realpath -m "$2")
+  mkdir -p "$saved"
+  cp "$folder/experiment.json" "$folder/results.json" "$saved/"
+  (cd "$folder" && find . -path '*/seed*/summary.json' -print0 |
+    xargs -0 -I{} cp --parents {} "$saved")
+}
+
+experiment() {  # experiment CELL NAME VARIANT... : one experiment folder, one seed at a time
   local cell=$1 name=$2
   shift 2
-  local folder=$out/$name/$cell-iql extra=()
-  [ -f "$folder/experiment.json" ] && extra+=(--resume)
+  local folder=$out/$name/$cell-iql saved
+  saved=$(saved_runs "$name" "$cell")
+  restore "$folder" "$saved"
+  local extra=()
   [[ " $* " == *" real100k "* ]] &&
     extra+=(--real100k-dataset "$out/datasets-100k/s2p/$cell-states-v0")
-  $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$seeds" \
-    --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
-  cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
+  for ((count = 1; count <= seeds; count++)); do  # seed by seed: each lands as it finishes
+    local resume=()
+    [ -f "$folder/experiment.json" ] && resume=(--resume)
+    $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$count" \
+      --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}" \
+      "${resume[@]}"
+    save "$folder" "$saved"
+    cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
+  done
 }
 
 for rung in "${rungs[@]}"; do

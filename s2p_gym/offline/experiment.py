@@ -451,12 +451,13 @@ def _variant_results(config: ExperimentConfig, variant: Variant, summaries: list
 
 RESUMABLE_SETTINGS = frozenset(
     {"report_only", "workers", "parallel", "run.resume", "run.device", "run.threads"}
-    | {"run.max_minutes", "variants", "seeds"}
+    | {"run.max_minutes", "run.out", "variants", "seeds"}
 )
-"""Settings that say how an experiment runs, or how many runs it holds, not what a run
-trains: ``--resume`` may change them (more variants or seeds grow the experiment: the ladder
-adds a rung's variant to the runs of the rungs before it). Every other setting must match the
-experiment's record, or its seeds would mix settings."""
+"""Settings that say how an experiment runs, where its folder is, or how many runs it holds,
+not what a run trains: ``--resume`` may change them (more variants or seeds grow the
+experiment: the ladder adds a rung's variant to the runs of the rungs before it; a folder
+copied to another machine resumes there). Every other setting must match the experiment's
+record, or its seeds would mix settings."""
 VARIANT_DATASETS = {
     "synthetic_dataset": ("real+s2p", "s2p"),
     "real100k_dataset": ("real100k",),
