@@ -18,7 +18,7 @@
 # 100k ones in a Minari root of their own under OUT (keep OUT relative, e.g. runs/ladder: the
 # records name it). Every run resumes from its checkpoint (`experiment --resume`; a peer run
 # restarts). Seeds train one at a time, and after each the experiment's record, every finished
-# run's summary and results.json are copied under benchmarks/results/table1/ (commit them):
+# run's summary and results.json are copied under benchmarks/results/table1/finished/ (commit them):
 # on an empty machine the committed summaries are restored first, so finished runs are not
 # trained again and a later sitting continues where this one stopped.
 set -euo pipefail
@@ -51,7 +51,7 @@ states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k state
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
-  echo "$results/runs/$1/$2"
+  echo "$results/finished/$1/$2"
 }
 
 restore() {  # restore FOLDER SAVED: an experiment begun on another machine continues here
