@@ -71,36 +71,37 @@ save() {  # save FOLDER SAVED: the record, each finished run's summary and the r
     xargs -0 -I{} cp --parents {} "$saved")
 }
 
-experiment() {  # experiment CELL NAME VARIANT... : one experiment folder, one seed at a time
-  local cell=$1 name=$2
-  shift 2
+experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment folder to SEEDS
+  local cell=$1 name=$2 count=$3
+  shift 3
   local folder=$out/$name/$cell-iql saved
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
   local extra=()
   [[ " $* " == *" real100k "* ]] &&
     extra+=(--real100k-dataset "$out/datasets-100k/s2p/$cell-states-v0")
-  for ((count = 1; count <= seeds; count++)); do  # seed by seed: each lands as it finishes
-    local resume=()
-    [ -f "$folder/experiment.json" ] && resume=(--resume)
-    $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$count" \
-      --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}" \
-      "${resume[@]}"
-    save "$folder" "$saved"
-    cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
-  done
+  [ -f "$folder/experiment.json" ] && extra+=(--resume)
+  $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$count" \
+    --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
+  save "$folder" "$saved"
+  cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
 }
 
 for rung in "${rungs[@]}"; do
   case $rung in
   0)
-    # real on every cell first (the column every later rung compares with), then real100k.
-    for cell in "${cells[@]}"; do
-      states_inputs "$cell"
-      experiment "$cell" state real
+    # Seed by seed across the cells (each lands as it finishes, every cell gets its first
+    # seed before any gets its third), real first: the column every later rung compares with.
+    for ((count = 1; count <= seeds; count++)); do
+      for cell in "${cells[@]}"; do
+        states_inputs "$cell"
+        experiment "$cell" state "$count" real
+      done
     done
-    for cell in "${cells[@]}"; do
-      [[ $cells_100k == *" $cell "* ]] && experiment "$cell" state real real100k
+    for ((count = 1; count <= seeds; count++)); do
+      for cell in "${cells[@]}"; do
+        [[ $cells_100k == *" $cell "* ]] && experiment "$cell" state "$count" real real100k
+      done
     done
     ;;
   peer)
