@@ -5,7 +5,9 @@ transitions: draw a start ``(I_t, s_t)`` from D, roll ``horizon`` steps with the
 policy eta and the ensemble (one random member per step, penalised reward ``r - lambda u``),
 render each next state with G from the previous frame (recurrently), and store the result.
 
-The output is a Minari dataset ``s2p/<task>-<kind>-s2p-v0``. Each of its episodes is one
+The output is a Minari dataset ``s2p/<task>-<kind>-s2p-v<N>``, N the version of the real
+dataset it was imagined from (:mod:`s2p_gym.data.versions`; its card names that source's
+versioned id and the models). Each of its episodes is one
 imagined rollout, preceded by up to ``context_frames - 1`` real frames of the source episode
 (the real transitions between them included), so that frame-stacking learners see the same
 history as on real data. ``infos["synthetic"]`` marks the imagined observations;
@@ -13,7 +15,7 @@ history as on real data. ``infos["synthetic"]`` marks the imagined observations;
 :class:`s2p_gym.data.mixing.MixedSampler` draws from.
 
 ``--states-only`` keeps the imagined transitions and draws no frame: the ensemble alone, from
-the states of a pixel or states-only dataset, into ``s2p/<task>-<kind>-states-s2p-v0``, whose
+the states of a pixel or states-only dataset, into ``s2p/<task>-<kind>-states-s2p-v<N>``, whose
 observations are state vectors as in ``s2p-gym datasets build --states-only`` (same episode
 layout and infos). It asks whether model-based augmentation helps a state-based learner
 before any picture is drawn: the states rung of the Table 1 ladder.
@@ -34,13 +36,15 @@ from tqdm import tqdm
 from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.behaviour import actor_policy
 from s2p_gym.data.build import (
-    DATASET_VERSION,
+    datasets_root,
     refuse_overwrite,
     task_of_dataset,
     write_minari_dataset,
 )
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.minari_ids import resolve_dataset_id
+from s2p_gym.data.versions import derived_version
 from s2p_gym.envs.synthetic_env import Imagination
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.tasks import get_task
@@ -366,7 +370,7 @@ class _RolloutStats:
             "dataset_id": output,
             "task": task,
             "kind": "s2p",
-            "source_dataset": config.dataset,
+            "source_dataset": config.dataset,  # versioned: augment() resolves it
             "synthetic_transitions": rollouts * config.horizon,
             "rollouts": rollouts,
             "steps": int(sum(len(v) for v in self.values["reward"])),
@@ -474,7 +478,10 @@ def augment(
             f"{augmented_dataset_name(config.dataset).removesuffix('-s2p')}-oracle."
         )
     name = config.name or augmented_dataset_name(config.dataset, config.states_only)
-    output = f"{name}-v{DATASET_VERSION}"
+    # The newest local version of a version-less source, once: the output takes its version,
+    # and the workers and the card read that same one.
+    config = replace(config, dataset=resolve_dataset_id(config.dataset, datasets_root()))
+    output = f"{name}-v{derived_version(config.dataset)}"
     refuse_overwrite(output, config.force)  # before minutes of generation, not after
     prepared = _prepare(config, data, policy, start_frames, reward_fn, task)
     spec, source, imagination = prepared["spec"], prepared["source"], prepared["imagination"]

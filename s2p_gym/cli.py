@@ -151,7 +151,28 @@ def list_datasets(config: ListDatasetsConfig) -> None:
             print(
                 f"{card['dataset_id']:<40}{card['steps']:>8} steps{card['episodes']:>6} episodes"
                 f"  return {card['return_mean']:8.1f}  {card['size_bytes'] / 2**20:8.1f} MiB"
+                f"{_version_note(card)}"
             )
+
+
+def _version_note(card: dict) -> str:
+    """What a built dataset's version is beside today's (:mod:`s2p_gym.data.versions`): an
+    old one, or a build from before its dataset's version bump that holds a later version's
+    bytes; empty for a current build."""
+    from s2p_gym.data.ids import split_version
+    from s2p_gym.data.versions import current_version, version_of_card
+
+    version = split_version(card["dataset_id"])[1]
+    try:
+        current = current_version(card["dataset_id"])
+    except (ValueError, KeyError):  # an id outside the grammar (augment --name)
+        return ""
+    holds = version_of_card(card)
+    if version is not None and holds is not None and holds != version:
+        return f"  holds v{holds}'s bytes (built before the version bump)"
+    if version is not None and version < current:
+        return f"  old version (current: v{current})"
+    return ""
 
 
 def list_zoo(config: ZooListConfig) -> None:
@@ -167,7 +188,7 @@ def list_zoo(config: ZooListConfig) -> None:
         print(zoo.markdown_table(entries))
         return
     print(
-        f"{'task':<20}{'dataset':<28}{'steps':>7}{'MB':>6}  whole episodes, PSNR / SSIM: "
+        f"{'task':<20}{'dataset':<32}{'steps':>7}{'MB':>6}  whole episodes, PSNR / SSIM: "
         "full frame [body region] (copying the previous real frame)"
     )
     for task, entry in entries.items():
@@ -183,7 +204,7 @@ def list_zoo(config: ZooListConfig) -> None:
                     f" [{episode[f'{who}body_psnr']:.2f} / {episode[f'{who}body_ssim']:.3f}]"
                 )
         print(
-            f"{task:<20}{card['dataset']:<28}{card['generator']['steps']:>7}"
+            f"{task:<20}{entry.dataset_id():<32}{card['generator']['steps']:>7}"
             f"{entry.size_bytes / 1e6:>6.1f}  {figures['']} ({figures['copy_prev_']})"
         )
         for problem in entry.data_drift():

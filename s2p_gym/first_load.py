@@ -2,9 +2,12 @@
 dataset that is not built yet (the datasets are simulated, not hosted).
 
 A real id is built as ``s2p-gym datasets build <task>-<kind>`` builds it (the same bytes), one
-worker per core, with a progress bar; an augmented id (``-s2p``) is augmented from its real
-dataset (built first if need be) with the zoo's models of its task, and a ``-states-s2p`` id
-from its states-only dataset with the zoo's dynamics alone (``augment --states-only``).
+worker per core, with a progress bar: a version-less id as the current version, a versioned
+one from the recipe its version recorded (:mod:`s2p_gym.data.versions`), and refused, naming
+the version to use, when its behaviour policy no longer ships. An augmented id (``-s2p``) is
+augmented from its real dataset of the same version (built first if need be) with the zoo's
+models of its task, and a ``-states-s2p`` id from its states-only dataset with the zoo's
+dynamics alone (``augment --states-only``).
 ``import s2p_gym`` installs :func:`build_on_first_load` as the builder of
 :mod:`s2p_gym.data.minari_ids`: it runs the pipeline, which sits above the data layer that
 resolves the ids.
@@ -19,20 +22,23 @@ import minari
 
 from s2p_gym import zoo
 from s2p_gym.augment import AugmentConfig, augment
-from s2p_gym.data.build import DATASET_VERSION, BuildConfig, build_dataset
+from s2p_gym.data.build import build_dataset, recipe_config
 from s2p_gym.data.ids import DatasetId
-from s2p_gym.data.minari_ids import command_that_makes
+from s2p_gym.data.minari_ids import command_that_makes, refuse_unbuildable
 
 __all__ = ["build_on_first_load"]
 
 
 def build_on_first_load(dataset_id: str) -> str:
     """Makes the dataset ``dataset_id`` names and returns its versioned id: a real one is built
-    at its default size, one worker per core; an augmented one (``-s2p``, ``-states-s2p``) is
-    augmented from its real dataset (``-states`` for ``-states-s2p``; built first if need
-    be) with the zoo's models of its task.
+    from its version's recipe (the current version without one), one worker per core; an
+    augmented one (``-s2p``, ``-states-s2p``) is augmented from its real dataset of the same
+    version (``-states`` for ``-states-s2p``; built first if need be) with the zoo's models of
+    its task.
 
     Raises:
+        UnbuildableVersionError: an old version whose behaviour policy no longer ships (or one
+            the table lacks), naming the version to use.
         FileNotFoundError: for an id this cannot make (zero-shot ids, an augmented id whose
             task the zoo lacks), naming the command that does.
     """
@@ -41,11 +47,8 @@ def build_on_first_load(dataset_id: str) -> str:
         target.task == "walker-run" and target.augmented and not target.states_only
     )
     augmentable = zoo.has_entry(target.task)
-    if (
-        zero_shot
-        or target.version not in (None, DATASET_VERSION)
-        or (target.augmented and not augmentable)
-    ):
+    refuse_unbuildable(dataset_id)
+    if zero_shot or (target.augmented and not augmentable):
         raise FileNotFoundError(
             f"Dataset {dataset_id} cannot be made on first load: make it with "
             f"`{command_that_makes(dataset_id)}`."
@@ -55,14 +58,12 @@ def build_on_first_load(dataset_id: str) -> str:
 
 def _build(target: DatasetId) -> str:
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    config = BuildConfig(
-        name=f"{target.task}-{target.kind}", states_only=target.states_only, workers=workers or 1
-    )
-    return build_dataset(config)["dataset_id"]
+    return build_dataset(recipe_config(str(target), workers=workers or 1))["dataset_id"]
 
 
 def _augment_with_zoo(target: DatasetId) -> str:
-    source = dataclasses.replace(target, augmented=False, version=None)
+    # The same version: -s2p-v<N> is imagined from -v<N> (the newest local without one).
+    source = dataclasses.replace(target, augmented=False)
     minari.load_dataset(str(source), download=True)  # built first when missing
     config = AugmentConfig(dataset=str(source), states_only=target.states_only)
     return augment(config)["dataset_id"]

@@ -25,14 +25,16 @@ from tqdm import tqdm
 from s2p_gym.augment import AugmentConfig, augment, resolve_models
 from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.build import (
-    DATASET_VERSION,
     NAMESPACE,
+    datasets_root,
     refuse_overwrite,
     task_of_dataset,
     write_minari_dataset,
 )
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.data.minari_ids import resolve_dataset_id
+from s2p_gym.data.versions import derived_version
 from s2p_gym.devices import resolve_compute
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
 from s2p_gym.models.generator import S2PGenerator
@@ -124,16 +126,19 @@ def _relabel(config: CheetahJumpConfig, relabelled: str, kind: str) -> dict:
 
 
 def cheetah_jump(config: CheetahJumpConfig) -> dict:
-    """Writes ``s2p/cheetah-jump-<kind>`` (relabelled) and ``...-s2p`` (augmented); returns
-    both cards."""
+    """Writes ``s2p/cheetah-jump-<kind>`` (relabelled) and ``...-s2p`` (augmented), both at
+    the version of the cheetah-run dataset they come from; returns both cards."""
     source_id = config.augment.dataset
     if task_of_dataset(source_id).name != "cheetah-run":
         raise ValueError(f"cheetah-jump relabels a cheetah-run dataset, got {source_id}.")
-    kind = DatasetId.parse(source_id).kind
-    relabelled = f"{NAMESPACE}/cheetah-jump-{kind}-v{DATASET_VERSION}"
+    # The newest local version of a version-less id, once: both outputs take its version.
+    source_id = resolve_dataset_id(source_id, datasets_root())
+    config = replace(config, augment=replace(config.augment, dataset=source_id))
+    kind, version = DatasetId.parse(source_id).kind, derived_version(source_id)
+    relabelled = f"{NAMESPACE}/cheetah-jump-{kind}-v{version}"
     augmented = config.augment.name or f"{NAMESPACE}/cheetah-jump-{kind}-s2p"
     refuse_overwrite(relabelled, config.augment.force)  # both, before any work
-    refuse_overwrite(f"{augmented}-v{DATASET_VERSION}", config.augment.force)
+    refuse_overwrite(f"{augmented}-v{version}", config.augment.force)
     real_card = _relabel(config, relabelled, kind)
     data = load_offline_data(relabelled)
     start_frames = np.flatnonzero(data.states[:, TORSO_HEIGHT_INDEX] > config.min_height)
@@ -253,7 +258,8 @@ def _batches(iterable, size: int):
 
 
 def walker_run(config: WalkerRunConfig) -> dict:
-    """Writes ``s2p/walker-run-<kind>-s2p``: the states-only dataset with generated pixels."""
+    """Writes ``s2p/walker-run-<kind>-s2p-v<N>``: the states-only dataset (version N) with
+    generated pixels."""
     import gymnasium as gym
     import minari
 
@@ -261,8 +267,12 @@ def walker_run(config: WalkerRunConfig) -> dict:
     if task_of_dataset(config.states_dataset).name != "walker-run":
         raise ValueError(f"Expected a walker-run states dataset, got {config.states_dataset}.")
     compute = resolve_compute(config.compute)
+    # The newest local version of a version-less id, once: the output takes its version.
+    config = replace(
+        config, states_dataset=resolve_dataset_id(config.states_dataset, datasets_root())
+    )
     kind = DatasetId.parse(config.states_dataset).kind
-    output = f"{NAMESPACE}/walker-run-{kind}-s2p-v{DATASET_VERSION}"
+    output = f"{NAMESPACE}/walker-run-{kind}-s2p-v{derived_version(config.states_dataset)}"
     refuse_overwrite(output, config.force)
     source = minari.load_dataset(config.states_dataset)
     device = compute.device

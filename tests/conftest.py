@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 from pathlib import Path
@@ -61,6 +62,21 @@ def tiny_cartpole(tiny_cartpole_root, tmp_path, monkeypatch) -> Path:
     shutil.copytree(tiny_cartpole_root, root, dirs_exist_ok=True)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     return root
+
+
+@pytest.fixture
+def tiny_recipes(monkeypatch):
+    """``tiny_recipes(steps=250, image_size=16)`` shrinks the recorded recipe of every dataset
+    version for this test, so that first-load builds (which build a version's recipe, the
+    paper's 50k steps) stay quick."""
+    from s2p_gym.data import versions
+
+    def shrink(**recipe) -> None:
+        for name, rows in list(versions.VERSIONS.items()):
+            shrunk = tuple(dataclasses.replace(row, **recipe) for row in rows)
+            monkeypatch.setitem(versions.VERSIONS, name, shrunk)
+
+    return shrink
 
 
 @pytest.fixture

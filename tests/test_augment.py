@@ -1,6 +1,6 @@
 """``s2p-gym augment --states-only``: Algorithm 1's imagined transitions without frames."""
 
-import functools
+import dataclasses
 
 import minari
 import numpy as np
@@ -9,8 +9,9 @@ from gymnasium.utils.env_checker import check_env
 from tiny_models import tiny_dynamics, tiny_generator, tiny_offline_data
 
 from s2p_gym import augment as augment_module
-from s2p_gym import first_load
 from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
+from s2p_gym.data import versions
+from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.minari_ids import command_that_makes
 from s2p_gym.data.mixing import MixedSampler
@@ -66,6 +67,23 @@ def test_a_states_only_augmentation_stores_flagged_imagined_states(tmp_path, tin
     np.testing.assert_array_equal(other.rewards, data.rewards)
 
 
+def test_an_augmentation_takes_the_version_of_its_source(
+    tmp_path, tiny_cartpole_states, monkeypatch
+):
+    """-s2p-v<N> is imagined from -v<N>: a version-less source is its newest local version,
+    and the card names that versioned id."""
+    (recipe,) = versions.VERSIONS["cartpole-swingup-random"]
+    bumped = (recipe, dataclasses.replace(recipe, version=1, seed=1))
+    monkeypatch.setitem(versions.VERSIONS, "cartpole-swingup-random", bumped)
+    build_dataset(BuildConfig(name="cartpole-swingup-random", steps=250, states_only=True))
+    card = augment(states_only_config(tmp_path))
+    assert card["dataset_id"] == "s2p/cartpole-swingup-random-states-s2p-v1"
+    assert card["source_dataset"] == card["config"]["dataset"] == f"{STATES}-v1"
+    old = augment(states_only_config(tmp_path, dataset=f"{STATES}-v0"))
+    assert old["dataset_id"] == "s2p/cartpole-swingup-random-states-s2p-v0"
+    assert old["source_dataset"] == f"{STATES}-v0"
+
+
 def test_split_work_imagines_states_only_in_its_workers(
     tmp_path, tiny_cartpole_states, monkeypatch
 ):
@@ -105,10 +123,11 @@ def test_the_states_only_augmented_id():
     assert "--states-only" in command_that_makes("s2p/walker-run-mixed-states-s2p")
 
 
-def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(tmp_path, monkeypatch):
+def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(
+    tmp_path, monkeypatch, tiny_recipes
+):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    tiny = functools.partial(first_load.BuildConfig, steps=250, image_size=16)
-    monkeypatch.setattr(first_load, "BuildConfig", tiny)
+    tiny_recipes(steps=250, image_size=16)
     augmented = minari.load_dataset("s2p/cartpole-swingup-random-states-s2p", download=True)
     assert augmented.spec.dataset_id == "s2p/cartpole-swingup-random-states-s2p-v0"
     assert minari.load_dataset(STATES).total_steps == 250  # its source, states only

@@ -1,7 +1,8 @@
-import functools
+import dataclasses
 import importlib.metadata
 import json
 import os
+import shutil
 from pathlib import Path
 
 import minari
@@ -10,8 +11,8 @@ import pytest
 import torch
 
 import s2p_gym
-from s2p_gym import first_load
 from s2p_gym.data import build as build_module
+from s2p_gym.data import versions
 from s2p_gym.data.behaviour import (
     SHIPPED_POLICIES,
     actor_policy,
@@ -26,13 +27,16 @@ from s2p_gym.data.build import (
     build_target,
     dataset_cards_markdown,
     list_datasets,
+    local_card,
     task_of_dataset,
 )
 from s2p_gym.data.ids import FORM, DatasetId
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.data.minari_ids import resolve_dataset_id
+from s2p_gym.data.minari_ids import refuse_unbuildable, resolve_dataset_id
+from s2p_gym.data.versions import DatasetVersion, UnbuildableVersionError
 from s2p_gym.models.actor_critic import Actor, save_actor
 from s2p_gym.tasks import TASKS, get_task
+from s2p_gym.zoo.export import local_build_identity
 
 
 @pytest.fixture(autouse=True)
@@ -212,6 +216,8 @@ def test_mixed_and_expert_builds(policies):
     assert weights.sum() == pytest.approx(1.0)
     expert = build_dataset(tiny("cartpole-swingup-expert", policies=str(policies)))
     assert expert["behaviour_episodes"] == {"expert": 2}
+    # A version-less name writes the current version, whatever policies sampled it.
+    assert mixed["dataset_id"] == "s2p/cartpole-swingup-mixed-v1"
     assert minari.load_dataset("s2p/cartpole-swingup-expert").total_steps == 250
     # The cards tell which policies sampled them: retrained weights, another identity.
     folder = policies / "cartpole-swingup"
@@ -242,13 +248,14 @@ def test_bad_names(name):
 
 
 @pytest.mark.parametrize(
-    "name", ["walker-walk-mixed-states", "walker-walk-mixed-s2p", "walker-walk-mixed-v1"]
+    "name", ["walker-walk-mixed-states", "walker-walk-mixed-s2p", "walker-walk-mixed-s2p-v1"]
 )
 def test_build_takes_a_plain_task_and_kind(name):
     with pytest.raises(ValueError, match="takes <task>-<kind>.*--states-only"):
         build_target(tiny(name))
     states = build_target(tiny("walker-walk-mixed", states_only=True))
-    assert str(states) == "s2p/walker-walk-mixed-states-v0"
+    assert str(states) == "s2p/walker-walk-mixed-states-v1"  # the pixel build's version
+    assert str(build_target(tiny("walker-walk-mixed-v1"))) == "s2p/walker-walk-mixed-v1"
 
 
 def test_snapshot_weights_follow_the_replay_buffer():
@@ -393,12 +400,15 @@ def test_a_shipped_expert_acts():
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
 
 
-def test_download_true_builds_a_missing_dataset_as_the_cli_does(minari_root, tmp_path, monkeypatch):
+def test_download_true_builds_a_missing_dataset_as_the_cli_does(
+    minari_root, tmp_path, monkeypatch, tiny_recipes
+):
     with pytest.raises(FileNotFoundError, match="download=True") as missing:
         minari.load_dataset("s2p/cartpole-swingup-random")
     assert "s2p-gym datasets build cartpole-swingup-random" in str(missing.value)
-    # The default is the paper's 50k steps; one episode keeps the test short.
-    monkeypatch.setattr(first_load, "BuildConfig", functools.partial(BuildConfig, steps=125))
+    # First load builds the version's recorded recipe, the paper's 50k steps; one episode
+    # keeps the test short.
+    tiny_recipes(steps=125)
     loaded = minari.load_dataset("s2p/cartpole-swingup-random", download=True)
     assert loaded.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
     assert minari.load_dataset("s2p/cartpole-swingup-random-v0").total_steps == 125
@@ -456,3 +466,122 @@ def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, tiny_cartpo
     assert not list(path.parent.glob(".*partial"))
     with pytest.raises(ValueError, match=r"\.npy"):
         load_offline_data("s2p/cartpole-swingup-random", frames_file=tmp_path / "f.bin")
+
+
+# -- dataset versions ----------------------------------------------------------------------------
+
+BUMPED = {
+    f"{task}-{kind}"
+    for task in ("cartpole-swingup", "cheetah-run", "finger-spin", "walker-run", "walker-walk")
+    for kind in ("mixed", "expert")
+}
+
+
+def test_the_version_table_gives_each_dataset_its_current_version():
+    """Each row's newest version is what `datasets build` makes today: its policy is the
+    shipped one (a retrained policy without a new version fails here) and its recipe the
+    build's defaults."""
+    defaults = BuildConfig()
+    for name, rows in versions.VERSIONS.items():
+        assert [row.version for row in rows] == list(range(len(rows))), name
+        current = rows[-1]
+        assert versions.check_buildable(f"s2p/{name}") == current
+        assert (current.steps, current.seed, current.image_size) == (
+            defaults.steps,
+            defaults.seed,
+            defaults.image_size,
+        )
+        assert versions.current_version(name) == (1 if name in BUMPED else 0), name
+    # States-only and augmented datasets follow their pixel build, cheetah-jump cheetah-run.
+    for dataset in ("s2p/cheetah-run-mixed-states", "s2p/cheetah-run-mixed-s2p-v0"):
+        assert versions.current_id(dataset) == dataset.removesuffix("-v0") + "-v1"
+    assert versions.current_id("s2p/cheetah-jump-mixed-s2p") == "s2p/cheetah-jump-mixed-s2p-v1"
+    assert versions.current_id("s2p/walker-run-random-states") == "s2p/walker-run-random-states-v0"
+
+
+def test_a_build_writes_the_current_version_and_its_card_names_its_policy(minari_root, capsys):
+    card = build_dataset(tiny("cartpole-swingup-expert", steps=1, image_size=16))
+    assert card["dataset_id"] == "s2p/cartpole-swingup-expert-v1"
+    current = versions.find_version("s2p/cartpole-swingup-expert")
+    assert card["policy"]["weights_sha256"] == current.policy_sha256
+    assert versions.version_of_card(card) == 1
+    # A build from before the bump, when every build was -v0: the same bytes under v0's id.
+    old = minari_root / "s2p" / "cartpole-swingup-expert-v0"
+    shutil.copytree(minari_root / card["dataset_id"], old)
+    (old / "card.json").write_text(
+        json.dumps(card | {"dataset_id": str(old.relative_to(minari_root))})
+    )
+    with pytest.warns(UserWarning, match="holds the bytes of s2p/cartpole-swingup-expert-v1"):
+        minari.load_dataset("s2p/cartpole-swingup-expert-v0")
+    from s2p_gym.cli import main
+
+    assert main(["datasets", "list"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert "holds v1's bytes" in next(line for line in listed if "expert-v0" in line)
+    assert "bytes" not in next(line for line in listed if "expert-v1" in line)
+    # A zoo export of models trained on it records the version its bytes are.
+    shutil.rmtree(minari_root / card["dataset_id"])
+    identity = local_build_identity("s2p/cartpole-swingup-expert")  # resolves to -v0
+    assert identity["dataset_id"] == "s2p/cartpole-swingup-expert-v1"
+    assert identity["recorded_as"] == "s2p/cartpole-swingup-expert-v0"
+
+
+def test_an_old_version_that_no_longer_builds_is_refused_naming_the_current(policies, minari_root):
+    for download in (False, True):
+        with pytest.raises(UnbuildableVersionError) as error:
+            minari.load_dataset("s2p/cartpole-swingup-mixed-v0", download=download)
+        message = str(error.value)
+        assert (
+            "s2p/cartpole-swingup-mixed-v0 was built from a behaviour policy this package no "
+            "longer ships" in message
+        )
+        assert versions.VERSIONS["cartpole-swingup-mixed"][0].policy_sha256 in message
+        assert "use s2p/cartpole-swingup-mixed-v1" in message
+    # Made from an old version: the augmented and states-only ids of it, the CLI's build.
+    with pytest.raises(UnbuildableVersionError, match="use s2p/cartpole-swingup-mixed-s2p-v1"):
+        minari.load_dataset("s2p/cartpole-swingup-mixed-s2p-v0", download=True)
+    with pytest.raises(UnbuildableVersionError, match="use s2p/cartpole-swingup-mixed-states-v1"):
+        build_target(tiny("cartpole-swingup-mixed-v0", states_only=True))
+    with pytest.raises(UnbuildableVersionError, match="its versions are v0, v1; use .*-v1"):
+        minari.load_dataset("s2p/cartpole-swingup-mixed-v5", download=True)
+    # An old source that is built here can still be augmented: that is not refused.
+    (minari_root / "s2p" / "cartpole-swingup-mixed-v0" / "data").mkdir(parents=True)
+    refuse_unbuildable("s2p/cartpole-swingup-mixed-s2p-v0")
+    with pytest.raises(UnbuildableVersionError):
+        refuse_unbuildable("s2p/cartpole-swingup-mixed-states-v0")  # built, not made from it
+    # Policies of one's own are not a version's: an explicit version refuses them too.
+    with pytest.raises(UnbuildableVersionError, match="other than the one in"):
+        build_target(tiny("cartpole-swingup-mixed-v1", policies=str(policies)))
+
+
+def test_an_old_version_builds_from_its_recipe_while_its_policy_is_at_hand(policies, monkeypatch):
+    own = policy_identity(policies / "cartpole-swingup")["weights_sha256"]
+    rows = (
+        DatasetVersion(0, own, "a policy of this test's", steps=250, seed=5, image_size=16),
+        *versions.VERSIONS["cartpole-swingup-mixed"][1:],
+    )
+    monkeypatch.setitem(versions.VERSIONS, "cartpole-swingup-mixed", rows)
+    card = build_dataset(tiny("cartpole-swingup-mixed-v0", policies=str(policies)))
+    assert card["dataset_id"] == "s2p/cartpole-swingup-mixed-v0"
+    # First load builds a random dataset's old version from its own recipe (seed, steps, size).
+    recipe = versions.VERSIONS["cartpole-swingup-random"][0]
+    rows = (
+        dataclasses.replace(recipe, steps=125, seed=5, image_size=16),
+        dataclasses.replace(recipe, version=1, steps=125, image_size=16),
+    )
+    monkeypatch.setitem(versions.VERSIONS, "cartpole-swingup-random", rows)
+    old = minari.load_dataset("s2p/cartpole-swingup-random-v0", download=True)
+    assert old.spec.dataset_id == "s2p/cartpole-swingup-random-v0"
+    assert local_card("s2p/cartpole-swingup-random-v0")["config"]["seed"] == 5
+    # A version-less id loads the newest local version: v0 while it is the only one, not a
+    # build of the current v1 ...
+    assert minari.load_dataset("s2p/cartpole-swingup-random").spec.dataset_id.endswith("-v0")
+    # ... and v1 once it is built beside it.
+    assert (
+        build_dataset(BuildConfig(name="cartpole-swingup-random", steps=1, image_size=16))[
+            "dataset_id"
+        ]
+        == "s2p/cartpole-swingup-random-v1"
+    )
+    newest = minari.load_dataset("s2p/cartpole-swingup-random")
+    assert newest.spec.dataset_id == "s2p/cartpole-swingup-random-v1"

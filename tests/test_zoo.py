@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from safetensors import safe_open
 from tiny_models import tiny_dynamics, tiny_generator
 
-from s2p_gym import first_load, zoo
+from s2p_gym import zoo
 from s2p_gym.cli import main
 from s2p_gym.envs import register_envs
 from s2p_gym.envs.reset_starts import reset_starts
@@ -164,6 +164,46 @@ def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, mon
     assert entry.data_drift() == ["generator: the build of s2p/reacher-easy-mixed is unrecorded"]
 
 
+def test_zoo_list_names_the_old_version_an_entry_was_trained_on(tmp_path, monkeypatch, capsys):
+    from s2p_gym.data.build import default_build_identity
+    from s2p_gym.data.versions import VERSIONS
+
+    cartpole = get_task("cartpole-swingup")
+    today = default_build_identity("cartpole-swingup-mixed")
+    assert today["dataset_id"] == "s2p/cartpole-swingup-mixed-v1"
+    first = VERSIONS["cartpole-swingup-mixed"][0]
+    old = today | {
+        "dataset_id": "s2p/cartpole-swingup-mixed-v0",
+        "policy_sha256": first.policy_sha256,
+    }
+    # Recorded before the version bump: today's policy (v1's bytes) under the id -v0.
+    before_bump = today | {"dataset_id": "s2p/cartpole-swingup-mixed-v0"}
+    card = CARD | {"dataset": "s2p/cartpole-swingup-mixed", "dataset_build": old}
+    card["dynamics"] = {"dataset": "s2p/cartpole-swingup-mixed", "dataset_build": before_bump}
+    tiny_generator(cartpole.state_dim, SIZE).save(tmp_path / "generator")
+    tiny_dynamics(cartpole.state_dim, 1).save(tmp_path / "dynamics")
+    root = tmp_path / "zoo"
+    entry = export.export_entry(
+        cartpole.name, tmp_path / "generator", tmp_path / "dynamics", card, root
+    )
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    assert entry.data_drift() == [
+        "generator: trained on s2p/cartpole-swingup-mixed-v0, an old version (behaviour "
+        f"policy: {first.policy}); today's build is s2p/cartpole-swingup-mixed-v1"
+    ]
+    assert main(["zoo", "list"]) == 0
+    out = capsys.readouterr().out
+    line = [row for row in out.splitlines() if row.startswith(cartpole.name)][0]
+    assert "s2p/cartpole-swingup-mixed-v0" in line
+    assert "data drift: generator: trained on s2p/cartpole-swingup-mixed-v0, an old version" in out
+    # The shipped cheetah-run entry was trained on the 120k-step policy's build.
+    shipped = zoo.ZooEntry("cheetah-run", zoo.SHIPPED / "cheetah-run").data_drift()
+    assert len(shipped) == 2
+    for problem in shipped:
+        assert "trained on s2p/cheetah-run-mixed-v0, an old version" in problem
+        assert problem.endswith("today's build is s2p/cheetah-run-mixed-v1")
+
+
 def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkeypatch):
     from s2p_gym.data.build import (
         BuildConfig,
@@ -266,14 +306,13 @@ def test_card_from_runs_reads_the_figures_and_configs_of_the_runs(tmp_path):
         export.card_from_runs(old, dynamics_run, evaluation)
 
 
-def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(own_zoo, tmp_path, monkeypatch):
-    import functools
-
+def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(
+    own_zoo, tmp_path, monkeypatch, tiny_recipes
+):
     import minari
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    tiny = functools.partial(first_load.BuildConfig, steps=250, image_size=SIZE)
-    monkeypatch.setattr(first_load, "BuildConfig", tiny)
+    tiny_recipes(steps=250, image_size=SIZE)
     augmented = minari.load_dataset("s2p/reacher-easy-random-s2p", download=True)
     assert augmented.spec.dataset_id == "s2p/reacher-easy-random-s2p-v0"
     assert minari.load_dataset("s2p/reacher-easy-random").total_steps == 250  # its source

@@ -1,8 +1,9 @@
 """``s2p-gym datasets build <task>-<kind>``: the paper's offline pixel datasets, built locally.
 
-Each dataset is a Minari dataset ``s2p/<task>-<kind>-v0`` under ``MINARI_DATASETS_PATH``
-(Minari's default ``~/.minari/datasets`` when unset); after ``import s2p_gym``,
-``minari.load_dataset("s2p/walker-walk-mixed")`` loads its newest version
+Each dataset is a Minari dataset ``s2p/<task>-<kind>-v<N>`` under ``MINARI_DATASETS_PATH``
+(Minari's default ``~/.minari/datasets`` when unset), N the dataset's current version in the
+table of :mod:`s2p_gym.data.versions`; after ``import s2p_gym``,
+``minari.load_dataset("s2p/walker-walk-mixed")`` loads its newest local version
 (:mod:`s2p_gym.data.minari_ids`).
 
 - Pixels are stored losslessly (Minari's JPEG encoding is off); every step's
@@ -42,11 +43,11 @@ from s2p_gym.data.behaviour import (
     uniform_random_policy,
 )
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
+from s2p_gym.data.versions import check_buildable, current_version, find_version
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import process_alive, write_json, writer_pid
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
-DATASET_VERSION = 0
 CODE_URL = "https://github.com/s2p-gym/s2p-gym"
 CARD_FILE = "card.json"
 
@@ -66,7 +67,8 @@ class BuildConfig:
 
     name: Annotated[Positional[str], shown_as("TASK-KIND")] = "reacher-easy-random"
     """``<task>-<kind>``: a task of the table and one of random, mixed, expert (e.g.
-    walker-walk-mixed)."""
+    walker-walk-mixed), built as its current version; ``<task>-<kind>-v<N>`` builds version N
+    when the policies at hand are the ones it was built from (datasets/README.md#versions)."""
     steps: int = 50_000
     """Transitions to collect (rounded up to whole episodes), 50k as in the paper."""
     image_size: int = 64
@@ -79,27 +81,57 @@ class BuildConfig:
     parallel: Inline[ExecutorConfig] = field(default_factory=ExecutorConfig)
     """Where the workers run: this machine's processes or a Ray cluster (same bytes)."""
     states_only: bool = False
-    """Store state observations only (no pixels): id ``s2p/<task>-<kind>-states-v0``."""
+    """Store state observations only (no pixels): id ``s2p/<task>-<kind>-states-v<N>``, the
+    version of the pixel build (the same recipe)."""
     policies: str | None = None
-    """Folder of ``<task>/`` policy folders; unset: the policies shipped with the package."""
+    """Folder of ``<task>/`` policy folders; unset: the policies shipped with the package. A
+    version-less name is written as the current version whatever the policies (the card records
+    their hash); an explicit ``-v<N>`` must be built from that version's own policy."""
     force: bool = False
     """Replace an existing dataset of the same id."""
 
 
 def build_target(config: BuildConfig) -> DatasetId:
-    """The id that ``config`` builds: its name must be a plain ``<task>-<kind>``.
+    """The id that ``config`` builds: its name must be ``<task>-<kind>`` (the current version)
+    or ``<task>-<kind>-v<N>`` (version N, which must still build from the policies at hand).
 
     Raises:
         ValueError: for an id of another form (or a name that is no id), saying what to pass.
+        UnbuildableVersionError: version N was built from another behaviour policy (or does
+            not exist); the message names the version to build instead.
     """
     target = DatasetId.parse(config.name)
-    if target != DatasetId(target.task, target.kind):
+    if target.with_version(None) != DatasetId(target.task, target.kind):
         raise ValueError(
-            f"`s2p-gym datasets build` takes <task>-<kind> (e.g. walker-walk-mixed), got "
+            f"`s2p-gym datasets build` takes <task>-<kind>[-v<N>] (e.g. walker-walk-mixed), got "
             f"{config.name!r}: pass --states-only for a states dataset; -s2p datasets come from "
-            f"`s2p-gym augment`; a build is always version v{DATASET_VERSION}."
+            "`s2p-gym augment`."
         )
-    return dataclasses.replace(target, states_only=config.states_only, version=DATASET_VERSION)
+    target = dataclasses.replace(target, states_only=config.states_only)
+    if target.version is None:
+        return target.with_version(current_version(target))
+    check_buildable(target, config.policies)
+    return target
+
+
+def recipe_config(dataset_id: str, **options) -> BuildConfig:
+    """The :class:`BuildConfig` of the recipe that ``dataset_id``'s version recorded (steps,
+    seed, frame size; the current version for a version-less id), so that a build of a
+    versioned id gives that version's bytes; ``options`` sets the rest (workers, force).
+
+    Raises:
+        UnbuildableVersionError: the table has no such version.
+    """
+    target = DatasetId.parse(dataset_id)
+    recipe = find_version(target)
+    return BuildConfig(
+        name=f"{target.task}-{target.kind}-v{recipe.version}",
+        states_only=target.states_only,
+        steps=recipe.steps,
+        seed=recipe.seed,
+        image_size=recipe.image_size,
+        **options,
+    )
 
 
 def strip_version(name: str) -> str:

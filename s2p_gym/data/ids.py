@@ -9,8 +9,9 @@
   (``s2p-gym zero-shot walker-run``).
 - ``-states-s2p``: imagined transitions stored as states only (``s2p-gym augment
   --states-only``, from ``<task>-<kind>`` or ``<task>-<kind>-states``): no generator.
-- ``-v<N>``: Minari's version. Without it, ``minari.load_dataset`` resolves the newest local
-  version (:mod:`s2p_gym.data.minari_ids`).
+- ``-v<N>``: Minari's version, a new one whenever a dataset's bytes change
+  (:mod:`s2p_gym.data.versions`). Without it, ``minari.load_dataset`` resolves the newest
+  local version (:mod:`s2p_gym.data.minari_ids`).
 
 The zero-shot datasets keep the kind of the dataset they come from: ``s2p/cheetah-jump-mixed``
 is ``s2p/cheetah-run-mixed`` relabelled, ``s2p/walker-run-mixed-s2p`` the pixels generated for
@@ -141,5 +142,5 @@ def _problem(task: str, kind: str, version: object) -> str | None:
 def _expected(text: str, problem: str) -> str:
     return (
         f"Dataset id {text!r} is not {FORM}: {problem}. Tasks are {', '.join(TASKS)}; kinds are "
-        f"{', '.join(KINDS)} (e.g. {NAMESPACE}/walker-walk-mixed-v0)."
+        f"{', '.join(KINDS)} (e.g. {NAMESPACE}/walker-walk-mixed-v1)."
     )

@@ -11,21 +11,26 @@ newest local ``-vN``; every other id goes to Minari untouched. Ids are read by
 Nothing can be downloaded (the datasets are simulated, not hosted), so for an s2p id that is
 not built yet, ``download=True`` calls the builder that ``import s2p_gym`` installs
 (:func:`s2p_gym.first_load.build_on_first_load`: building and augmenting sit above the data
-layer).
+layer). Versions follow the table of :mod:`s2p_gym.data.versions`: a missing versioned id that
+today's package can no longer build is refused, with or without ``download=True``, naming the
+version to use; a local build that predates its dataset's version bump (its card's policy is a
+newer version's) loads with a warning saying which version its bytes are.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import minari
 import minari.storage.local as local
 
-from s2p_gym.data.build import datasets_root
+from s2p_gym.data.build import datasets_root, local_card
 from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
+from s2p_gym.data.versions import base_name, check_buildable, current_version, version_of_card
 
 Builder = Callable[[str], str]
 """Makes the dataset a version-less or versioned s2p id names; returns its versioned id."""
@@ -78,7 +83,55 @@ def command_that_makes(dataset_id: str) -> str:
         source = dataclasses.replace(target, augmented=False, version=None)
         return f"s2p-gym augment --dataset {source} --generator ... --dynamics ..."
     states = " --states-only" if target.states_only else ""
-    return f"s2p-gym datasets build {target.task}-{target.kind}{states}"
+    version = ""  # the current one unless an older one is named
+    if target.version is not None and target.version != current_version(target):
+        version = f"-v{target.version}"
+    return f"s2p-gym datasets build {target.task}-{target.kind}{version}{states}"
+
+
+def refuse_unbuildable(dataset_id: str, root: Path | None = None) -> None:
+    """Raises :class:`~s2p_gym.data.versions.UnbuildableVersionError` for a versioned s2p id
+    whose version today's package cannot build (an old behaviour policy, a version the table
+    lacks). Ids without a version or outside the grammar (``augment --name``) pass, and so does
+    a dataset made from another whose source of that version is built under ``root`` (default:
+    Minari's): it can still be made from it."""
+    try:
+        target = DatasetId.parse(dataset_id)
+    except ValueError:
+        return
+    if target.version is None:
+        return
+    root = root or datasets_root()
+    base = DatasetId.parse(base_name(target)).with_version(target.version)
+    if target.augmented or target.task != base.task:  # made from base (or its states)
+        sources = (base, dataclasses.replace(base, states_only=True))
+        if any((root / str(source) / "data").is_dir() for source in sources):
+            return
+    check_buildable(target)
+
+
+def warn_if_prebump(dataset_id: str, root: Path) -> None:
+    """Warns when the local build of ``dataset_id`` holds another version's bytes: built
+    before its dataset's version bump, when every build was ``-v0``, from a policy that the
+    table files under a later version."""
+    card = local_card(dataset_id, root)
+    version = version_of_card(card) if card is not None else None
+    if version is None or version == split_version(dataset_id)[1]:
+        return
+    name = split_version(dataset_id)[0]
+    held = f"{name}-v{version}"
+    rebuild = ""
+    if version == current_version(dataset_id):
+        rebuild = (
+            f"; `{command_that_makes(name)}` builds it under its own id (then delete "
+            f"{root / dataset_id})"
+        )
+    warnings.warn(
+        f"{dataset_id} under {root} holds the bytes of {held}: it was built from that "
+        f"version's behaviour policy before the version bump. Results made on it are on "
+        f"{held}{rebuild}.",
+        stacklevel=3,
+    )
 
 
 def install_versionless_ids(build_missing: Builder | None = None) -> None:
@@ -102,6 +155,7 @@ def install_versionless_ids(build_missing: Builder | None = None) -> None:
                 raise FileNotFoundError(f"{error} Or pass download=True to build it now.") from None
             missing = True
         if missing:
+            refuse_unbuildable(dataset_id, datasets_root())
             if not download:
                 raise FileNotFoundError(
                     f"Dataset {dataset_id} is not built under {datasets_root()}. Build it with "
@@ -113,6 +167,7 @@ def install_versionless_ids(build_missing: Builder | None = None) -> None:
                     f"`{command_that_makes(dataset_id)}`."
                 )
             resolved = load_dataset.build_missing(dataset_id)
+        warn_if_prebump(resolved, datasets_root())
         return original(resolved, False)
 
     load_dataset.resolves_s2p_versionless_ids = True  # type: ignore[attr-defined]

@@ -93,10 +93,20 @@ class ZooEntry:
         """Bytes of this entry's own files (a shared generator counts in its own entry)."""
         return sum(path.stat().st_size for name in _FILES if (path := self.folder / name).is_file())
 
+    def dataset_id(self, model: str = "generator") -> str:
+        """The id of the dataset ``model`` (generator, dynamics) was trained on: versioned
+        where the card records its build, else as the card names it."""
+        card = self.card
+        record = card if model == "generator" else card.get(model, {})
+        build = record.get("dataset_build")
+        return build["dataset_id"] if build else record.get("dataset") or card["dataset"]
+
     def data_drift(self) -> list[str]:
         """How the datasets the models were trained on differ from what ``s2p-gym datasets
-        build`` makes today (another policy, seed, step count, size or simulator): one line per
-        model whose recorded build differs or was not recorded; empty when both match."""
+        build`` makes today: an old version of the dataset (:mod:`s2p_gym.data.versions`:
+        another behaviour policy), or the current version with another seed, step count, size
+        or simulator. One line per model whose recorded build differs or was not recorded;
+        empty when both match."""
         from s2p_gym.data.build import default_build_identity
 
         card, problems = self.card, []
@@ -112,15 +122,50 @@ class ZooEntry:
             if build is None:
                 problems.append(f"{model}: the build of {dataset or 'its dataset'} is unrecorded")
                 continue
+            build = _with_version_held(build)
             if build["dataset_id"] not in today_by_id:
                 today_by_id[build["dataset_id"]] = default_build_identity(build["dataset_id"])
             today = today_by_id[build["dataset_id"]]
+            if today["dataset_id"] != build["dataset_id"]:
+                problems.append(
+                    f"{model}: trained on {build['dataset_id']}, {_version_note(build)}; "
+                    f"today's build is {today['dataset_id']}"
+                )
+                continue
             differ = [key for key, value in today.items() if build.get(key) != value]
             if differ:
                 problems.append(
                     f"{model}: {build['dataset_id']} builds today with other {', '.join(differ)}"
                 )
         return problems
+
+
+def _with_version_held(build: dict[str, Any]) -> dict[str, Any]:
+    """``build`` with the ``dataset_id`` of the version its policy hash belongs to: an
+    identity recorded before its dataset's version bump calls a later version's bytes
+    ``-v0``."""
+    from s2p_gym.data.ids import split_version
+    from s2p_gym.data.versions import version_of_build
+
+    name, version = split_version(build["dataset_id"])
+    holds = version_of_build(build["dataset_id"], build.get("policy_sha256"))
+    if holds is None or holds == version:
+        return build
+    return build | {"dataset_id": f"{name}-v{holds}"}
+
+
+def _version_note(build: dict[str, Any]) -> str:
+    """What the recorded build's version was (:mod:`s2p_gym.data.versions`), for the drift
+    line of a build that is not today's version."""
+    from s2p_gym.data.versions import UnbuildableVersionError, current_version, find_version
+
+    try:
+        recorded = find_version(build["dataset_id"])
+        current = current_version(build["dataset_id"])
+    except (ValueError, UnbuildableVersionError):
+        return "a version the table of dataset versions does not have"
+    age = "an old version" if recorded.version < current else "another version"
+    return f"{age} (behaviour policy: {recorded.policy})"
 
 
 def _pair(figures: dict[str, float], who: str = "") -> str:
@@ -133,10 +178,10 @@ def _pair(figures: dict[str, float], who: str = "") -> str:
 
 
 def markdown_table(found: dict[str, ZooEntry]) -> str:
-    """The zoo as a Markdown table: each entry's data, recipe, size, whole-episode PSNR / SSIM
-    (full frame [body region]) on the held-out split and on every unseen set its card holds,
-    each beside copying the previous real frame, and the dynamics' 1 / 5-step state errors in
-    training-state stds beside "no change"."""
+    """The zoo as a Markdown table: each entry's data (versioned where recorded), recipe,
+    size, whole-episode PSNR / SSIM (full frame [body region]) on the held-out split and on
+    every unseen set its card holds, each beside copying the previous real frame, and the
+    dynamics' 1 / 5-step state errors in training-state stds beside "no change"."""
     lines = [
         "| task | generator data | steps | MB | episodes scored on | generator | copy previous "
         "real frame | dynamics 1 / 5 steps (no change) |",
@@ -164,7 +209,7 @@ def markdown_table(found: dict[str, ZooEntry]) -> str:
                 figures["held_out"]["episode"] if "held_out" in figures else figures["episode"]
             )
             first = (
-                f"{task} | {card['dataset']}{shared} | {generator['steps']} | "
+                f"{task} | {entry.dataset_id()}{shared} | {generator['steps']} | "
                 f"{entry.size_bytes / 1e6:.1f}"
                 if row == 0
                 else " | | |"

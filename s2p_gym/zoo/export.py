@@ -17,7 +17,9 @@ import torch
 
 from s2p_gym.checkpoint import save_tensors
 from s2p_gym.data.build import build_identity, datasets_root, local_card
+from s2p_gym.data.ids import split_version
 from s2p_gym.data.minari_ids import resolve_dataset_id
+from s2p_gym.data.versions import version_of_card
 from s2p_gym.io import write_json
 from s2p_gym.models.dynamics import DynamicsEnsemble
 from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
@@ -196,12 +198,23 @@ def card_from_runs(
 def local_build_identity(dataset: str) -> dict[str, Any] | None:
     """The build identity (:func:`~s2p_gym.data.build.build_identity`) of the local build of
     ``dataset``, which an export reads right after training; ``None`` if it is not built here
-    or not an s2p dataset."""
+    or not an s2p dataset. Its ``dataset_id`` names the version whose bytes the build holds:
+    a build made before its dataset's version bump (``-v0`` then, from a policy the table files
+    under a later version) is recorded under that later version, and as ``recorded_as`` what
+    its card calls it."""
     try:
         card = local_card(resolve_dataset_id(dataset, datasets_root()))
     except (FileNotFoundError, ValueError):
         return None
-    return build_identity(card) if card is not None else None
+    if card is None:
+        return None
+    identity = build_identity(card)
+    name, version = split_version(identity["dataset_id"])
+    holds = version_of_card(card)
+    if holds is not None and holds != version:
+        identity["recorded_as"] = identity["dataset_id"]
+        identity["dataset_id"] = f"{name}-v{holds}"
+    return identity
 
 
 def _dynamics_config(run: Path) -> dict[str, Any]:
