@@ -52,7 +52,7 @@ def main() -> None:
     frames = dataset.total_steps + dataset.total_episodes
     figures["steps"] = dataset.total_steps
     figures["bytes_per_frame_on_disk"] = (
-        folder_size(datasets_root() / f"s2p/{args.name}-v0") / frames
+        folder_size(datasets_root() / dataset.spec.dataset_id) / frames
     )
 
     start = time.perf_counter()

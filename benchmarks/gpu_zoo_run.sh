@@ -38,7 +38,7 @@ source benchmarks/offline_install.sh
 resume_if() { [[ -e "$1" ]] && echo --resume || true; }
 s2p="python -m s2p_gym"
 dataset="s2p/$name"
-[[ -d "$MINARI_DATASETS_PATH/$dataset-v0" ]] ||
+compgen -G "$MINARI_DATASETS_PATH/$dataset-v*/data" > /dev/null ||  # any version built
   $s2p datasets build "$name" --image-size "$size" --steps "$steps" --workers "$workers"
 start=$(date +%s)
 $s2p train generator --dataset "$dataset" --out "$out/generator" "${width[@]}" \
