@@ -78,8 +78,11 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
   local extra=()
-  [[ " $* " == *" real100k "* ]] &&
-    extra+=(--real100k-dataset "$out/datasets-100k/s2p/$cell-states-v0")
+  if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
+    local real100k
+    real100k=$(ls -d "$out/datasets-100k/s2p/$cell-states-v"* | sort -V | tail -1)
+    extra+=(--real100k-dataset "$real100k")
+  fi
   [ -f "$folder/experiment.json" ] && extra+=(--resume)
   $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$count" \
     --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"

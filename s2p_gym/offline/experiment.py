@@ -47,6 +47,7 @@ from s2p_gym.config import Inline, Positional, shown_as
 from s2p_gym.data.ids import STATES_SUFFIX, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.mixing import MixedSampler
+from s2p_gym.data.versions import current_id, current_version
 from s2p_gym.devices import resolve_device
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
@@ -214,7 +215,7 @@ class ExperimentConfig:
             "Dataset ids do not carry their size (s2p/<task>-<kind>), so build it into a "
             f"Minari root of its own:\n  MINARI_DATASETS_PATH={root} s2p-gym datasets build "
             f"{self.dataset_name} --steps 100000\nthen pass --real100k-dataset "
-            f"{root}/s2p/{self.dataset_name}-v0 (a dataset folder is accepted as well as an id)."
+            f"{root}/{current_id(self.dataset)} (a dataset folder is accepted as well as an id)."
         )
 
     def oracle_id(self) -> str:
@@ -225,7 +226,7 @@ class ExperimentConfig:
         raise ValueError(
             "The real+oracle variant needs --oracle-dataset, the same augmentation rendered by "
             f"MuJoCo:\n  s2p-gym augment --dataset {self.dataset} --oracle --name {name}\nthen "
-            f"pass --oracle-dataset {name}-v0."
+            f"pass --oracle-dataset {name}-v{current_version(self.dataset)}."
         )
 
     def data_description(self, variant: Variant) -> str:
