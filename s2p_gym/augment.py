@@ -197,12 +197,13 @@ def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> lis
     imagination, data, policy = prepared["imagination"], prepared["data"], prepared["policy"]
     transition_of_frame = prepared["transition_of_frame"]
     frames, states, initial, previous, _ = imagination.start(rng, size)
+    root_x = imagination.start_root_x(frames)
     steps = []
     for _ in range(config.horizon):
         actions = np.clip(np.asarray(policy(states, rng), np.float32), -1.0, 1.0)
-        result = imagination.step(states, initial, previous, actions, rng)
+        result = imagination.step(states, initial, previous, actions, rng, root_x)
         steps.append((actions, result))
-        states, previous = result["state"], result["frame"]
+        states, previous, root_x = result["state"], result["frame"], result["root_x"]
     episodes = []
     for row in range(size):
         context = _context(data, int(frames[row]), config.context_frames)

@@ -159,11 +159,12 @@ def _real_vs_imagined(imagination, data, episode_start: int, steps: int, seed: i
         rng, 1, np.array([episode_start], np.int64)
     )
     imagined = []
+    root_x = imagination.start_root_x(frames)
     first_transition = int(np.searchsorted(data.obs_index, episode_start))
     for t in range(steps):
         action = data.actions[first_transition + t][None]
-        result = imagination.step(states, initial, previous, action, rng)
-        states, previous = result["state"], result["frame"]
+        result = imagination.step(states, initial, previous, action, rng, root_x)
+        states, previous, root_x = result["state"], result["frame"], result["root_x"]
         imagined.append(result["pixels"][0])
     real = data.frames[episode_start + 1 : episode_start + 1 + steps]
     imagined = np.stack(imagined)

@@ -202,7 +202,9 @@ def _reset_frames(episodes, image_size: int) -> np.ndarray:
 
 def _generate_frames(batch, renderer, device) -> np.ndarray:
     """``(B, T, S, S, 3)`` frames of the episodes in ``batch``, recurrently from each real reset
-    frame; episodes shorter than the longest repeat their last state (frames dropped later)."""
+    frame; episodes shorter than the longest repeat their last state (frames dropped later).
+    A generator with floor maps tracks the camera from each reset's stored root x, as the
+    synthetic env does."""
     import torch
 
     size = renderer.image_size
@@ -212,9 +214,19 @@ def _generate_frames(batch, renderer, device) -> np.ndarray:
     frames = np.zeros((len(batch), length, size, size, 3), np.uint8)
     frames[:, 0] = first
     previous = to_model_images(first).to(device)
+    floor = renderer.generator.floor
+    cameras = None
+    if floor is not None:
+        padded = [np.concatenate([s, np.repeat(s[-1:], length - len(s), 0)]) for s in states]
+        root_x = floor.root_x(np.stack([e.infos["physics"][0] for e in batch]))
+        cameras = np.stack([floor.track(s, x) for s, x in zip(padded, root_x, strict=True)])
     for t in range(1, length):
         step = np.stack([s[min(t, len(s) - 1)] for s in states]).astype(np.float32)
-        previous = renderer(torch.from_numpy(step).to(device), previous)
+        if cameras is None:
+            previous = renderer(torch.from_numpy(step).to(device), previous)
+        else:
+            camera = torch.from_numpy(cameras[:, t]).to(device)
+            previous = renderer(torch.from_numpy(step).to(device), previous, camera)
         frames[:, t] = to_uint8_images(previous)
     return frames
 

@@ -177,7 +177,7 @@ def test_train_step_scores_each_generated_frame_against_its_own_target(dataset):
         )
     )
     chains = chain_indices(np.array([10, 50, 200]), 4)
-    state, real, first = chain_batch(data, chains, torch.device("cpu"))
+    state, real, first, _ = chain_batch(data, chains, torch.device("cpu"))
     # Chain-major: row k * 4 + j is step j of chain k, the frame chains[k, j + 1].
     np.testing.assert_array_equal(state[4 * 2 + 1].numpy(), data.states[chains[2, 2]])
     torch.testing.assert_close(real[4 * 1 + 3], to_model_images(data.frames[chains[1, 4:5]])[0])
@@ -206,7 +206,7 @@ def test_pixel_loss_weights_set_the_generator_gradient(dataset, l1_weight, l2_we
             state_dim=5, image_size=32, w_dim=16, base_channels=8, max_channels=16, mat_hidden=8
         )
     )
-    state, real, first = chain_batch(
+    state, real, first, _ = chain_batch(
         data, chain_indices(np.array([30, 90]), 3), torch.device("cpu")
     )
     reference = copy.deepcopy(generator)  # before the step: the same spectral-norm vectors

@@ -149,8 +149,7 @@ class S2PPixelEnv(gym.Env):
         self.observation_space = observation_space_for(
             obs_type, self.image_size, self.spec_row.state_dim
         )
-        control_dt = self._dm_env.control_timestep() * self.action_repeat
-        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / control_dt))}
+        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.agent_dt))}
         self._frame: np.ndarray | None = None
         self._needs_reset = True
 
@@ -199,6 +198,12 @@ class S2PPixelEnv(gym.Env):
             self._physics = None
 
     # -- Re-rendering stored states ---------------------------------------------------------
+
+    @property
+    def agent_dt(self) -> float:
+        """Simulated seconds per step of this env: the control timestep times the action
+        repeat."""
+        return float(self._dm_env.control_timestep() * self.action_repeat)
 
     @property
     def physics(self):

@@ -26,7 +26,7 @@ def reset_starts(task: str, image_size: int, count: int = 256, seed: int = 0):
     spec = get_task(task)
     env = gym.make(spec.env_id, image_size=image_size)
     try:
-        resets = [env.reset(seed=seed + index)[0] for index in range(count)]
+        resets, infos = zip(*(env.reset(seed=seed + index) for index in range(count)), strict=True)
         action_dim = env.action_space.shape[0]
     finally:
         env.close()
@@ -41,4 +41,6 @@ def reset_starts(task: str, image_size: int, count: int = 256, seed: int = 0):
         rewards=np.zeros(0, np.float32),
         terminals=np.zeros(0, bool),
         timeouts=np.zeros(0, bool),
+        physics=np.stack([info["physics"] for info in infos]),
+        scene=np.stack([info["scene"] for info in infos]).reshape(count, -1),
     )

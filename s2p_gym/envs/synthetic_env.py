@@ -39,6 +39,12 @@ class Imagination:
     """Steps imagined transitions: ``s' ~ ensemble(s, a)``, then ``I' = G(s', I)`` unless
     ``states_only``.
 
+    A generator with floor maps (``GeneratorConfig.floor_maps``) also needs the tracking
+    camera, which the state omits: each rollout carries its root's world x, read from the
+    start frame's stored physics state (:meth:`start_root_x`) and integrated from the
+    imagined root velocity at every step (:class:`~s2p_gym.models.floor.FloorCamera`). It
+    never enters the observation.
+
     Args:
         dynamics: a :class:`~s2p_gym.models.dynamics.DynamicsEnsemble` or its checkpoint folder;
             None: the zoo's ensemble of ``task`` (:mod:`s2p_gym.zoo`), or of the task it
@@ -102,6 +108,9 @@ class Imagination:
         self.task = _task_of(dataset, task)
         self.states_only = bool(states_only)
         dynamics, generator = self._models(dynamics, generator)
+        # None: states only (no frames), the oracle (it draws its own floor), or a generator
+        # without floor maps
+        self.floor = getattr(generator, "floor", None)
         # states only: real resets are still drawn by the env, at its default size
         image_size = 64 if generator is None else generator.config.image_size
         dataset = self._start_data(dataset, image_size, reset_starts)
@@ -155,7 +164,7 @@ class Imagination:
         if dataset is None:
             dataset = reset_starts(self.task.name, image_size, reset_count)
         elif isinstance(dataset, str):
-            dataset = load_offline_data(dataset)
+            dataset = load_offline_data(dataset, with_physics=self.floor is not None)
         elif not isinstance(dataset, OfflineData):
             raise ValueError(
                 f"dataset must be a Minari dataset id, an OfflineData or None (the real env's "
@@ -165,6 +174,11 @@ class Imagination:
             raise ValueError(
                 "The start dataset stores states only; an imagination that draws frames needs "
                 "them (pass states_only=True to imagine states alone)."
+            )
+        if self.floor is not None and dataset.physics is None:
+            raise ValueError(
+                "The generator draws the floor from the camera, which starts from the start "
+                "frames' physics states: pass a dataset id, or OfflineData read with_physics."
             )
         return dataset
 
@@ -225,6 +239,13 @@ class Imagination:
         previous = chw.float().div_(127.5).sub_(1.0)
         return frames, states, initial, previous, self.data.frames[frames]
 
+    def start_root_x(self, frames: np.ndarray) -> np.ndarray | None:
+        """The root's world x ``(count,)`` at the start ``frames`` (of :meth:`start`), what
+        :meth:`step` tracks the camera by; None when the generator has no floor maps."""
+        if self.floor is None:
+            return None
+        return self.floor.root_x(self.data.physics[frames])
+
     def step(
         self,
         states: np.ndarray,
@@ -232,12 +253,16 @@ class Imagination:
         previous,
         actions: np.ndarray,
         rng: np.random.Generator,
+        root_x: np.ndarray | None = None,
     ) -> dict[str, Any]:
-        """One imagined step of a batch; actions must be validated (B, na) in [-1, 1].
+        """One imagined step of a batch; actions must be validated (B, na) in [-1, 1]; with
+        floor maps, ``root_x`` (B,) is the rollouts' root x (:meth:`start_root_x`, then the
+        previous step's).
 
         Returns a dict: ``state`` (B, ns), ``frame`` (tensor, the next conditioning image),
         ``pixels`` uint8 (B, S, S, 3), ``reward`` (penalised), ``raw_reward``,
-        ``uncertainty``, ``member``; ``frame`` and ``pixels`` are None when states only.
+        ``uncertainty``, ``member``, ``root_x`` (B,); ``frame`` and ``pixels`` are None when
+        states only, ``root_x`` without floor maps.
         """
         import torch
 
@@ -250,11 +275,23 @@ class Imagination:
         else:
             raw_reward = np.asarray(self.reward_fn(next_states, initial_states), np.float32)
         uncertainty = np.asarray(prediction.uncertainty[self.uncertainty], dtype=np.float32)
-        frame = pixels = None
-        if self.renderer is not None:
+        frame = pixels = next_root_x = None
+        if self.floor is not None:
+            if root_x is None:
+                raise ValueError(
+                    "The generator draws the floor from the camera: pass root_x "
+                    "(Imagination.start_root_x of the start frames, then each step's)."
+                )
+            next_root_x = self.floor.advance(root_x, states, next_states)
+            camera = torch.from_numpy(self.floor.camera(next_states, next_root_x))
+            next_state_tensor = torch.from_numpy(next_states).to(self.device)
+            frame = self.renderer(next_state_tensor, previous, camera.to(self.device))
+            pixels = to_uint8_images(frame)
+        elif self.renderer is not None:
             frame = self.renderer(torch.from_numpy(next_states).to(self.device), previous)
             pixels = to_uint8_images(frame)
         return {
+            "root_x": next_root_x,
             "state": next_states,
             "frame": frame,
             "pixels": pixels,
@@ -390,6 +427,7 @@ class SyntheticEnv(gym.Env):
         frames = None if frame is None else np.array([frame], dtype=np.int64)
         start = self.imagination.start(self.np_random, 1, frames)
         self._source, self._state, self._initial, self._frame, self._pixels = start
+        self._root_x = self.imagination.start_root_x(self._source)
         self._steps, self._needs_reset = 0, False
         info = {"start_frame": int(self._source[0])}
         return _observations(self.obs_type, _first(self._pixels), self._state[0]), info
@@ -399,9 +437,10 @@ class SyntheticEnv(gym.Env):
             raise RuntimeError("Call reset() before step() (and after an episode ends).")
         action = validate_action(action, self.action_space.shape[0])[None]
         result = self.imagination.step(
-            self._state, self._initial, self._frame, action, self.np_random
+            self._state, self._initial, self._frame, action, self.np_random, self._root_x
         )
         self._state, self._frame, self._pixels = result["state"], result["frame"], result["pixels"]
+        self._root_x = result["root_x"]
         self._steps += 1
         uncertainty = float(result["uncertainty"][0])
         too_uncertain = (
@@ -468,6 +507,7 @@ class SyntheticVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed)
         start = self.imagination.start(self.np_random, self.num_envs)
         self._source, self._state, self._initial, self._frame, self._pixels = start
+        self._root_x = self.imagination.start_root_x(self._source)
         self._steps = np.zeros(self.num_envs, np.int64)
         self._done = np.zeros(self.num_envs, bool)
         infos = {"start_frame": self._source.copy(), "_start_frame": np.ones(self.num_envs, bool)}
@@ -489,10 +529,11 @@ class SyntheticVectorEnv(VectorEnv):
             raise ValueError("Actions contain NaN or inf.")
         actions = np.clip(actions, -1.0, 1.0)
         result = self.imagination.step(
-            self._state, self._initial, self._frame, actions, self.np_random
+            self._state, self._initial, self._frame, actions, self.np_random, self._root_x
         )
         reward, uncertainty = result["reward"].astype(np.float64), result["uncertainty"]
         self._state, self._pixels = result["state"], result["pixels"]
+        self._root_x = result["root_x"]
         self._frame = result["frame"]
         self._steps += 1
         truncated = self._steps >= self.horizon
@@ -523,6 +564,8 @@ class SyntheticVectorEnv(VectorEnv):
         import torch
 
         self._source[mask], self._state[mask], self._initial[mask] = source, state, initial
+        if self._root_x is not None:  # None: no floor maps
+            self._root_x[mask] = self.imagination.start_root_x(source)
         if frame is not None:  # None: a states-only imagination
             rows = torch.from_numpy(mask.nonzero()[0]).to(self._frame.device)
             # the renderer's outputs are inference tensors: update them under inference mode

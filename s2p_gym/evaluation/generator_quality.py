@@ -14,10 +14,14 @@ and sky, so each is also reported over the **body region** (``body_psnr``, ``bod
 the pixels MuJoCo's segmentation rendering gives the task's moving geoms in the target frame
 (:mod:`s2p_gym.envs.body_geometry`, from the stored physics state), dilated by
 :data:`BODY_DILATION` pixels; a model that erases or misplaces the agent scores badly there
-however well it draws the background. LPIPS (:mod:`s2p_gym.evaluation.lpips`) is computed
-when its weights are on disk, and the JSON says which files made it or why it is missing; FID is
-not computed (it needs Inception weights, and a few held-out episodes are too few frames for a
-stable estimate).
+however well it draws the background. A generator with floor maps
+(:mod:`s2p_gym.models.floor`) is fed the exact camera of each stored physics state; the
+whole episodes are also generated with the camera tracked as the synthetic env tracks it
+(integrated from the states from the episode's first root x), scored as ``tracked_*``, so
+the drift of the integration is measured on the same frames. LPIPS
+(:mod:`s2p_gym.evaluation.lpips`) is computed when its weights are on disk, and the JSON says
+which files made it or why it is missing; FID is not computed (it needs Inception weights, and
+a few held-out episodes are too few frames for a stable estimate).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from s2p_gym.config import ComputeConfig, Inline
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast, resolve_compute
 from s2p_gym.envs.body_geometry import body_masks, env_for_dataset
+from s2p_gym.envs.camera_geometry import camera_positions
 from s2p_gym.evaluation.lpips import LPIPS, LPIPS_BACKBONES
 from s2p_gym.evaluation.metrics import dilate, psnr, ssim
 from s2p_gym.io import save_gif, save_strip, write_json
@@ -162,10 +167,17 @@ def local_lpips(config: EvaluateGeneratorConfig, image_size: int) -> LocalLPIPS:
 
 
 def fixed_horizon_rollouts(
-    generator, frames: np.ndarray, states: np.ndarray, horizon: int, stride: int, **generate
+    generator,
+    frames: np.ndarray,
+    states: np.ndarray,
+    horizon: int,
+    stride: int,
+    cameras: np.ndarray | None = None,
+    **generate,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rollouts of ``horizon`` recurrent steps from every ``stride``-th real frame of one
-    episode (``frames``/``states`` of shape ``(T, ...)``).
+    episode (``frames``/``states`` of shape ``(T, ...)``; with floor maps, the cameras
+    ``(T, 2)`` of its frames).
 
     Returns the start indices ``t0`` and the generated frames for ``t0 + horizon``: the last
     frame of each rollout, to compare with ``frames[t0 + horizon]``. ``generate`` goes to
@@ -175,6 +187,8 @@ def fixed_horizon_rollouts(
     if len(t0) == 0:
         return t0, np.empty((0, *frames.shape[1:]), dtype=np.uint8)
     rollout_states = np.stack([states[t + 1 : t + horizon + 1] for t in t0])
+    if cameras is not None:
+        generate["cameras"] = np.stack([cameras[t + 1 : t + horizon + 1] for t in t0])
     return t0, generator.generate(rollout_states, frames[t0], **generate)[:, -1]
 
 
@@ -225,25 +239,30 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
     return (cumulative[high] - cumulative[low]) / (high - low)
 
 
-def plot_psnr_by_step(path: Path, by_step: dict[str, list[float]], episodes: int) -> None:
-    """PSNR of the whole-episode recurrent generation at each step, beside the copy baselines:
-    where the rollout's drift overtakes the baselines."""
+def plot_psnr_by_step(
+    path: Path, by_step: dict[str, list[float]], episodes: int, metric: str = "psnr"
+) -> None:
+    """``metric`` (``psnr``, ``ssim``) of the whole-episode recurrent generation at each step,
+    beside the copy baselines: where the rollout's drift overtakes the baselines."""
     labels = {
-        "psnr": "generator (recurrent from I_0)",
-        "copy_prev_psnr": "copy the previous real frame",
-        "copy_first_psnr": "copy I_0",
+        metric: "generator (recurrent from I_0)",
+        f"tracked_{metric}": "generator, camera tracked from the states",
+        f"copy_prev_{metric}": "copy the previous real frame",
+        f"copy_first_{metric}": "copy I_0",
     }
     series = []
     for name, label in labels.items():
+        if name not in by_step:  # tracked_*: floor maps only
+            continue
         smoothed = running_mean(np.asarray(by_step[name]), BY_STEP_SMOOTHING)
         series.append(Series(label, list(range(1, len(smoothed) + 1)), smoothed.tolist()))
     line_plot(
         path,
         series,
-        title=f"PSNR per step, mean of {episodes} episode{'s' if episodes != 1 else ''} "
-        f"({BY_STEP_SMOOTHING}-step running mean)",
+        title=f"{metric.upper()} per step, mean of {episodes} episode"
+        f"{'s' if episodes != 1 else ''} ({BY_STEP_SMOOTHING}-step running mean)",
         xlabel="step of the episode",
-        ylabel="PSNR (dB)",
+        ylabel="PSNR (dB)" if metric == "psnr" else metric.upper(),
     )
 
 
@@ -323,17 +342,29 @@ def score_episode(
     config: EvaluateGeneratorConfig,
     scores,
     regions: np.ndarray | None = None,
+    cameras: np.ndarray | None = None,
+    tracked_cameras: np.ndarray | None = None,
 ) -> np.ndarray:
     """Records the scores of one episode (whole-episode generation from the real I_0 and each
     fixed horizon), over the body ``regions`` of its frames too when given; returns its
-    real | generated | error frames for the GIF."""
-    generated = generator.generate(states[1:], frames[0], zero_image=config.zero_image)
+    real | generated | error frames for the GIF. With floor maps, ``cameras`` are the frames'
+    exact cameras and ``tracked_cameras`` those the synthetic env would track (scored on
+    the whole episode as ``tracked_*``)."""
+    episode_cameras = None if cameras is None else cameras[1:]
+    generated = generator.generate(
+        states[1:], frames[0], zero_image=config.zero_image, cameras=episode_cameras
+    )
     first = np.broadcast_to(frames[0], frames[1:].shape)
     region = None if regions is None else regions[1:]
     scores.record_baselines("episode", generated, frames[1:], frames[:-1], first, region)
+    if tracked_cameras is not None:
+        tracked = generator.generate(
+            states[1:], frames[0], zero_image=config.zero_image, cameras=tracked_cameras[1:]
+        )
+        scores.record("episode", "tracked_", tracked, frames[1:], region)
     for h in config.horizons:
         t0, last = fixed_horizon_rollouts(
-            generator, frames, states, h, config.stride, zero_image=config.zero_image
+            generator, frames, states, h, config.stride, cameras, zero_image=config.zero_image
         )
         if len(t0):
             target = frames[t0 + h]
@@ -352,12 +383,14 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     checkpoint = Path(config.checkpoint)
     generator = S2PGenerator.load(checkpoint, device=compute.device)
     lpips_model, lpips_missing = local_lpips(config, generator.config.image_size)
-    data = load_offline_data(config.dataset, with_physics=config.body_region)
+    floor = generator.floor
+    with_physics = config.body_region or floor is not None
+    data = load_offline_data(config.dataset, with_physics=with_physics)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; nothing to compare against.")
     data = data.resized(generator.config.image_size)
     body_env = None
-    if config.body_region:
+    if config.body_region or floor is not None:
         body_env = env_for_dataset(config.dataset, generator.config.image_size)
     split = read_split(checkpoint) or {}
     trained_on = trained_on_builds(split) if split else None
@@ -373,14 +406,26 @@ def evaluate_generator(config: EvaluateGeneratorConfig) -> dict:
     for start in tqdm(starts, desc="evaluating", unit="episode"):
         length = int(np.sum(data.episode_start == start))
         episode = slice(start, start + length)
-        regions = None
-        if body_env is not None:
+        regions = cameras = tracked = None
+        if config.body_region:
             masks = body_masks(body_env, data.physics[episode], data.scene[episode])
             regions = dilate(masks, BODY_DILATION)
             body_fraction.append(regions.mean())
+        if floor is not None:
+            cameras = camera_positions(body_env, data.physics[episode], data.scene[episode])
+            cameras = cameras.camera
+            root_x0 = floor.root_x(data.physics[start : start + 1])[0]
+            tracked = floor.track(data.states[episode], root_x0)
         with autocast(compute.device, compute.precision):
             strip = score_episode(
-                generator, data.frames[episode], data.states[episode], config, scores, regions
+                generator,
+                data.frames[episode],
+                data.states[episode],
+                config,
+                scores,
+                regions,
+                cameras,
+                tracked,
             )
         gif_frames = strip if gif_frames is None else gif_frames
     if body_env is not None:
@@ -430,6 +475,8 @@ def _write_outputs(config, checkpoint: Path, report: dict, gif_frames) -> None:
     if "episode_by_step" in report:
         plot_path = json_path.with_name(f"{json_path.stem}_by_step.png")
         plot_psnr_by_step(plot_path, report["episode_by_step"], report["episodes"])
+        ssim_path = json_path.with_name(f"{json_path.stem}_ssim_by_step.png")
+        plot_psnr_by_step(ssim_path, report["episode_by_step"], report["episodes"], "ssim")
     gif_path = Path(config.gif) if config.gif is not None else json_path.with_suffix(".gif")
     if gif_frames is not None:
         save_gif(gif_path, gif_frames, fps=10, scale=2)

@@ -30,12 +30,14 @@ from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 from s2p_gym.checkpoint import load_tensors, save_tensors
 from s2p_gym.models.blocks import ImageEncoder, MATResBlock
 from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
+from s2p_gym.models.floor import FLOOR_CHANNELS, FloorCamera, floor_maps
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.mapping import MappingNetwork
 from s2p_gym.models.norm import resize_image
 from s2p_gym.models.pose import KeypointNet
 
 __all__ = [
+    "FLOOR_FIELDS",
     "GENERATOR_FORMAT",
     "MODULATIONS",
     "GeneratorArchitecture",
@@ -51,6 +53,9 @@ MODULATIONS: tuple[str, ...] = get_args(Modulation)
 # Initial logit of the output_blend mask: sigmoid(-2) ~ 0.12, so a fresh model mostly copies
 # I_{t-1} and learns where to paint instead of starting from a uniform grey image.
 _BLEND_MASK_BIAS = -2.0
+FLOOR_FIELDS = ("floor_maps", "floor_camera")
+"""The config fields of the floor input, written only when ``floor_maps`` is on
+(:meth:`GeneratorConfig.to_dict`)."""
 
 
 @dataclass(kw_only=True)
@@ -107,6 +112,12 @@ class GeneratorArchitecture:
     before training, places each geom for the state (:mod:`s2p_gym.models.pose`). It tells
     the generator where to draw the body instead of leaving it to learn that from a 4x4 map.
     Not in the paper (docs/design.md, "Body maps")."""
+    floor_maps: bool = False
+    """Condition every MAT (and the image encoder) on maps of where each pixel's ray meets the
+    checkered floor (:mod:`s2p_gym.models.floor`), computed from the camera's world x and
+    height: under a tracking camera the tiles scroll with the body's x, which the state
+    omits. Only for tasks whose camera tracks the body; ``forward`` then takes the camera.
+    Not in the paper (docs/design.md, "Floor maps")."""
     image_skips: bool = False
     """Add the image encoder's features to each block's output at the same resolution, as a
     U-Net's skip connections do, so the previous image and the body maps reach the output at
@@ -129,6 +140,7 @@ class GeneratorArchitecture:
             "image_encoder",
             "output_blend",
             "pose_maps",
+            "floor_maps",
             "image_skips",
         ):
             _check_bool(self, name)
@@ -188,6 +200,10 @@ class GeneratorConfig(GeneratorArchitecture):
     """Height = width of the generated images (the paper trains at 128)."""
     body_geoms: int = 0
     """Moving geoms of the task, one body map each (with ``pose_maps``; 0 without)."""
+    floor_camera: dict[str, Any] | None = None
+    """The camera and floor constants of the floor maps and of the camera's tracking
+    (:meth:`FloorCamera.to_dict`, with ``floor_maps``; None without), so that a checkpoint
+    draws its floor without the simulator."""
 
     def __post_init__(self) -> None:
         _check_int(self, "state_dim", 1)
@@ -199,6 +215,19 @@ class GeneratorConfig(GeneratorArchitecture):
                 f"GeneratorConfig.pose_maps ({self.pose_maps}) needs body_geoms > 0, and "
                 f"body_geoms ({self.body_geoms}) > 0 needs pose_maps."
             )
+        if self.floor_maps != (self.floor_camera is not None):
+            raise ValueError(
+                f"GeneratorConfig.floor_maps ({self.floor_maps}) needs floor_camera, and "
+                "floor_camera needs floor_maps."
+            )
+        if self.floor_camera is not None:
+            floor = FloorCamera.from_dict(self.floor_camera)
+            if floor.state_dim != self.state_dim:
+                raise ValueError(
+                    f"GeneratorConfig.floor_camera tracks states of size {floor.state_dim}, "
+                    f"the generator takes {self.state_dim}."
+                )
+            self.floor_camera = floor.to_dict()
         if self.mapping_input_norm is None:
             self.mapping_input_norm = self.positional_encoding
 
@@ -209,12 +238,21 @@ class GeneratorConfig(GeneratorArchitecture):
         state_dim: int,
         image_size: int,
         body_geoms: int = 0,
+        floor_camera: FloorCamera | None = None,
     ) -> GeneratorConfig:
-        """The config of ``architecture`` for states of ``state_dim``, ``image_size`` px and
-        (with ``pose_maps``) ``body_geoms`` moving geoms."""
+        """The config of ``architecture`` for states of ``state_dim``, ``image_size`` px,
+        (with ``pose_maps``) ``body_geoms`` moving geoms and (with ``floor_maps``) the
+        ``floor_camera``."""
         fields = {f.name: getattr(architecture, f.name) for f in dataclasses.fields(architecture)}
         body_geoms = body_geoms if architecture.pose_maps else 0
-        return cls(state_dim=state_dim, image_size=image_size, body_geoms=body_geoms, **fields)
+        floor = floor_camera.to_dict() if architecture.floor_maps and floor_camera else None
+        return cls(
+            state_dim=state_dim,
+            image_size=image_size,
+            body_geoms=body_geoms,
+            floor_camera=floor,
+            **fields,
+        )
 
     # -- derived layout -------------------------------------------------------------------------
     @property
@@ -235,8 +273,9 @@ class GeneratorConfig(GeneratorArchitecture):
 
     @property
     def conditioning_channels(self) -> int:
-        """Channels of what the MATs and the image encoder see: I_{t-1}, then the body maps."""
-        return 3 + self.body_geoms
+        """Channels of what the MATs and the image encoder see: I_{t-1}, the body maps, then
+        the floor maps."""
+        return 3 + self.body_geoms + (FLOOR_CHANNELS if self.floor_maps else 0)
 
     @property
     def channels(self) -> list[int]:
@@ -245,16 +284,26 @@ class GeneratorConfig(GeneratorArchitecture):
         return [min(self.max_channels, self.base_channels * 2 ** (n - i)) for i in range(n + 1)]
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (for JSON)."""
-        return dataclasses.asdict(self)
+        """Plain dict (for JSON); without :data:`FLOOR_FIELDS` when ``floor_maps`` is off, so
+        that a generator without floor maps writes the config it wrote before the option
+        existed, and releases that predate it refuse a floor-map model instead of dropping
+        its input."""
+        data = dataclasses.asdict(self)
+        if not self.floor_maps:
+            for name in FLOOR_FIELDS:
+                del data[name]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:
         """Inverse of :meth:`to_dict`: unknown or missing keys are an error, not silently
-        dropped or defaulted (a default would be another model than the one trained)."""
+        dropped or defaulted (a default would be another model than the one trained), except
+        :data:`FLOOR_FIELDS` missing together: that config has no floor input, the function
+        their defaults build (the shipped zoo's generators are such configs)."""
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
-        missing = sorted(known - set(data))
+        optional = set(FLOOR_FIELDS) if not set(FLOOR_FIELDS) & set(data) else set()
+        missing = sorted(known - set(data) - optional)
         if unknown or missing:
             raise ValueError(
                 f"Not a {GENERATOR_FORMAT} config: unknown keys {unknown}, missing keys "
@@ -306,6 +355,9 @@ class S2PGenerator(nn.Module):
             # Fitted before the generator trains (set_keypoints) and frozen: the body maps are
             # a function of the state, not something the image losses should bend.
             self.keypoints = KeypointNet(config.state_dim, config.body_geoms).requires_grad_(False)
+        self.floor: FloorCamera | None = None
+        if config.floor_camera is not None:
+            self.floor = FloorCamera.from_dict(config.floor_camera)
         self.blocks = nn.ModuleList(
             MATResBlock(
                 channels[i],
@@ -348,17 +400,36 @@ class S2PGenerator(nn.Module):
             raise ValueError("This generator has no body maps (pose_maps is off).")
         self.keypoints.load_state_dict(keypoints.state_dict())
 
-    def conditioning(self, state: torch.Tensor, prev_image: torch.Tensor) -> torch.Tensor:
-        """What the MATs and the image encoder see: ``I_{t-1}`` and, with ``pose_maps``, the
-        body maps of ``state`` (in ``[-1, 1]`` like the image), ``(B, 3 + K, S, S)``."""
-        if self.keypoints is None:
-            return prev_image
-        maps = self.keypoints.maps(state, self.config.image_size).to(prev_image.dtype)
-        return torch.cat([prev_image, 2.0 * maps - 1.0], dim=1)
+    def conditioning(
+        self, state: torch.Tensor, prev_image: torch.Tensor, camera: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """What the MATs and the image encoder see: ``I_{t-1}``, with ``pose_maps`` the body
+        maps of ``state`` (in ``[-1, 1]`` like the image) and with ``floor_maps`` the floor
+        maps of ``camera``, ``(B, conditioning_channels, S, S)``."""
+        parts = [prev_image]
+        if self.keypoints is not None:
+            maps = self.keypoints.maps(state, self.config.image_size).to(prev_image.dtype)
+            parts.append(2.0 * maps - 1.0)
+        if self.floor is not None:
+            floor = floor_maps(self.floor, camera, self.config.image_size)
+            parts.append(floor.to(prev_image.dtype))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
     # -- model ----------------------------------------------------------------------------------
-    def _check_inputs(self, state: torch.Tensor, prev_image: torch.Tensor) -> None:
+    def _check_inputs(
+        self, state: torch.Tensor, prev_image: torch.Tensor, camera: torch.Tensor | None
+    ) -> None:
         size, state_dim = self.config.image_size, self.config.state_dim
+        if self.floor is not None and (
+            camera is None or camera.ndim != 2 or tuple(camera.shape) != (len(state), 2)
+        ):
+            got = None if camera is None else tuple(camera.shape)
+            raise ValueError(
+                "This generator draws the floor from the camera: pass camera (B, 2), the "
+                f"camera's world (x, z) (FloorCamera), got {got}."
+            )
+        if self.floor is None and camera is not None:
+            raise ValueError("This generator has no floor maps; pass no camera.")
         if state.ndim != 2 or state.shape[1] != state_dim:
             raise ValueError(
                 f"Expected states of shape (B, {state_dim}), got {tuple(state.shape)}."
@@ -380,15 +451,18 @@ class S2PGenerator(nn.Module):
             x = self.encoding(x)
         return self.mapping(x)
 
-    def forward(self, state: torch.Tensor, prev_image: torch.Tensor) -> torch.Tensor:
-        """Raw states ``(B, state_dim)`` and previous images ``(B, 3, S, S)`` in ``[-1, 1]`` ->
-        images ``(B, 3, S, S)`` in ``[-1, 1]``."""
-        self._check_inputs(state, prev_image)
+    def forward(
+        self, state: torch.Tensor, prev_image: torch.Tensor, camera: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Raw states ``(B, state_dim)`` and previous images ``(B, 3, S, S)`` in ``[-1, 1]``
+        (with ``floor_maps``, the cameras' world ``(x, z)`` ``(B, 2)`` too) -> images
+        ``(B, 3, S, S)`` in ``[-1, 1]``."""
+        self._check_inputs(state, prev_image, camera)
         config = self.config
         prev_image = prev_image.to(self.fc.weight.dtype)
         state = state.to(self.fc.weight.dtype)
         w = self.latent(state)
-        condition = self.conditioning(state, prev_image)
+        condition = self.conditioning(state, prev_image, camera)
         x = self.fc(w).view(-1, config.channels[0], config.start_size, config.start_size)
         skips: list[torch.Tensor] = []
         if self.image_encoder is not None:
@@ -447,12 +521,32 @@ class S2PGenerator(nn.Module):
             return states32[None], first_image[None], False
         return states32, first_image, True
 
+    def _validate_cameras(
+        self, cameras: np.ndarray | None, shape: tuple[int, int], batched: bool
+    ) -> np.ndarray | None:
+        if self.floor is None:
+            if cameras is not None:
+                raise ValueError("This generator has no floor maps; pass no cameras.")
+            return None
+        expected = (*shape, 2) if batched else (shape[1], 2)
+        if cameras is None or np.shape(cameras) != expected:
+            got = None if cameras is None else np.shape(cameras)
+            raise ValueError(
+                f"This generator draws the floor from the camera: pass cameras of shape "
+                f"{expected} (the camera's world x, z at each state), got {got}."
+            )
+        cameras64 = np.asarray(cameras, np.float64)
+        if not np.isfinite(cameras64).all():
+            raise ValueError("cameras contain NaN or inf.")
+        return cameras64 if batched else cameras64[None]
+
     def generate(
         self,
         states: np.ndarray,
         first_image: np.ndarray,
         zero_image: bool = False,
         batch_size: int = 256,
+        cameras: np.ndarray | None = None,
     ) -> np.ndarray:
         """Recurrently renders trajectories: frame ``t`` is ``G(s_t, frame_{t-1})``.
 
@@ -463,6 +557,8 @@ class S2PGenerator(nn.Module):
             zero_image: ablation "zero image input at inference": every step is conditioned on a
                 black image (all-zero uint8 pixels, ``-1`` in model space) instead.
             batch_size: trajectories generated in parallel.
+            cameras: with ``floor_maps``, the camera's world ``(x, z)`` at each state,
+                ``(T, 2)`` (or ``(B, T, 2)``); without, None.
 
         Returns:
             uint8 ``(T, S, S, 3)`` or ``(B, T, S, S, 3)``.
@@ -477,6 +573,7 @@ class S2PGenerator(nn.Module):
             raise ValueError(f"batch_size must be >= 1, got {batch_size}.")
         states32, first, batched = self._validate_generate(states, first_image)
         num, horizon = states32.shape[:2]
+        cameras64 = self._validate_cameras(cameras, states32.shape[:2], batched)
         size = self.config.image_size
         frames = np.empty((num, horizon, size, size, 3), dtype=np.uint8)
         device, was_training = self.device, self.training
@@ -488,8 +585,12 @@ class S2PGenerator(nn.Module):
                     chunk = torch.from_numpy(states32[start:stop]).to(device)
                     prev = to_model_images(first[start:stop]).to(device)
                     black = torch.full_like(prev, -1.0)
+                    camera = None
+                    if cameras64 is not None:
+                        camera = torch.from_numpy(cameras64[start:stop]).to(device)
                     for t in range(horizon):
-                        frame = self(chunk[:, t], black if zero_image else prev)
+                        step_camera = None if camera is None else camera[:, t]
+                        frame = self(chunk[:, t], black if zero_image else prev, step_camera)
                         frames[start:stop, t] = to_uint8_images(frame)
                         prev = frame
         finally:

@@ -60,10 +60,13 @@ class FrameRenderer:
         """Size of the states the generator is conditioned on."""
         return self.generator.config.state_dim
 
-    def __call__(self, states: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
-        """Raw states ``(B, ns)`` and previous frames ``(B, 3, S, S)`` in ``[-1, 1]`` -> the next
-        frames, float32 ``(B, 3, S, S)`` in ``[-1, 1]`` (fed back unrounded, as ``generate``)."""
+    def __call__(
+        self, states: torch.Tensor, previous: torch.Tensor, camera: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Raw states ``(B, ns)`` and previous frames ``(B, 3, S, S)`` in ``[-1, 1]`` (with floor
+        maps, the cameras' world ``(x, z)`` ``(B, 2)``) -> the next frames, float32
+        ``(B, 3, S, S)`` in ``[-1, 1]`` (fed back unrounded, as ``generate``)."""
         previous = previous.contiguous(memory_format=self._memory_format)
         with torch.inference_mode(), autocast(self.device, self.precision):
-            frames = self._model(states, previous)
+            frames = self._model(states, previous, camera)
         return frames.float()

@@ -73,6 +73,8 @@ from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.ids import dataset_name
 from s2p_gym.data.loader import OfflineData, load_offline_data, other_build_warning
 from s2p_gym.devices import autocast
+from s2p_gym.envs.body_geometry import env_for_dataset
+from s2p_gym.envs.camera_geometry import camera_positions, fit_floor_camera
 from s2p_gym.evaluation.generator_quality import (
     fixed_horizon_rollouts,
     read_split,
@@ -85,6 +87,7 @@ from s2p_gym.models.discriminator import (
     DiscriminatorNorm,
     MultiScaleDiscriminator,
 )
+from s2p_gym.models.floor import FloorCamera
 from s2p_gym.models.generator import GeneratorArchitecture, GeneratorConfig, S2PGenerator
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.losses import PerceptualLoss, feature_matching_loss, hinge_d_loss, hinge_g_loss
@@ -234,10 +237,14 @@ class GeneratorTrainConfig:
             )
 
     def generator_config(
-        self, state_dim: int, image_size: int, body_geoms: int = 0
+        self,
+        state_dim: int,
+        image_size: int,
+        body_geoms: int = 0,
+        floor_camera: FloorCamera | None = None,
     ) -> GeneratorConfig:
         """The :class:`GeneratorConfig` these arguments train on the given data."""
-        return GeneratorConfig.build(self.model, state_dim, image_size, body_geoms)
+        return GeneratorConfig.build(self.model, state_dim, image_size, body_geoms, floor_camera)
 
     def learning_rate(self, step: int) -> float:
         """The learning rate of gradient step ``step`` (0-based), after the linear decay."""
@@ -253,32 +260,39 @@ def chain_indices(chain_ends: np.ndarray, unroll: int) -> np.ndarray:
 
 
 def chain_batch(
-    data: OfflineData, chains: np.ndarray, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    data: OfflineData, chains: np.ndarray, device: torch.device, cameras: np.ndarray | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Tensors of the chains of :func:`chain_indices`: the states and real frames of the
     generated steps, chain-major (``(B * K, ns)``, ``(B * K, 3, S, S)``: chain 0's K steps,
-    then chain 1's...), as :func:`unrolled_frames` flattens its output, and the ``(B, 3, S, S)``
-    real start frames."""
+    then chain 1's...), as :func:`unrolled_frames` flattens its output, the ``(B, 3, S, S)``
+    real start frames, and (given every frame's ``cameras (F, 2)``, for floor maps) the
+    generated steps' cameras ``(B * K, 2)`` (else None)."""
     targets = chains[:, 1:].reshape(-1)
     state = torch.from_numpy(data.states[targets]).to(device)
     # uint8 crosses to the device, a quarter of the float32 bytes, and is converted there.
     real = to_model_images(torch.from_numpy(data.frames[targets]).to(device))
     first = to_model_images(torch.from_numpy(data.frames[chains[:, 0]]).to(device))
-    return state, real, first
+    camera = None if cameras is None else torch.from_numpy(cameras[targets]).to(device)
+    return state, real, first, camera
 
 
 def unrolled_frames(
-    generator: torch.nn.Module, states: torch.Tensor, first: torch.Tensor
+    generator: torch.nn.Module,
+    states: torch.Tensor,
+    first: torch.Tensor,
+    cameras: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Recurrent generation with gradients: ``(B, K, ns)`` states and the ``(B, 3, S, S)``
-    start frames -> ``(B, K, 3, S, S)``, step ``k`` conditioned on the output of step ``k-1``.
+    """Recurrent generation with gradients: ``(B, K, ns)`` states (with floor maps, their
+    ``(B, K, 2)`` cameras) and the ``(B, 3, S, S)`` start frames -> ``(B, K, 3, S, S)``, step
+    ``k`` conditioned on the output of step ``k-1``.
 
     Gradients flow through every step, so a step's loss also trains the earlier steps to leave
     it an image it can work from (backpropagation through time).
     """
     previous, frames = first, []
     for k in range(states.shape[1]):
-        previous = generator(states[:, k], previous)
+        camera = None if cameras is None else cameras[:, k]
+        previous = generator(states[:, k], previous, camera)
         frames.append(previous)
     return torch.stack(frames, dim=1)
 
@@ -303,7 +317,7 @@ def _self_condition(generator, data, index, prev, share: float, rng) -> torch.Te
     return prev
 
 
-def _sample_grid(generator, data, targets, path: Path, device) -> None:
+def _sample_grid(generator, data, targets, path: Path, device, cameras=None) -> None:
     """Rows of held-out examples: previous real frame | real frame | generated frame."""
     from PIL import Image
 
@@ -311,7 +325,8 @@ def _sample_grid(generator, data, targets, path: Path, device) -> None:
     with torch.inference_mode():
         states = torch.from_numpy(data.states[targets]).to(device)
         prev = to_model_images(data.frames[targets - 1]).to(device)
-        generated = to_uint8_images(generator(states, prev))
+        camera = None if cameras is None else torch.from_numpy(cameras[targets]).to(device)
+        generated = to_uint8_images(generator(states, prev, camera))
     generator.train()
     rows = [
         np.concatenate([data.frames[t - 1], data.frames[t], g], axis=1)
@@ -321,7 +336,9 @@ def _sample_grid(generator, data, targets, path: Path, device) -> None:
     Image.fromarray(np.concatenate(rows, axis=0)).save(path)
 
 
-def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -> dict:
+def holdout_scores(
+    generator, data: OfflineData, episode_starts, horizon: int, cameras=None
+) -> dict:
     """Mean PSNR of ``horizon``-step recurrent rollouts from real frames of the given
     episodes (one start every ``horizon`` frames), and of copying the previous real frame;
     empty when no episode is longer than ``horizon`` frames.
@@ -334,7 +351,8 @@ def holdout_scores(generator, data: OfflineData, episode_starts, horizon: int) -
         length = int(np.sum(data.episode_start == start))
         frames = data.frames[start : start + length]
         states = data.states[start : start + length]
-        t0, last = fixed_horizon_rollouts(generator, frames, states, horizon, horizon)
+        camera = None if cameras is None else cameras[start : start + length]
+        t0, last = fixed_horizon_rollouts(generator, frames, states, horizon, horizon, camera)
         if len(t0):  # an episode of at most ``horizon`` frames has no such rollout
             generated.append(psnr(last, frames[t0 + horizon]))
             copied.append(psnr(frames[t0 + horizon - 1], frames[t0 + horizon]))
@@ -425,17 +443,26 @@ class GeneratorTrainer:
             for group in optimizer.param_groups:
                 group["lr"] = lr
 
-    def step(self, state: torch.Tensor, real: torch.Tensor, first: torch.Tensor) -> dict:
+    def step(
+        self,
+        state: torch.Tensor,
+        real: torch.Tensor,
+        first: torch.Tensor,
+        camera: torch.Tensor | None = None,
+    ) -> dict:
         """One discriminator update (when there are discriminators), then one generator update,
         on the chains of ``first`` (``batch_size``, or this rank's share of it under torchrun);
         returns the losses by name.
 
         ``state`` and ``real`` hold the chains' ``batch_size * unroll`` frames chain-major,
-        ``first`` the ``batch_size`` real start frames (all on the models' device).
+        ``first`` the ``batch_size`` real start frames (all on the models' device); with floor
+        maps, ``camera`` the chains' cameras, chain-major as ``state``.
         """
         chain_states = state.view(first.shape[0], self.config.unroll, -1)
+        chain_cameras = None if camera is None else camera.view(first.shape[0], -1, 2)
         with autocast(first.device, self.precision):
-            fake = unrolled_frames(self.generator, chain_states, first).flatten(0, 1)
+            fake = unrolled_frames(self.generator, chain_states, first, chain_cameras)
+            fake = fake.flatten(0, 1)
         losses = {}
         if self.discriminator is not None:
             losses["d"] = self._discriminator_step(state, real, fake.detach())
@@ -607,7 +634,8 @@ class Split(NamedTuple):
 def load_training_data(config: GeneratorTrainConfig) -> tuple[OfflineData, Split]:
     """The dataset of ``config`` at the generator's image side, and its split into whole
     training and held-out episodes."""
-    data = load_offline_data(config.dataset, with_physics=config.model.pose_maps)
+    with_physics = config.model.pose_maps or config.model.floor_maps
+    data = load_offline_data(config.dataset, with_physics=with_physics)
     if data.frames is None:
         raise ValueError(f"{config.dataset} stores states only; the generator needs pixels.")
     data = data.resized(config.image_size or data.frames.shape[1])
@@ -650,7 +678,8 @@ def check_compatible(
     no parameters, into another function), or when its held-out episodes differ from
     ``split``'s (the generator would then have trained on episodes that evaluation reports as
     held out)."""
-    saved = _saved_generator_config(checkpoint).to_dict()
+    # every field, those to_dict leaves out (no floor maps) included
+    saved = asdict(_saved_generator_config(checkpoint))
     differ = {
         name: (value, getattr(expected, name))
         for name, value in saved.items()
@@ -692,17 +721,25 @@ def trained_on_lineage(source: Path | None, data: OfflineData, dataset: str) -> 
 
 
 def _sample_chains(
-    config: GeneratorTrainConfig, trainer: GeneratorTrainer, data: OfflineData, ends, rng, device
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    config: GeneratorTrainConfig,
+    trainer: GeneratorTrainer,
+    data: OfflineData,
+    ends,
+    rng,
+    device,
+    cameras: np.ndarray | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The tensors of :func:`chain_batch` for ``batch_size`` random chains ending at ``ends``
     (with ``self_conditioning``, some start frames generated instead of real)."""
     chains = chain_indices(ends[rng.integers(0, len(ends), config.batch_size)], config.unroll)
     chains = distributed.shard(chains)  # this rank's rows of the global batch
-    state, real, first = chain_batch(data, chains, device)
+    state, real, first, camera = chain_batch(data, chains, device, cameras)
     if config.self_conditioning > 0:  # unroll == 1: the chain end is the single target
+        if cameras is not None:
+            raise ValueError("self_conditioning does not support floor maps; pass --unroll.")
         share = config.self_conditioning
         first = _self_condition(trainer.generator, data, chains[:, 1], first, share, rng)
-    return state, real, first
+    return state, real, first, camera
 
 
 def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int, rng) -> None:
@@ -712,12 +749,19 @@ def _checkpoint(run: Run, trainer: GeneratorTrainer, step: int, rng) -> None:
 
 
 def _log_checkpoint(
-    run: Run, config: GeneratorTrainConfig, trainer, data, eval_starts, step: int, row: dict
+    run: Run,
+    config: GeneratorTrainConfig,
+    trainer,
+    data,
+    eval_starts,
+    step: int,
+    row: dict,
+    cameras: np.ndarray | None = None,
 ) -> None:
     """Scores the held-out episodes, appends ``row`` and the scores to ``log.csv`` and redraws
     ``curve.png``."""
     horizon = config.holdout_eval_horizon
-    scores = holdout_scores(trainer.generator, data, eval_starts, horizon)
+    scores = holdout_scores(trainer.generator, data, eval_starts, horizon, cameras)
     if scores:
         run.write(
             f"step {step}: held-out PSNR after {horizon} recurrent steps "
@@ -763,6 +807,33 @@ def _fit_keypoints(
     )
 
 
+def _floor_cameras(
+    run: Run, config: GeneratorTrainConfig, data: OfflineData, split: Split
+) -> tuple[FloorCamera | None, np.ndarray | None]:
+    """With ``floor_maps``: the :class:`FloorCamera` of the dataset's task, its tracking fitted
+    on the training frames (figures in ``floor.json``), and every frame's exact camera
+    ``(F, 2)`` from its stored physics state; else ``(None, None)``."""
+    if not config.model.floor_maps:
+        return None, None
+    env = env_for_dataset(config.dataset)
+    try:
+        frames = split.train_pairs
+        floor, report = fit_floor_camera(
+            env, data.states[frames], data.physics[frames], data.scene[frames]
+        )
+        cameras = camera_positions(env, data.physics, data.scene).camera
+    finally:
+        env.close()
+    if run.is_main:
+        write_json(run.out / "floor.json", report)
+    run.write(
+        "floor: camera fit from the state off by "
+        f"{report['offset_residual_px64_p95']:.2f} px (x) and "
+        f"{report['height_residual_px64_p95']:.2f} px (z) at 64 px, 95th percentile"
+    )
+    return floor, cameras
+
+
 def train(config: GeneratorTrainConfig) -> dict:
     """Trains the generator of ``config`` in the run folder ``config.run.out`` (or resumes it);
     returns the summary (also in ``summary.json``)."""
@@ -773,7 +844,10 @@ def train(config: GeneratorTrainConfig) -> dict:
     precision = run.precision
     data, split = load_training_data(config)
     body_geoms = body_geom_count(config.dataset) if config.model.pose_maps else 0
-    model_config = config.generator_config(data.states.shape[1], data.frames.shape[1], body_geoms)
+    floor, cameras = _floor_cameras(run, config, data, split)
+    model_config = config.generator_config(
+        data.states.shape[1], data.frames.shape[1], body_geoms, floor
+    )
     source = _weights_source(run, config)
     if source is not None:
         norm = config.discriminator_norm if config.adversarial_weight > 0 else None
@@ -801,7 +875,7 @@ def train(config: GeneratorTrainConfig) -> dict:
     losses: dict[str, float] = {}
     for step in run.steps(config.steps, initial=initial):
         trainer.set_learning_rate(config.learning_rate(step - 1))
-        batch = _sample_chains(config, trainer, data, split.train_ends, rng, run.device)
+        batch = _sample_chains(config, trainer, data, split.train_ends, rng, run.device, cameras)
         losses = trainer.step(*batch)
         images_per_s = (step - initial) * frames_per_step / (time.perf_counter() - started)
         if step % 10 == 0:
@@ -810,12 +884,12 @@ def train(config: GeneratorTrainConfig) -> dict:
             continue
         if step % config.sample_every == 0 or run.final_step:
             path = run.out / "samples" / f"step_{step:07d}.png"
-            _sample_grid(trainer.generator, data, samples, path, run.device)
+            _sample_grid(trainer.generator, data, samples, path, run.device, cameras)
         if step % config.checkpoint_every == 0 or run.final_step:
             _checkpoint(run, trainer, step, rng)
             row = {"step": step, "images_per_s": f"{images_per_s:.1f}"}
             row |= {"lr": config.learning_rate(step - 1)} | dict(sorted(losses.items()))
-            _log_checkpoint(run, config, trainer, data, eval_starts, step, row)
+            _log_checkpoint(run, config, trainer, data, eval_starts, step, row, cameras)
     return run.finish(
         {
             "losses": losses,
