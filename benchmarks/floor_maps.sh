@@ -46,8 +46,8 @@ case $stage in
     mkdir -p "$out/eval"
     evaluate() {  # evaluate CHECKPOINT DATASETS_PATH DATASET NAME
       MINARI_DATASETS_PATH=$2 $S2P evaluate generator --checkpoint "$1" --dataset "$3" \
-        --max-episodes 5 --threads 1 --json "$out/eval/$4.json" --gif "$out/eval/$4.gif" \
-        --gif-frames 100
+        --max-episodes 5 --horizons 1 --stride 50 --lpips-net none --threads 1 \
+        --json "$out/eval/$4.json" --gif "$out/eval/$4.gif" --gif-frames 100
     }
     evaluate "$out/$name" "$out/datasets" "s2p/$task-mixed" "${name}_heldout"
     for kind in random expert; do
