@@ -405,10 +405,14 @@ def _prepare(
     spec = get_task(task) if task else task_of_dataset(config.dataset)
     generator, dynamics = resolve_models(config, spec.name)
     from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
+    from s2p_gym.models.generator import saved_config  # torch, likewise
 
     compute = resolve_compute(config.compute)
     source = minari.load_dataset(config.dataset)
-    data = load_offline_data(source, progress=progress) if data is None else data
+    if data is None:
+        # a generator with floor maps tracks its camera from the start frames' physics states
+        with_physics = generator is not None and saved_config(generator).floor_maps
+        data = load_offline_data(source, progress=progress, with_physics=with_physics)
     if config.states_only:  # held for nothing: the start states are all it reads
         data = replace(data, frames_chw=None)
     elif data.frames_chw is None:

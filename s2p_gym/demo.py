@@ -37,6 +37,7 @@ from s2p_gym.devices import bf16_is_fast, resolve_compute
 from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
 from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
 from s2p_gym.io import save_gif, save_strip, write_json
+from s2p_gym.models.generator import saved_config
 from s2p_gym.tasks import get_task
 from s2p_gym.training.dynamics import (
     DynamicsEvaluateConfig,
@@ -343,7 +344,9 @@ def run_demo(config: DemoConfig) -> dict:
             )
         models = _models(config, entry, dataset_id, out, stages)
         quality, augmented = _evaluate_and_augment(config, dataset_id, models, out, stages)
-        data = load_offline_data(dataset_id, progress=False)
+        # a generator with floor maps tracks its camera from the start frames' physics states
+        with_physics = saved_config(models.generator).floor_maps
+        data = load_offline_data(dataset_id, progress=False, with_physics=with_physics)
     with _timed(stages, "throughput"):
         real_rate, fps = _real_throughput(
             spec.env_id, config.image_size, config.throughput_steps, config.seed

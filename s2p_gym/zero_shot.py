@@ -35,7 +35,7 @@ from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.devices import resolve_compute
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
-from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.models.generator import S2PGenerator, saved_config
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.inference import FrameRenderer
 from s2p_gym.tasks import get_task
@@ -135,11 +135,13 @@ def cheetah_jump(config: CheetahJumpConfig) -> dict:
     refuse_overwrite(relabelled, config.augment.force)  # both, before any work
     refuse_overwrite(f"{augmented}-v{DATASET_VERSION}", config.augment.force)
     real_card = _relabel(config, relabelled, kind)
-    data = load_offline_data(relabelled)
+    generator, dynamics = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
+    # a generator with floor maps tracks its camera from the start frames' physics states
+    with_physics = generator is not None and saved_config(generator).floor_maps
+    data = load_offline_data(relabelled, with_physics=with_physics)
     start_frames = np.flatnonzero(data.states[:, TORSO_HEIGHT_INDEX] > config.min_height)
     if len(start_frames) == 0:
         raise ValueError(f"No state of {source_id} has a torso height > {config.min_height}.")
-    generator, dynamics = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
     synthetic_card = augment(
         replace(
             config.augment,

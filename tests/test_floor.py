@@ -1,20 +1,29 @@
 """Floor maps: the geometry, the camera's tracking, and a generator that draws the floor."""
 
+import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
 import torch
-from tiny_models import tiny_dynamics
+from tiny_models import tiny_dynamics, tiny_generator, tiny_offline_data
 
+from s2p_gym.augment import AugmentConfig, augment
 from s2p_gym.data.build import BuildConfig, build_dataset
-from s2p_gym.data.loader import load_offline_data
 from s2p_gym.envs.camera_geometry import camera_positions, fit_floor_camera
 from s2p_gym.envs.pixel_env import S2PPixelEnv
+from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
 from s2p_gym.evaluation.generator_quality import EvaluateGeneratorConfig, evaluate_generator
 from s2p_gym.models.floor import FLOOR_CHANNELS, FloorCamera, floor_maps
-from s2p_gym.models.generator import GeneratorArchitecture, S2PGenerator
-from s2p_gym.training.generator import GeneratorTrainConfig, train
+from s2p_gym.models.generator import (
+    FLOOR_FIELDS,
+    GeneratorArchitecture,
+    GeneratorConfig,
+    S2PGenerator,
+    saved_config,
+)
+from s2p_gym.training.generator import GeneratorTrainConfig, check_compatible, train
 from s2p_gym.training.run import RunConfig
 
 DATASET = "s2p/cheetah-run-random"
@@ -165,8 +174,6 @@ def floor_config(out, **overrides) -> GeneratorTrainConfig:
 def test_a_floor_generator_trains_resumes_evaluates_and_drives_the_synthetic_env(
     cheetah, tmp_path, monkeypatch
 ):
-    from s2p_gym.envs.synthetic_env import SyntheticEnv, SyntheticVectorEnv
-
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(cheetah))
     out = tmp_path / "floor"
     train(floor_config(out))
@@ -215,12 +222,145 @@ def test_a_floor_generator_trains_resumes_evaluates_and_drives_the_synthetic_env
     assert vector.observation_space.contains(observations)
 
 
-def test_the_start_data_must_hold_physics_for_the_floor(cheetah, tmp_path, monkeypatch):
-    from s2p_gym.envs.synthetic_env import Imagination
+def tiny_floor_generator(state_dim: int = 17, size: int = 16) -> S2PGenerator:
+    """An untrained generator with floor maps, its camera tracking state entry 3's velocity."""
+    torch.manual_seed(0)
+    floor = side_camera(
+        root_velocity_index=3,
+        offset_weights=[0.0] * state_dim + [0.1],
+        height_weights=[0.0] * state_dim + [0.6],
+    )
+    config = GeneratorConfig(
+        state_dim=state_dim,
+        image_size=size,
+        w_dim=16,
+        mapping_layers=2,
+        base_channels=4,
+        max_channels=16,
+        mat_hidden=4,
+        floor_maps=True,
+        floor_camera=floor.to_dict(),
+    )
+    return S2PGenerator(config).eval()
 
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(cheetah))
-    out = tmp_path / "floor"
-    train(floor_config(out, steps=1, checkpoint_every=1, holdout_eval_episodes=0))
-    data = load_offline_data(DATASET, progress=False)
+
+def start_data(with_physics: bool = True):
+    """Cheetah-sized random episodes; with physics states whose root x (entry 0) is 10 + the
+    frame index, so that every start frame's root x is known."""
+    data = tiny_offline_data(17, 6)
+    if with_physics:
+        data.physics = np.zeros((len(data.states), 18))
+        data.physics[:, 0] = 10.0 + np.arange(len(data.states))
+    return data
+
+
+def test_the_imagination_tracks_the_root_x_outside_the_observation():
+    generator, dynamics = tiny_floor_generator(), tiny_dynamics(17, 6)
+    floor = generator.floor
     with pytest.raises(ValueError, match="with_physics"):
-        Imagination(tiny_dynamics(17, 6), str(out), data, task="cheetah-run")
+        Imagination(dynamics, generator, start_data(with_physics=False), task="cheetah-run")
+    imagination = Imagination(dynamics, generator, start_data(), task="cheetah-run")
+    rng = np.random.default_rng(0)
+    frames, states, initial, previous, _ = imagination.start(rng, 3)
+    root_x = imagination.start_root_x(frames)
+    np.testing.assert_array_equal(root_x, 10.0 + frames)
+    actions = np.zeros((3, 6), np.float32)
+    with pytest.raises(ValueError, match="root_x"):
+        imagination.step(states, initial, previous, actions, rng)
+    result = imagination.step(states, initial, previous, actions, np.random.default_rng(1), root_x)
+    # The trapezoid rule on the imagined root velocity, over one agent step.
+    velocity = (states[:, 3].astype(np.float64) + result["state"][:, 3]) / 2
+    np.testing.assert_allclose(result["root_x"], root_x + floor.agent_dt * velocity)
+    # The camera moves the floor in the frame: the same step from another root x draws
+    # another frame.
+    moved = imagination.step(
+        states, initial, previous, actions, np.random.default_rng(1), root_x + 0.5
+    )
+    np.testing.assert_array_equal(moved["state"], result["state"])
+    assert not np.array_equal(moved["pixels"], result["pixels"])
+
+    # The env's spaces are those of a generator without floor maps (the real env's): the
+    # root x is the env's own, never in the observation.
+    plain = SyntheticEnv(
+        dynamics=dynamics, generator=tiny_generator(17), dataset=start_data(), task="cheetah-run"
+    )
+    env = SyntheticEnv(imagination=imagination, horizon=3)
+    assert env.observation_space == plain.observation_space
+    assert env.action_space == plain.action_space
+    observation, info = env.reset(seed=0)
+    assert set(observation) == {"pixels", "state"} and set(info) == {"start_frame"}
+    np.testing.assert_array_equal(env._root_x, [10.0 + info["start_frame"]])
+    for _ in range(3):
+        start_x, state = env._root_x.copy(), env._state.copy()
+        observation, _, _, _, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(observation)
+        assert set(info) == {"raw_reward", "uncertainty", "member"}
+        expected = start_x + floor.agent_dt * (state[:, 3] + observation["state"][3]) / 2
+        np.testing.assert_allclose(env._root_x, expected, rtol=1e-6)
+    vector = SyntheticVectorEnv(2, imagination=imagination, horizon=2)
+    _, infos = vector.reset(seed=0)
+    np.testing.assert_array_equal(vector._root_x, 10.0 + infos["start_frame"])
+    for _ in range(3):  # the third step resets both envs (next-step autoreset)
+        observations, _, _, _, infos = vector.step(vector.action_space.sample())
+    assert vector.observation_space.contains(observations)
+    np.testing.assert_array_equal(vector._root_x, 10.0 + infos["start_frame"])
+
+
+def test_a_states_only_imagination_needs_no_floor():
+    """No generator, no frames drawn: nothing to track, and the start data needs no physics."""
+    data = start_data(with_physics=False)
+    data.frames_chw = None
+    imagination = Imagination(
+        tiny_dynamics(17, 6), None, data, task="cheetah-run", states_only=True
+    )
+    rng = np.random.default_rng(0)
+    frames, states, initial, previous, _ = imagination.start(rng, 2)
+    assert imagination.start_root_x(frames) is None
+    result = imagination.step(states, initial, previous, np.zeros((2, 6), np.float32), rng)
+    assert result["root_x"] is None and result["frame"] is None
+    env = SyntheticEnv(imagination=imagination, obs_type="state", horizon=2)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    assert env._root_x is None
+
+
+def test_augmentation_with_a_floor_generator_starts_from_the_physics(
+    cheetah, tmp_path, monkeypatch
+):
+    """augment reads the source's physics states when, and only when, its generator has floor
+    maps (it loads the data before the models)."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(cheetah))
+    tiny_floor_generator(size=SIZE).save(tmp_path / "generator")
+    tiny_dynamics(17, 6).save(tmp_path / "dynamics")
+    assert saved_config(tmp_path / "generator").floor_maps
+    config = AugmentConfig(
+        dataset=DATASET,
+        generator=str(tmp_path / "generator"),
+        dynamics=str(tmp_path / "dynamics"),
+        horizon=2,
+        transitions=4,
+        batch_size=2,
+        name="s2p/cheetah-run-floor-s2p",
+    )
+    card = augment(config)
+    assert card["synthetic_transitions"] == 4 and card["image_size"] == SIZE
+
+
+def test_the_floor_fields_are_written_only_with_floor_maps(tmp_path):
+    plain = tiny_generator(17).config
+    assert not set(FLOOR_FIELDS) & set(plain.to_dict())
+    assert GeneratorConfig.from_dict(plain.to_dict()) == plain
+    floor = tiny_floor_generator().config
+    assert GeneratorConfig.from_dict(floor.to_dict()) == floor
+    with pytest.raises(ValueError, match="missing keys"):  # one without the other
+        GeneratorConfig.from_dict(plain.to_dict() | {"floor_maps": False})
+    # Resuming a run without floor maps with them (or the reverse) is refused, although the
+    # saved config leaves the floor fields out.
+    checkpoint = tmp_path / "checkpoint"
+    checkpoint.mkdir()
+    trainer = {"generator": plain.to_dict(), "config": {"discriminator_norm": "instance"}}
+    (checkpoint / "trainer.json").write_text(json.dumps(trainer))
+    asked = dataclasses.replace(plain, floor_maps=True, floor_camera=floor.floor_camera)
+    with pytest.raises(ValueError, match="floor_maps"):
+        check_compatible(tmp_path, checkpoint, asked, None, {}, "resume")
+    check_compatible(tmp_path, checkpoint, plain, None, {}, "resume")

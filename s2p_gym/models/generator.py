@@ -15,6 +15,7 @@ producing ``ceil(S / 2^k)`` pixels, starting from ``ceil(S / 2^n)``: 64 -> 4, 8,
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ __all__ = [
     "GeneratorConfig",
     "Modulation",
     "S2PGenerator",
+    "saved_config",
 ]
 
 GENERATOR_FORMAT = "s2p-generator-v1"
@@ -608,11 +610,25 @@ class S2PGenerator(nn.Module):
     def load(cls, directory: str | os.PathLike, device: str | torch.device = "cpu") -> S2PGenerator:
         """Rebuilds a generator saved by :meth:`save`, on ``device``, in eval mode."""
         tensors, meta = load_tensors(directory, _CHECKPOINT_NAME)
-        if meta.get("format") != GENERATOR_FORMAT:
-            raise ValueError(
-                f"{Path(directory) / (_CHECKPOINT_NAME + '.json')} has format "
-                f"{meta.get('format')!r}, expected {GENERATOR_FORMAT!r}."
-            )
-        model = cls(GeneratorConfig.from_dict(meta["config"]))
+        model = cls(_config_of(directory, meta))
         model.load_state_dict(tensors, strict=True)
         return model.to(device).eval()
+
+
+def _config_of(directory: str | os.PathLike, meta: dict[str, Any]) -> GeneratorConfig:
+    if meta.get("format") != GENERATOR_FORMAT:
+        raise ValueError(
+            f"{Path(directory) / (_CHECKPOINT_NAME + '.json')} has format "
+            f"{meta.get('format')!r}, expected {GENERATOR_FORMAT!r}."
+        )
+    return GeneratorConfig.from_dict(meta["config"])
+
+
+def saved_config(directory: str | os.PathLike) -> GeneratorConfig:
+    """The config of the generator :meth:`S2PGenerator.save` wrote into ``directory``, from
+    its ``generator.json`` alone: what a caller must know before it loads the start data,
+    such as whether the floor maps need the data's physics states."""
+    path = Path(directory) / f"{_CHECKPOINT_NAME}.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"Checkpoint file {path} is missing.")
+    return _config_of(directory, json.loads(path.read_text()))
