@@ -201,12 +201,13 @@ def _rollout_batch(prepared: dict, config: AugmentConfig, size: int, rng) -> lis
     imagination, data, policy = prepared["imagination"], prepared["data"], prepared["policy"]
     transition_of_frame = prepared["transition_of_frame"]
     frames, states, initial, previous, _ = imagination.start(rng, size)
+    root_x = imagination.start_root_x(frames)
     steps = []
     for _ in range(config.horizon):
         actions = np.clip(np.asarray(policy(states, rng), np.float32), -1.0, 1.0)
-        result = imagination.step(states, initial, previous, actions, rng)
+        result = imagination.step(states, initial, previous, actions, rng, root_x)
         steps.append((actions, result))
-        states, previous = result["state"], result["frame"]
+        states, previous, root_x = result["state"], result["frame"], result["root_x"]
     episodes = []
     for row in range(size):
         context = _context(data, int(frames[row]), config.context_frames)
@@ -408,10 +409,14 @@ def _prepare(
     spec = get_task(task) if task else task_of_dataset(config.dataset)
     generator, dynamics = resolve_models(config, spec.name)
     from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
+    from s2p_gym.models.generator import saved_config  # torch, likewise
 
     compute = resolve_compute(config.compute)
     source = minari.load_dataset(config.dataset)
-    data = load_offline_data(source, progress=progress) if data is None else data
+    if data is None:
+        # a generator with floor maps tracks its camera from the start frames' physics states
+        with_physics = generator is not None and saved_config(generator).floor_maps
+        data = load_offline_data(source, progress=progress, with_physics=with_physics)
     if config.states_only:  # held for nothing: the start states are all it reads
         data = replace(data, frames_chw=None)
     elif data.frames_chw is None:

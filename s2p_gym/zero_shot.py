@@ -37,7 +37,7 @@ from s2p_gym.data.minari_ids import resolve_dataset_id
 from s2p_gym.data.versions import derived_version
 from s2p_gym.devices import resolve_compute
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
-from s2p_gym.models.generator import S2PGenerator
+from s2p_gym.models.generator import S2PGenerator, saved_config
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.inference import FrameRenderer
 from s2p_gym.tasks import get_task
@@ -140,11 +140,13 @@ def cheetah_jump(config: CheetahJumpConfig) -> dict:
     refuse_overwrite(relabelled, config.augment.force)  # both, before any work
     refuse_overwrite(f"{augmented}-v{version}", config.augment.force)
     real_card = _relabel(config, relabelled, kind)
-    data = load_offline_data(relabelled)
+    generator, dynamics = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
+    # a generator with floor maps tracks its camera from the start frames' physics states
+    with_physics = generator is not None and saved_config(generator).floor_maps
+    data = load_offline_data(relabelled, with_physics=with_physics)
     start_frames = np.flatnonzero(data.states[:, TORSO_HEIGHT_INDEX] > config.min_height)
     if len(start_frames) == 0:
         raise ValueError(f"No state of {source_id} has a torso height > {config.min_height}.")
-    generator, dynamics = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
     synthetic_card = augment(
         replace(
             config.augment,
@@ -207,7 +209,9 @@ def _reset_frames(episodes, image_size: int) -> np.ndarray:
 
 def _generate_frames(batch, renderer, device) -> np.ndarray:
     """``(B, T, S, S, 3)`` frames of the episodes in ``batch``, recurrently from each real reset
-    frame; episodes shorter than the longest repeat their last state (frames dropped later)."""
+    frame; episodes shorter than the longest repeat their last state (frames dropped later).
+    A generator with floor maps tracks the camera from each reset's stored root x, as the
+    synthetic env does."""
     import torch
 
     size = renderer.image_size
@@ -217,9 +221,19 @@ def _generate_frames(batch, renderer, device) -> np.ndarray:
     frames = np.zeros((len(batch), length, size, size, 3), np.uint8)
     frames[:, 0] = first
     previous = to_model_images(first).to(device)
+    floor = renderer.generator.floor
+    cameras = None
+    if floor is not None:
+        padded = [np.concatenate([s, np.repeat(s[-1:], length - len(s), 0)]) for s in states]
+        root_x = floor.root_x(np.stack([e.infos["physics"][0] for e in batch]))
+        cameras = np.stack([floor.track(s, x) for s, x in zip(padded, root_x, strict=True)])
     for t in range(1, length):
         step = np.stack([s[min(t, len(s) - 1)] for s in states]).astype(np.float32)
-        previous = renderer(torch.from_numpy(step).to(device), previous)
+        if cameras is None:
+            previous = renderer(torch.from_numpy(step).to(device), previous)
+        else:
+            camera = torch.from_numpy(cameras[:, t]).to(device)
+            previous = renderer(torch.from_numpy(step).to(device), previous, camera)
         frames[:, t] = to_uint8_images(previous)
     return frames
 
