@@ -224,24 +224,12 @@ def test_a_floor_generator_trains_resumes_evaluates_and_drives_the_synthetic_env
 
 def tiny_floor_generator(state_dim: int = 17, size: int = 16) -> S2PGenerator:
     """An untrained generator with floor maps, its camera tracking state entry 3's velocity."""
-    torch.manual_seed(0)
     floor = side_camera(
         root_velocity_index=3,
         offset_weights=[0.0] * state_dim + [0.1],
         height_weights=[0.0] * state_dim + [0.6],
     )
-    config = GeneratorConfig(
-        state_dim=state_dim,
-        image_size=size,
-        w_dim=16,
-        mapping_layers=2,
-        base_channels=4,
-        max_channels=16,
-        mat_hidden=4,
-        floor_maps=True,
-        floor_camera=floor.to_dict(),
-    )
-    return S2PGenerator(config).eval()
+    return tiny_generator(state_dim, size, floor_maps=True, floor_camera=floor.to_dict())
 
 
 def start_data(with_physics: bool = True):

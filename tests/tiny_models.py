@@ -7,7 +7,8 @@ from s2p_gym.models.dynamics import DynamicsEnsemble, EnsembleConfig
 from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
 
 
-def tiny_generator(state_dim: int, image_size: int = 16, seed: int = 0) -> S2PGenerator:
+def tiny_generator(state_dim: int, image_size: int = 16, seed: int = 0, **settings) -> S2PGenerator:
+    """An untrained generator of the smallest widths; ``settings`` are other config fields."""
     torch.manual_seed(seed)
     config = GeneratorConfig(
         state_dim=state_dim,
@@ -17,6 +18,7 @@ def tiny_generator(state_dim: int, image_size: int = 16, seed: int = 0) -> S2PGe
         base_channels=4,
         max_channels=16,
         mat_hidden=4,
+        **settings,
     )
     return S2PGenerator(config).eval()
 
