@@ -114,13 +114,11 @@ def test_pixels_are_lossless_renders_of_the_stored_physics():
         assert frame.tobytes() == episode.observations["pixels"][t].tobytes()
 
 
-def test_frames_rerender_in_a_recovered_env_for_every_task(task_name):
-    """A never-reset env from recover_environment() re-renders the stored frames exactly."""
-    if task_name == "cheetah-jump":
-        pytest.skip("cheetah-jump datasets are relabelled cheetah-run ones")
-    name = f"{task_name}-random"
-    build_dataset(tiny(name, steps=1))
-    dataset = minari.load_dataset(f"s2p/{name}")
+def test_frames_rerender_in_a_recovered_env():
+    """A never-reset env from recover_environment() re-renders the stored frames exactly;
+    finger-spin changes its model at the first reset (test_envs checks every task's env)."""
+    build_dataset(tiny("finger-spin-random", steps=1))
+    dataset = minari.load_dataset("s2p/finger-spin-random")
     episode = next(dataset.iterate_episodes())
     env = dataset.recover_environment().unwrapped
     for t in (0, 7, len(episode.rewards)):
@@ -209,8 +207,16 @@ def test_loader_transitions_line_up():
     assert sampled["pixels"].shape == (32, 9, 64, 64)
 
 
-def test_mixed_and_expert_builds(policies):
+def test_mixed_and_expert_builds(policies, monkeypatch):
+    # One worker collects in this process: no process starts (a plain script needs no
+    # __main__ guard), and the worker's single torch thread does not stay behind.
+    def no_process(*_):
+        raise AssertionError("a one-worker build started a process")
+
+    monkeypatch.setattr("s2p_gym.executors.multiprocessing.get_context", no_process)
+    torch.set_num_threads(2)
     mixed = build_dataset(tiny("cartpole-swingup-mixed", steps=500, policies=str(policies)))
+    assert torch.get_num_threads() == 2
     components, weights = mixed_components(policies / "cartpole-swingup")
     assert set(mixed["behaviour_episodes"]) <= {c or "random" for c in components}
     assert weights.sum() == pytest.approx(1.0)

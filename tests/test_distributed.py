@@ -1,16 +1,19 @@
 """Data-parallel training under torchrun: 2 CPU ranks (gloo) against one process."""
 
+import dataclasses
 import json
 import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from safetensors.numpy import load_file
 
+from s2p_gym.cli import main
 from s2p_gym.models.generator import S2PGenerator
 from s2p_gym.training import distributed
 
@@ -20,21 +23,7 @@ DATASET = "s2p/cartpole-swingup-random"
 ATOL = 1e-5
 
 
-def run_cli(args: list[str], env: dict, ranks: int = 1) -> subprocess.CompletedProcess:
-    launcher = [sys.executable, "-m", "s2p_gym"]
-    if ranks > 1:
-        launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
-        launcher += ["--nproc_per_node", str(ranks), "-m", "s2p_gym"]
-    result = subprocess.run([*launcher, *args], env=env, capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr[-3000:]
-    return result
-
-
-@pytest.fixture
-def dataset_env(tmp_path, tiny_cartpole_root):
-    """The environment of a CLI run on a copy of the session's tiny cartpole dataset."""
-    shutil.copytree(tiny_cartpole_root, tmp_path / "minari")
-    return {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"), "OMP_NUM_THREADS": "1"}
+LATENT_SIZES = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
 
 
 def eta_args(out, steps: int, *extra: str) -> list[str]:
@@ -44,14 +33,79 @@ def eta_args(out, steps: int, *extra: str) -> list[str]:
     return [*args, "--checkpoint-every", "5", "--iql.hidden", "16", "--threads", "1", *extra]
 
 
-def test_two_ranks_follow_one_process_with_the_same_global_batch_and_resume(tmp_path, dataset_env):
-    # The 2-rank run stops half-way and resumes: one launch fewer than a straight run beside a
-    # resumed one, and the same two checks (ranks follow one process, resume continues).
-    single, double = tmp_path / "single", tmp_path / "double"
-    run_cli(eta_args(single, 10), dataset_env)
-    run_cli(eta_args(double, 5), dataset_env, ranks=2)
-    output = run_cli(eta_args(double, 10, "--resume"), dataset_env, ranks=2).stdout
-    assert output.count("eta: 10 steps") == 1  # rank 0 alone reports
+def generator_args(out) -> list[str]:
+    args = ["train", "generator", "--dataset", DATASET, "--out", str(out), "--steps", "3"]
+    args += ["--batch-size", "4", "--unroll", "2", "--w-dim", "8", "--base-channels", "4"]
+    args += ["--max-channels", "8", "--mat-hidden", "4", "--no-pose-maps"]
+    args += ["--no-image-encoder", "--no-image-skips", "--precision", "fp32"]
+    return [*args, "--holdout-fraction", "0.34", "--threads", "1"]
+
+
+def latent_args(out, steps: int, *extra: str) -> list[str]:
+    args = ["train", "latent", "--dataset", DATASET, "--out", str(out), "--batch-size", "4"]
+    args += ["--sequence-length", "4", "--feature-dim", "16", "--z1-dim", "4", "--z2-dim", "8"]
+    args += ["--hidden", "16", "--checkpoint-every", "3", "--holdout-fraction", "0.34"]
+    return [*args, "--steps", str(steps), *extra]
+
+
+def experiment_args(latent, out) -> list[str]:
+    args = ["experiment", DATASET, "--latent-model", str(latent), "--seeds", "2"]
+    args += ["--variants", "real", "--steps", "4", "--eval-every", "4", "--eval-episodes", "1"]
+    return [*args, "--iql.hidden", "8", "--batch-size", "16", "--out", str(out)]
+
+
+@dataclasses.dataclass
+class TwoRanks:
+    """What the one torchrun launch left: its folder (the Minari root and every run in it) and
+    the launch's output, both ranks' together."""
+
+    folder: Path
+    stdout: str
+
+
+@pytest.fixture(scope="module")
+def two_ranks(tiny_cartpole_root, tmp_path_factory) -> TwoRanks:
+    """Every 2-rank scenario below in one torchrun launch (each rank starting up costs more
+    than these runs): eta stopped half-way and resumed, the generator, the latent model
+    stopped and resumed, and an experiment cell of two runs."""
+    from s2p_gym.models.latent import LatentModel, LatentModelConfig
+
+    folder = tmp_path_factory.mktemp("two_ranks")
+    shutil.copytree(tiny_cartpole_root, folder / "minari")
+    latent_model = LatentModel(LatentModelConfig(action_dim=1, image_size=16, **LATENT_SIZES))
+    latent_model.save(folder / "latent_model")
+    commands = [
+        eta_args(folder / "eta", 5),
+        eta_args(folder / "eta", 10, "--resume"),
+        generator_args(folder / "generator"),
+        latent_args(folder / "latent", 3),
+        latent_args(folder / "latent", 6, "--resume"),
+        experiment_args(folder / "latent_model", folder / "cell"),
+    ]
+    env = {
+        **os.environ,
+        "MINARI_DATASETS_PATH": str(folder / "minari"),
+        "S2P_GYM_FEATURE_CACHE": str(folder / "cache"),
+        "OMP_NUM_THREADS": "1",
+    }
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+    launcher += ["--nproc_per_node", "2", str(Path(__file__).parent / "run_commands.py")]
+    arguments = [json.dumps([str(word) for word in command]) for command in commands]
+    result = subprocess.run(
+        [*launcher, *arguments], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return TwoRanks(folder, result.stdout)
+
+
+def test_two_ranks_follow_one_process_with_the_same_global_batch_and_resume(
+    tmp_path, tiny_cartpole, two_ranks
+):
+    # The 2-rank run stopped half-way and resumed: the same two checks as a straight run beside
+    # a resumed one (ranks follow one process, resume continues).
+    single, double = tmp_path / "single", two_ranks.folder / "eta"
+    assert main(eta_args(single, 10)) == 0
+    assert two_ranks.stdout.count("eta: 10 steps") == 1  # rank 0 alone reports
 
     expected = load_file(str(single / "policy.safetensors"))
     weights = load_file(str(double / "policy.safetensors"))
@@ -88,17 +142,9 @@ def test_one_process_is_untouched():
     assert distributed.agree(True) and not distributed.agree(False)
 
 
-def test_the_generator_on_two_ranks_follows_one_process(tmp_path, dataset_env):
-    def generator_args(out) -> list[str]:
-        args = ["train", "generator", "--dataset", DATASET, "--out", str(out), "--steps", "3"]
-        args += ["--batch-size", "4", "--unroll", "2", "--w-dim", "8", "--base-channels", "4"]
-        args += ["--max-channels", "8", "--mat-hidden", "4", "--no-pose-maps"]
-        args += ["--no-image-encoder", "--no-image-skips", "--precision", "fp32"]
-        return [*args, "--holdout-fraction", "0.34", "--threads", "1"]
-
-    single, double = tmp_path / "single", tmp_path / "double"
-    run_cli(generator_args(single), dataset_env)
-    run_cli(generator_args(double), dataset_env, ranks=2)
+def test_the_generator_on_two_ranks_follows_one_process(tmp_path, tiny_cartpole, two_ranks):
+    single, double = tmp_path / "single", two_ranks.folder / "generator"
+    assert main(generator_args(single)) == 0
     # Compared by what they draw, not weight by weight: a bias in front of an instance norm
     # has no gradient but rounding noise, which Adam's first steps scale to +-lr either way.
     expected, trained = (S2PGenerator.load(folder) for folder in (single, double))
@@ -111,31 +157,17 @@ def test_the_generator_on_two_ranks_follows_one_process(tmp_path, dataset_env):
     assert summary["ranks"] == 2 and summary["steps"] == 3
 
 
-def test_the_latent_model_trains_and_resumes_on_two_ranks(tmp_path, dataset_env):
-    out = tmp_path / "latent"
-    args = ["train", "latent", "--dataset", DATASET, "--out", str(out), "--batch-size", "4"]
-    args += ["--sequence-length", "4", "--feature-dim", "16", "--z1-dim", "4", "--z2-dim", "8"]
-    args += ["--hidden", "16", "--checkpoint-every", "3", "--holdout-fraction", "0.34"]
-    run_cli([*args, "--steps", "3"], dataset_env, ranks=2)
-    run_cli([*args, "--steps", "6", "--resume"], dataset_env, ranks=2)
+def test_the_latent_model_trains_and_resumes_on_two_ranks(two_ranks):
+    out = two_ranks.folder / "latent"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ranks"] == 2 and summary["steps"] == 6
     rows = (out / "log.csv").read_text().splitlines()[1:]
     assert [row.split(",")[0] for row in rows] == ["3", "6"]
 
 
-def test_an_experiment_cell_trains_each_run_on_two_ranks(tmp_path, dataset_env):
-    from s2p_gym.models.latent import LatentModel, LatentModelConfig
-
-    sizes = {"feature_dim": 16, "z1_dim": 4, "z2_dim": 8, "hidden": 16}
-    LatentModel(LatentModelConfig(action_dim=1, image_size=16, **sizes)).save(tmp_path / "latent")
-    env = {**dataset_env, "S2P_GYM_FEATURE_CACHE": str(tmp_path / "cache")}
-    out = tmp_path / "cell"
-    args = ["experiment", DATASET, "--latent-model", str(tmp_path / "latent"), "--seeds", "2"]
-    args += ["--variants", "real", "--steps", "4", "--eval-every", "4", "--eval-episodes", "1"]
-    args += ["--iql.hidden", "8", "--batch-size", "16", "--out", str(out)]
-    output = run_cli(args, env, ranks=2).stdout
-    assert output.count("# Offline RL on") == 1  # rank 0 alone reports the table
+def test_an_experiment_cell_trains_each_run_on_two_ranks(two_ranks):
+    out = two_ranks.folder / "cell"
+    assert two_ranks.stdout.count("# Offline RL on") == 1  # rank 0 alone reports the table
     results = json.loads((out / "results.json").read_text())
     assert [run["seed"] for run in results["variants"]["real"]["runs"]] == [0, 1]
     for seed in (0, 1):

@@ -107,8 +107,12 @@ def test_rerender_from_info_is_exact(task_name):
         assert frame.tobytes() == observation["pixels"].tobytes()
         state = unwrapped.state_from_physics(info["physics"], info["scene"])
         np.testing.assert_array_equal(state, observation["state"])
-    # Continue after the re-renders; compare with an env that never re-rendered.
+    # A never-reset env (what a dataset's recover_environment() gives) draws them alike.
     reference = make(task_name)
+    for observation, info in zip(observations, infos, strict=True):
+        frame = reference.unwrapped.render_physics_state(info["physics"], info["scene"])
+        assert frame.tobytes() == observation["pixels"].tobytes()
+    # Continue after the re-renders; compare with an env that never re-rendered.
     reference_observations, _, _ = rollout(reference, seed=3, steps=6)
     action = np.full(env.action_space.shape, 0.3, dtype=np.float32)
     continued = env.step(action)[0]

@@ -182,6 +182,27 @@ def _policy(name: str | None):
     return policies[name]
 
 
+def _collect_here(plan: list, initargs: tuple) -> Iterator[dict]:
+    """The episodes of ``plan`` collected in this process, as one worker would: no process
+    to start, so a plain script may build (or load a dataset built on first load) without a
+    ``__main__`` guard. The worker's env, policies and thread count do not outlive it."""
+    threads = None
+    if any(policy is not None for *_, policy in plan):  # only behaviour policies need torch
+        import torch
+
+        threads = torch.get_num_threads()
+    _init_worker(*initargs)
+    try:
+        yield from map(collect_episode, plan)
+    finally:
+        env = _WORKER.get("env")
+        if env is not None:
+            env.close()
+        _WORKER.clear()
+        if threads is not None:
+            torch.set_num_threads(threads)
+
+
 def _stack(items: list) -> object:
     """Stacks a list of (possibly nested dict) step values into arrays."""
     if isinstance(items[0], dict):
@@ -333,9 +354,12 @@ def build_dataset(config: BuildConfig) -> dict:
     with tqdm(total=len(plan) * spec.episode_steps, desc=dataset_id, unit="step") as bar:
 
         def episodes():
-            collected = ordered_map(
-                collect_episode, plan, config.workers, config.parallel, _init_worker, initargs
-            )
+            if config.workers == 1 and config.parallel.executor == "local":
+                collected = _collect_here(plan, initargs)
+            else:
+                collected = ordered_map(
+                    collect_episode, plan, config.workers, config.parallel, _init_worker, initargs
+                )
             for episode in collected:
                 returns.append(float(episode["rewards"].sum()))
                 bar.update(len(episode["rewards"]))

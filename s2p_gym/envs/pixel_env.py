@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from dm_control import suite  # s2p_gym.envs chose the headless GL backend before this import.
+from dm_control.mujoco import Camera
 from gymnasium import spaces
 
 from s2p_gym.envs.conversions import (
@@ -151,6 +152,7 @@ class S2PPixelEnv(gym.Env):
         )
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.agent_dt))}
         self._frame: np.ndarray | None = None
+        self._camera: Camera | None = None
         self._needs_reset = True
 
     # -- Gymnasium API -------------------------------------------------------------------
@@ -192,6 +194,7 @@ class S2PPixelEnv(gym.Env):
 
     def close(self) -> None:
         # Frees the OpenGL context now rather than at interpreter exit, where EGL may be gone.
+        self._camera = None
         physics = getattr(self, "_physics", None)
         if physics is not None:
             physics.free()
@@ -290,12 +293,17 @@ class S2PPixelEnv(gym.Env):
 
     def _render_frame(self) -> np.ndarray:
         try:
-            frame = self._physics.render(
-                height=self.image_size,
-                width=self.image_size,
-                camera_id=self.camera_id,
-                scene_callback=self._scene_callback,
-            )
+            if self._camera is None:
+                # One camera for the env's life: Physics.render builds one (and allocates its
+                # scene) per frame, which costs as much as drawing a small frame.
+                self._camera = Camera(
+                    self._physics,
+                    height=self.image_size,
+                    width=self.image_size,
+                    camera_id=self.camera_id,
+                    scene_callback=self._scene_callback,
+                )
+            frame = self._camera.render()
         except HeadlessRenderingError:
             raise
         except Exception as error:  # MuJoCo/PyOpenGL raise many types on a missing GL.

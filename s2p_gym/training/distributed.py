@@ -28,6 +28,7 @@ every function here is a no-op and training is what it always was.
 
 from __future__ import annotations
 
+import atexit
 import datetime
 import os
 from collections.abc import Iterable, Mapping
@@ -92,6 +93,9 @@ def init(device: torch.device) -> torch.device:
     if not torch.distributed.is_initialized():
         backend = "nccl" if device.type == "cuda" else "gloo"
         torch.distributed.init_process_group(backend, timeout=COLLECTIVE_TIMEOUT)
+        # One group for the process's life: joining again after leaving waits forever on
+        # torchrun's store, so a second command or run in this process reuses this one.
+        atexit.register(_leave)
     _device = device
     return device
 
@@ -167,11 +171,16 @@ def barrier() -> None:
 
 
 def shutdown() -> None:
-    """Leaves the process group once every rank is done (nothing on one process). Rank 0
-    evaluates and saves after the last step while the others are idle; a rank that exited
-    first would take the group's threads down mid-collective."""
+    """Waits until every rank is done (nothing on one process). Rank 0 evaluates and saves
+    after the last step while the others are idle; a rank that exited first would take the
+    group's threads down mid-collective. The group itself stays for the next command in this
+    process and is left at exit."""
     if _active():
         torch.distributed.barrier()
+
+
+def _leave() -> None:
+    if torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()
 
 
