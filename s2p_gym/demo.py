@@ -89,6 +89,8 @@ class DemoConfig:
     """Imagined transitions written to the augmented dataset."""
     rollout_steps: int = 40
     """Steps of the real-vs-imagined rollout (the GIF)."""
+    evaluation_episodes: int = 2
+    """Held-out episodes the generator is scored on, every frame of each generated in turn."""
     vector_envs: int = 64
     """Imagined envs stepped at once for the synthetic throughput."""
     throughput_steps: int = 100
@@ -196,6 +198,7 @@ def _prepare(config: DemoConfig) -> Path:
         "dynamics_steps",
         "augment_transitions",
         "rollout_steps",
+        "evaluation_episodes",
     ):
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}.")
@@ -298,7 +301,7 @@ def _evaluate_and_augment(config, dataset_id: str, models: _Models, out: Path, s
                 checkpoint=str(models.generator),
                 dataset=dataset_id,
                 horizons=(1, 5),
-                max_episodes=2,
+                max_episodes=config.evaluation_episodes,
                 json=str(out / "generator_evaluation.json"),
                 gif=str(out / "generator_evaluation.gif"),
                 compute=config.compute,

@@ -82,7 +82,8 @@ def test_episode_length_is_the_table(task_name):
 
 
 def test_same_seed_same_bytes(task_name):
-    first, first_rewards, first_infos = rollout(make(task_name), seed=7, steps=12)
+    env = make(task_name)
+    first, first_rewards, first_infos = rollout(env, seed=7, steps=12)
     second, second_rewards, second_infos = rollout(make(task_name), seed=7, steps=12)
     for a, b in zip(first, second, strict=True):
         assert a["pixels"].tobytes() == b["pixels"].tobytes()
@@ -92,7 +93,7 @@ def test_same_seed_same_bytes(task_name):
         np.array_equal(a["physics"], b["physics"])
         for a, b in zip(first_infos, second_infos, strict=True)
     )
-    other, _, _ = rollout(make(task_name), seed=8, steps=0)
+    other, _, _ = rollout(env, seed=8, steps=0)  # another seed, and a reset mid-episode
     assert not np.array_equal(other[0]["state"], first[0]["state"])
 
 

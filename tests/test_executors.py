@@ -1,5 +1,6 @@
 """The executors of the embarrassingly parallel commands: local processes against Ray."""
 
+import dataclasses
 import json
 import os
 
@@ -31,11 +32,13 @@ def test_jobs_come_back_in_order(local_ray):
 
 
 def test_a_build_through_ray_gives_the_local_builds_bytes(tmp_path, monkeypatch, local_ray):
+    # Against one local worker (test_datasets checks a local pool against it).
     episodes = {}
-    for name, executor in (("local", ExecutorConfig()), ("ray", local_ray)):
+    for name, executor, workers in (("local", ExecutorConfig(), 1), ("ray", local_ray, 2)):
         monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / name))
-        config = BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16, workers=2)
-        card = build_dataset(BuildConfig(**{**config.__dict__, "parallel": executor}))
+        config = BuildConfig(name="cartpole-swingup-random", steps=250, image_size=16)
+        config = dataclasses.replace(config, workers=workers, parallel=executor)
+        card = build_dataset(config)
         assert card["config"]["parallel"]["executor"] == name
         episodes[name] = list(minari.load_dataset("s2p/cartpole-swingup-random").iterate_episodes())
     assert len(episodes["ray"]) == len(episodes["local"]) == 2

@@ -325,9 +325,12 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(
 def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
     tiny_demo = ["--episodes", "2", "--image-size", str(SIZE), "--augment-transitions", "8"]
     tiny_demo += ["--rollout-steps", "3", "--vector-envs", "4", "--throughput-steps", "4"]
+    tiny_demo += ["--evaluation-episodes", "1"]
     assert main(["demo", "--out", str(tmp_path / "demo"), *tiny_demo]) == 0
     report = json.loads((tmp_path / "demo" / "report.json").read_text())
     assert report["models"] == {"dynamics": "zoo", "generator": "zoo"}
+    evaluation = json.loads((tmp_path / "demo" / "generator_evaluation.json").read_text())
+    assert evaluation["episodes"] == 1  # --evaluation-episodes
     assert (
         "generator" not in report["stage_seconds"]
         and not (tmp_path / "demo" / "generator").exists()

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from dm_control.mujoco import Camera
 from tqdm import tqdm
 
 from s2p_gym.data.ids import DatasetId
@@ -158,11 +159,10 @@ def body_masks(
     geoms = moving_geoms(env)
     size = env.image_size
     masks = np.empty((len(physics_states), size, size), bool)
+    camera = Camera(env.physics, height=size, width=size, camera_id=env.camera_id)
     for index in tqdm(range(len(masks)), desc="body masks", unit="frame", disable=not progress):
         with env.at_physics_state(physics_states[index], scenes[index]):
-            segmentation = env.physics.render(
-                height=size, width=size, camera_id=env.camera_id, segmentation=True
-            )
+            segmentation = camera.render(segmentation=True)
         is_geom = segmentation[..., 1] == _GEOM_OBJECT
         masks[index] = is_geom & np.isin(segmentation[..., 0], geoms)
     return masks

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils import parametrize
 from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
@@ -581,7 +582,8 @@ class S2PGenerator(nn.Module):
         device, was_training = self.device, self.training
         self.eval()
         try:
-            with torch.inference_mode():
+            # The spectral-normalised weights are computed once for the call, not every frame.
+            with torch.inference_mode(), parametrize.cached():
                 for start in range(0, num, batch_size):
                     stop = min(start + batch_size, num)
                     chunk = torch.from_numpy(states32[start:stop]).to(device)
