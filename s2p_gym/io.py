@@ -155,7 +155,9 @@ def save_gif(
     array = _as_frames(frames)
     if scale > 1:
         array = array.repeat(scale, axis=1).repeat(scale, axis=2)
-    images = [Image.fromarray(frame) for frame in array]
+    # Each frame gets its own palette by the fast octree: the default median cut costs ten
+    # times as long, which on a whole evaluation episode is seconds.
+    images = [Image.fromarray(frame).quantize(method=Image.Quantize.FASTOCTREE) for frame in array]
     with atomic_path(path, overwrite=True) as temp:
         images[0].save(
             temp,

@@ -28,15 +28,31 @@ def rollout(env: gym.Env, seed: int, steps: int):
     return observations, rewards, infos
 
 
+@pytest.fixture(scope="module")
+def shared_env():
+    """``shared_env(task_name)``: one env per task for the tests that reset it with a seed of
+    their own (a reset makes the episode a function of its seed alone), closed at the end."""
+    made: dict[str, gym.Env] = {}
+
+    def get(task_name: str) -> gym.Env:
+        if task_name not in made:
+            made[task_name] = make(task_name)
+        return made[task_name]
+
+    yield get
+    for env in made.values():
+        env.close()
+
+
 def test_check_env_passes_on_every_id(task_name):
     env = make(task_name, render_mode="rgb_array")
     check_env(env.unwrapped, skip_render_check=False)
     env.close()
 
 
-def test_spaces_and_shapes(task_name):
+def test_spaces_and_shapes(task_name, shared_env):
     spec = get_task(task_name)
-    env = make(task_name)
+    env = shared_env(task_name)
     observation, info = env.reset(seed=0)
     assert env.observation_space["pixels"].shape == (64, 64, 3)
     assert observation["pixels"].dtype == np.uint8 and observation["pixels"].shape == (64, 64, 3)
@@ -46,7 +62,6 @@ def test_spaces_and_shapes(task_name):
     assert env.action_space.low.min() == -1 and env.action_space.high.max() == 1
     assert info["physics"].dtype == np.float64
     assert info["scene"].shape == (len(spec.scene_fields),)
-    env.close()
 
 
 @pytest.mark.parametrize("image_size", [84, 128])
@@ -81,8 +96,8 @@ def test_episode_length_is_the_table(task_name):
     env.close()
 
 
-def test_same_seed_same_bytes(task_name):
-    env = make(task_name)
+def test_same_seed_same_bytes(task_name, shared_env):
+    env = shared_env(task_name)
     first, first_rewards, first_infos = rollout(env, seed=7, steps=12)
     second, second_rewards, second_infos = rollout(make(task_name), seed=7, steps=12)
     for a, b in zip(first, second, strict=True):
@@ -97,10 +112,10 @@ def test_same_seed_same_bytes(task_name):
     assert not np.array_equal(other[0]["state"], first[0]["state"])
 
 
-def test_rerender_from_info_is_exact(task_name):
+def test_rerender_from_info_is_exact(task_name, shared_env):
     """A frame renders again from info['physics'] and info['scene'], byte for byte, and doing
     so mid-episode leaves the episode as it would have been."""
-    env = make(task_name)
+    env = shared_env(task_name)
     observations, _, infos = rollout(env, seed=3, steps=6)
     unwrapped = env.unwrapped
     for observation, info in zip(observations, infos, strict=True):

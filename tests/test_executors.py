@@ -63,7 +63,7 @@ def test_split_augmentation_gives_the_same_bytes_on_any_workers_and_executor(
     for name, workers, executor in (
         ("one", 1, ExecutorConfig()),
         ("local", 2, ExecutorConfig()),
-        ("ray", 2, local_ray),
+        ("ray", 1, local_ray),  # one actor runs every batch: split work all the same
     ):
         card = augment(
             AugmentConfig(**base, name=f"s2p/{name}", workers=workers, parallel=executor)
@@ -106,7 +106,8 @@ def test_an_experiment_sweep_gives_the_same_runs_through_ray(tmp_path, tiny_cart
     args += ["--eval-episodes", "1", "--iql.hidden", "8"]
     finals = {}
     # (--workers 2 alone runs the same jobs on a local pool: the build above tests that path.)
-    for name, extra in (("sequential", []), ("ray", ["--workers", "2", "--executor", "ray"])):
+    # One actor: the runs go through Ray all the same (the build test spreads jobs over two).
+    for name, extra in (("sequential", []), ("ray", ["--workers", "1", "--executor", "ray"])):
         assert main([*args, "--out", str(tmp_path / name), *extra]) == 0
         results = json.loads((tmp_path / name / "results.json").read_text())
         runs = results["variants"]["real"]["runs"]

@@ -43,6 +43,10 @@ def test_gif_and_strip(tmp_path):
     path = save_gif(tmp_path / "a.gif", frames, scale=2)
     with Image.open(path) as gif:
         assert gif.n_frames == 5 and gif.size == (16, 16)
+        for index, frame in enumerate(frames):  # each frame's own palette: near exact
+            gif.seek(index)
+            shown = np.asarray(gif.convert("RGB"), np.int16)
+            assert np.abs(shown - frame.repeat(2, axis=0).repeat(2, axis=1)).max() <= 8
     assert frame_strip(frames, max_frames=3).shape == (8, 24, 3)
     with pytest.raises(ValueError, match="uint8"):
         save_gif(tmp_path / "b.gif", frames.astype(np.float32))
