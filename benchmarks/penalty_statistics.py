@@ -39,12 +39,42 @@ def summary(values: np.ndarray) -> dict[str, float]:
     }
 
 
+def elite_statistics(model, data, picked, mean, log_std, count: int) -> dict:
+    """The members' one-step error on the sampled transitions, with the data's own actions
+    (normalised targets), and the uncertainty of ``mean, log_std`` over the ``count`` best."""
+    states = torch.as_tensor(data.states[data.obs_index[picked]])
+    next_states = torch.as_tensor(data.states[data.obs_index[picked] + 1])
+    rewards = torch.as_tensor(data.rewards[picked])
+    target = model.normalise_targets(states, next_states, rewards)
+    with torch.inference_mode():
+        predicted, _ = model(states, torch.as_tensor(data.actions[picked]))
+    error = ((predicted - target) ** 2).mean(dim=(1, 2))  # (N,)
+    best = torch.argsort(error)[:count]
+    elite_mean, elite_log_std = mean[best], log_std[best]
+    spread = elite_mean - elite_mean.mean(dim=0, keepdim=True)
+    max_var = torch.linalg.vector_norm(elite_log_std.exp(), dim=-1).amax(dim=0)
+    ens_var = torch.linalg.vector_norm(spread, dim=-1).amax(dim=0)
+    return {
+        "member_mse": error.round(decimals=4).tolist(),
+        "members": sorted(best.tolist()),
+        "u": {"max_var": max_var.numpy(), "ens_var": ens_var.numpy(),
+              "average": (0.5 * (max_var + ens_var)).numpy()},
+    }  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", required=True)
     parser.add_argument("--dynamics", default=None, help="unset: the zoo's ensemble of the task")
     parser.add_argument("--policy", default="random", help="random or an eta run folder")
     parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument(
+        "--elites",
+        type=int,
+        default=None,
+        help="also u over the K members with the lowest one-step error on the sampled "
+        "transitions (MOPO keeps 5 of 7 for sampling; the uncertainty takes all)",
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -59,7 +89,7 @@ def main() -> None:
     actions = rollout_policy(args.policy, data.actions.shape[1])(states, rng)
     prediction = model.predict(states, actions, generator=torch.Generator().manual_seed(0))
     with torch.inference_mode():
-        _, log_std = model(torch.as_tensor(states), torch.as_tensor(actions))
+        mean, log_std = model(torch.as_tensor(states), torch.as_tensor(actions))
     largest = log_std.exp().amax(dim=0).numpy()  # (B, ns + 1): the widest member, per output
     outputs = [f"state[{i}]" for i in range(states.shape[1])] + ["reward"]
     report = {
@@ -74,6 +104,13 @@ def main() -> None:
         },
         "widest_member_std": dict(zip(outputs, largest.mean(0).round(4).tolist(), strict=True)),
     }
+    spread = (mean - mean.mean(dim=0, keepdim=True)).abs().amax(dim=0).numpy()
+    report["ens_var_spread"] = dict(zip(outputs, spread.mean(0).round(4).tolist(), strict=True))
+    if args.elites:
+        report["elites"] = elite_statistics(model, data, picked, mean, log_std, args.elites)
+        report["elites"]["lambda_u"] = {
+            kind: summary(penalty * values) for kind, values in report["elites"].pop("u").items()
+        }
     print(json.dumps(report, indent=2))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
