@@ -6,14 +6,17 @@ Both files are written atomically, so an interrupted save keeps the previous che
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from s2p_gym.io import atomic_path, write_json
 
 __all__ = [
+    "config_from_dict",
     "save_tensors",
     "load_tensors",
     "module_to_tensors",
@@ -23,6 +26,31 @@ __all__ = [
     "random_state",
     "restore_random_state",
 ]
+
+
+Config = TypeVar("Config")
+
+
+def config_from_dict(
+    cls: type[Config],
+    data: Mapping[str, Any],
+    name: str,
+    optional: Iterable[str] = (),
+    hint: str = "",
+) -> Config:
+    """``cls(**data)`` for the dataclass ``cls`` read back from a checkpoint's JSON: a key that
+    is not one of its fields is an error, never dropped, and so is a missing one unless
+    ``optional`` names it (a default would build another model than the one saved). ``name``
+    and ``hint`` go into the message."""
+    known = {field.name for field in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    missing = sorted(known - set(data) - set(optional))
+    if unknown or missing:
+        raise ValueError(
+            f"Not a {name}: unknown keys {unknown}, missing keys {missing}."
+            + (f" {hint}" if hint else "")
+        )
+    return cls(**data)
 
 
 def save_tensors(directory: str | os.PathLike, name: str, tensors: dict, config: dict) -> Path:

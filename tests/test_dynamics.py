@@ -119,7 +119,7 @@ def test_config_round_trip_and_defaults():
     assert EnsembleConfig(17, 6, layers=4).layer_decay == (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
     restored = EnsembleConfig.from_dict(json.loads(json.dumps(config.to_dict())))
     assert restored.to_dict() == config.to_dict() and restored.weight_decay is not None
-    with pytest.raises(ValueError, match="Unknown"):
+    with pytest.raises(ValueError, match=r"unknown keys \['extra'\]"):
         EnsembleConfig.from_dict({**config.to_dict(), "extra": 1})
     with pytest.raises(ValueError, match="weight-decay"):
         EnsembleConfig(3, 1, layers=2, weight_decay=(1e-4,) * 4)

@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 from tyro.conf import Suppress
 
-from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.checkpoint import config_from_dict, load_tensors, save_tensors
 from s2p_gym.models.encoding import constant_safe_std
 
 __all__ = [
@@ -140,12 +140,10 @@ class EnsembleConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnsembleConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error, not silently dropped."""
-        known = {field.name for field in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"Unknown EnsembleConfig keys: {unknown}.")
-        return cls(**data)
+        """Inverse of :meth:`to_dict`; unknown keys are an error, not silently dropped (a
+        missing one takes its default)."""
+        fields = [field.name for field in dataclasses.fields(cls)]
+        return config_from_dict(cls, data, "EnsembleConfig", optional=fields)
 
 
 @dataclass

@@ -36,6 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from s2p_gym.checkpoint import config_from_dict
+
 __all__ = ["FLOOR_CHANNELS", "FloorCamera", "floor_maps"]
 
 HARMONICS = (1, 2)
@@ -138,13 +140,7 @@ class FloorCamera:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FloorCamera:
         """Inverse of :meth:`to_dict`; unknown or missing keys are an error."""
-        known = {field.name for field in dataclasses.fields(cls)}
-        if set(data) != known:
-            raise ValueError(
-                f"Not a FloorCamera: unknown keys {sorted(set(data) - known)}, missing keys "
-                f"{sorted(known - set(data))}."
-            )
-        return cls(**data)
+        return config_from_dict(cls, data, "FloorCamera")
 
     # -- tracking through an imagined rollout -------------------------------------------------
     def root_x(self, physics_states: np.ndarray) -> np.ndarray:

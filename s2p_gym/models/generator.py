@@ -29,7 +29,7 @@ from torch import nn
 from torch.nn.utils import parametrize
 from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
-from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.checkpoint import config_from_dict, load_tensors, save_tensors
 from s2p_gym.models.blocks import ImageEncoder, MATResBlock
 from s2p_gym.models.encoding import PositionalEncoding, StateNormalizer
 from s2p_gym.models.floor import FLOOR_CHANNELS, FloorCamera, floor_maps
@@ -303,18 +303,13 @@ class GeneratorConfig(GeneratorArchitecture):
         dropped or defaulted (a default would be another model than the one trained), except
         :data:`FLOOR_FIELDS` missing together: that config has no floor input, the function
         their defaults build (the shipped zoo's generators are such configs)."""
-        known = {field.name for field in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
         optional = set(FLOOR_FIELDS) if not set(FLOOR_FIELDS) & set(data) else set()
-        missing = sorted(known - set(data) - optional)
-        if unknown or missing:
-            raise ValueError(
-                f"Not a {GENERATOR_FORMAT} config: unknown keys {unknown}, missing keys "
-                f"{missing}. A generator.json without them was written by s2p-gym before 0.1.0, "
-                "a layout this release does not read: train the generator again, or re-export "
-                "a zoo entry with `s2p-gym zoo export`, with this release."
-            )
-        return cls(**data)
+        hint = (
+            "A generator.json without them was written by s2p-gym before 0.1.0, a layout "
+            "this release does not read: train the generator again, or re-export a zoo entry "
+            "with `s2p-gym zoo export`, with this release."
+        )
+        return config_from_dict(cls, data, f"{GENERATOR_FORMAT} config", optional, hint)
 
 
 class S2PGenerator(nn.Module):

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from s2p_gym.checkpoint import load_tensors, save_tensors
+from s2p_gym.checkpoint import config_from_dict, load_tensors, save_tensors
 
 __all__ = ["LATENT_FORMAT", "LatentArchitecture", "LatentModel", "LatentModelConfig", "conv_plan"]
 
@@ -129,13 +129,7 @@ class LatentModelConfig(LatentArchitecture):
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LatentModelConfig:
-        known = {field.name for field in dataclasses.fields(cls)}
-        if set(data) != known:
-            raise ValueError(
-                f"Not a {LATENT_FORMAT} config: unknown keys {sorted(set(data) - known)}, "
-                f"missing keys {sorted(known - set(data))}."
-            )
-        return cls(**data)
+        return config_from_dict(cls, data, f"{LATENT_FORMAT} config")
 
 
 class Gaussian(nn.Module):
