@@ -69,6 +69,13 @@ def main() -> None:
     parser.add_argument("--policy", default="random", help="random or an eta run folder")
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument(
+        "--reward",
+        choices=("model", "next-state"),
+        default="model",
+        help="the raw reward: the ensemble's reward head, or the task's reward of the "
+        "predicted next state (augment --reward next-state)",
+    )
+    parser.add_argument(
         "--elites",
         type=int,
         default=None,
@@ -88,6 +95,9 @@ def main() -> None:
     states = data.states[data.obs_index[picked]]
     actions = rollout_policy(args.policy, data.actions.shape[1])(states, rng)
     prediction = model.predict(states, actions, generator=torch.Generator().manual_seed(0))
+    raw_reward = prediction.reward
+    if args.reward == "next-state":
+        raw_reward = get_task(task).next_state_reward_function()(prediction.next_state, states)
     with torch.inference_mode():
         mean, log_std = model(torch.as_tensor(states), torch.as_tensor(actions))
     largest = log_std.exp().amax(dim=0).numpy()  # (B, ns + 1): the widest member, per output
@@ -98,7 +108,8 @@ def main() -> None:
         "samples": len(picked),
         "penalty": penalty,
         "dataset_reward": summary(data.rewards),
-        "raw_reward": summary(prediction.reward),
+        "reward_source": args.reward,
+        "raw_reward": summary(np.asarray(raw_reward)),
         "lambda_u": {
             kind: summary(penalty * prediction.uncertainty[kind]) for kind in UNCERTAINTY_TYPES
         },

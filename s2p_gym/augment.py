@@ -83,6 +83,12 @@ class AugmentConfig:
     variance of the members' means, or their average."""
     penalty: float | None = None
     """lambda of ``r - lambda * u``; unset: the task's value (paper, appendix: 2; finger-spin 1)."""
+    reward: Literal["model", "next-state"] = "model"
+    """Where the raw imagined reward comes from: ``model``, the dynamics ensemble's reward
+    head (Algorithm 1); ``next-state``, the task's reward computed from the predicted next
+    state, for tasks whose state decides it (reacher-easy;
+    :mod:`s2p_gym.envs.next_state_rewards`). The penalty applies either way. Not in the
+    paper."""
     oracle: bool = False
     """Render the imagined states with MuJoCo instead of the generator (reacher-easy,
     cartpole-swingup, ball-in-cup-catch, whose observed state determines the physics): the
@@ -317,6 +323,9 @@ def _rollouts(config: AugmentConfig, prepared: dict, count: int, bar) -> Iterato
         bar.update(len(episodes) * config.horizon)
 
 
+REWARD_SOURCES = ("model", "next-state")
+
+
 def _check(config: AugmentConfig) -> None:
     for name in ("horizon", "context_frames", "batch_size", "workers"):
         if getattr(config, name) < 1:
@@ -329,6 +338,8 @@ def _check(config: AugmentConfig) -> None:
         )
     if config.transitions is not None and config.transitions < 1:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
+    if config.reward not in REWARD_SOURCES:
+        raise ValueError(f"reward must be one of {REWARD_SOURCES}, got {config.reward!r}.")
 
 
 def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str]:
@@ -424,6 +435,8 @@ def _prepare(
             f"{config.dataset} stores states only, with no frame to start the generator from: "
             "pass --states-only to imagine states alone, or augment its pixel dataset."
         )
+    if reward_fn is None and config.reward == "next-state":
+        reward_fn = spec.next_state_reward_function()
     renderer = generator
     if config.oracle:
         from s2p_gym.envs.state_physics import OracleRenderer
@@ -482,6 +495,14 @@ def augment(
             "An oracle dataset is not the S2P one: name it, e.g. --name "
             f"{augmented_dataset_name(config.dataset).removesuffix('-s2p')}-oracle."
         )
+    if config.reward != "model" and not config.name:
+        default = augmented_dataset_name(config.dataset, config.states_only)
+        raise ValueError(
+            "Rewards computed from the next state are not the S2P dataset's: name it, e.g. "
+            f"--name {default}-next-state-reward."
+        )
+    if config.reward == "next-state":  # a task without one fails here, before any loading
+        (get_task(task) if task else task_of_dataset(config.dataset)).next_state_reward_function()
     name = config.name or augmented_dataset_name(config.dataset, config.states_only)
     # The newest local version of a version-less source, once: the output takes its version,
     # and the workers and the card read that same one.

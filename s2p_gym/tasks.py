@@ -45,6 +45,9 @@ class TaskSpec:
         state_reward: ``"module:function"`` computing the reward from imagined states,
             ``f(next_states, initial_states) -> rewards``, where the models were trained on
             another task's rewards (``models_from``); ``None``: the dynamics model predicts it.
+        next_state_reward: ``"module:function"`` of the same form, the task's own reward
+            where the observed state decides it, for ``augment --reward next-state``
+            (:mod:`s2p_gym.envs.next_state_rewards`); ``None``: not available.
     """
 
     name: str
@@ -63,6 +66,7 @@ class TaskSpec:
     uncertainty_penalty: float = 2.0
     models_from: str | None = None
     state_reward: str | None = None
+    next_state_reward: str | None = None
 
     @property
     def state_dim(self) -> int:
@@ -83,15 +87,34 @@ class TaskSpec:
 
     def state_reward_function(self):
         """The function of ``state_reward``, imported (``None`` when the task has none)."""
-        if self.state_reward is None:
-            return None
-        module_name, function_name = self.state_reward.split(":")
-        return getattr(importlib.import_module(module_name), function_name)
+        return _entry_point(self.state_reward)
+
+    def next_state_reward_function(self):
+        """The function of ``next_state_reward``, imported.
+
+        Raises:
+            ValueError: the task has none.
+        """
+        if self.next_state_reward is None:
+            having = sorted(name for name, spec in TASKS.items() if spec.next_state_reward)
+            raise ValueError(
+                f"{self.name} has no reward computed from the next state (tasks that have "
+                f"one: {having}); use --reward model."
+            )
+        return _entry_point(self.next_state_reward)
 
     @property
     def has_reference_scores(self) -> bool:
         """Whether the paper gives expert and random scores for normalisation."""
         return self.expert_score is not None and self.random_score is not None
+
+
+def _entry_point(name: str | None):
+    """The function ``"module:function"`` names, imported; ``None`` for ``None``."""
+    if name is None:
+        return None
+    module_name, function_name = name.split(":")
+    return getattr(importlib.import_module(module_name), function_name)
 
 
 _CHEETAH_STATE = (("position", 8), ("velocity", 9))
@@ -171,6 +194,7 @@ TASKS: dict[str, TaskSpec] = {
             random_score=2.1,
             # The target is placed by moving its geom, which the physics state does not hold.
             scene_fields=(("geom_pos", "target", "x"), ("geom_pos", "target", "y")),
+            next_state_reward="s2p_gym.envs.next_state_rewards:reacher_easy_reward",
         ),
         TaskSpec(
             name="finger-spin",

@@ -155,3 +155,55 @@ def test_a_states_only_imagination_steps_without_a_generator():
     assert observations.shape == (4, 6)
     with pytest.raises(ValueError, match="obs_type='state'"):
         SyntheticEnv(imagination=imagination)
+
+
+def test_reacher_rewards_from_the_next_state_are_the_suites():
+    from dm_control import suite
+
+    from s2p_gym.envs import next_state_rewards
+    from s2p_gym.envs.next_state_rewards import reacher_easy_reward
+
+    env = suite.load("reacher", "easy", task_kwargs={"random": 0})
+    env.reset()  # the task sets the target's size here
+    physics = env.physics
+    radii = physics.named.model.geom_size[["target", "finger"], 0].sum()
+    radius = (
+        next_state_rewards.REACHER_EASY_TARGET_RADIUS + next_state_rewards.REACHER_FINGER_RADIUS
+    )
+    assert radius == pytest.approx(radii)
+    rewards, expected = [], []
+    for offset in (0.0, 0.03, 0.055, 0.065, 0.2):  # the target moved onto the finger, then off
+        physics.named.model.geom_pos["target", :2] = physics.named.data.geom_xpos["finger", :2]
+        physics.named.model.geom_pos["target", 0] += offset
+        physics.forward()
+        state = np.zeros((1, 6), np.float32)
+        state[0, next_state_rewards.REACHER_TO_TARGET] = physics.finger_to_target()
+        rewards.append(float(reacher_easy_reward(state, state)[0]))
+        expected.append(4.0 * env.task.get_reward(physics))  # 4 physics steps per policy step
+    assert rewards == expected == [4.0, 4.0, 4.0, 0.0, 0.0]
+
+
+def test_next_state_rewards_replace_the_reward_head_and_need_a_name(tmp_path, monkeypatch):
+    from s2p_gym.envs.next_state_rewards import reacher_easy_reward
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_dataset(BuildConfig(name="reacher-easy-random", steps=1, states_only=True))
+    tiny_dynamics(6, 2, members=3).save(tmp_path / "dynamics")
+    config = AugmentConfig(
+        dataset="s2p/reacher-easy-random-states",
+        dynamics=str(tmp_path / "dynamics"),
+        states_only=True,
+        transitions=12,
+        reward="next-state",
+    )
+    with pytest.raises(ValueError, match="--name s2p/reacher-easy-random-states-s2p-next-state"):
+        augment(config)
+    card = augment(dataclasses.replace(config, name="s2p/reacher-next-state"))
+    assert card["config"]["reward"] == "next-state"
+    for episode in minari.load_dataset("s2p/reacher-next-state-v0").iterate_episodes():
+        imagined = episode.infos["synthetic"]
+        raw = episode.infos["raw_reward"][imagined]
+        next_states = episode.observations[imagined]  # the observation each imagined step ends in
+        np.testing.assert_array_equal(raw, reacher_easy_reward(next_states, next_states))
+    with pytest.raises(ValueError, match="reacher-easy"):  # the tasks that have one, before loading
+        augment(states_only_config(tmp_path, name="s2p/cartpole-next", reward="next-state"))

@@ -1,0 +1,37 @@
+"""Rewards computed from the next state, for tasks whose observed state decides the reward.
+
+The dynamics ensemble's reward head learns a sparse reward as noise: on reacher-easy's random
+data it predicts a mean of 0.03 where the data's is 0.18, and its aleatoric std on the reward
+is what makes the ``max_var`` penalty large (docs/results/offline-rl.md, rung 1). Where the
+state vector determines the reward, it can be computed from the predicted next state instead
+(``augment --reward next-state``); the penalty still applies. Not in the paper, whose
+Algorithm 1 takes the learned reward.
+
+A policy step repeats its action for ``action_repeat`` physics steps and sums their rewards;
+a stored transition holds only the state at the end, so each function scores the end state
+once per repeated step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from s2p_gym.tasks import get_task
+
+# Reacher: dm_control's reward is 1 while the finger is within the target's and the
+# finger's radii of the target's centre (``reacher.Reacher.get_reward``, a tolerance with no
+# margin); the easy target is the big one.
+REACHER_EASY_TARGET_RADIUS = 0.05
+REACHER_FINGER_RADIUS = 0.01
+# The finger-to-target vector's place in reacher's state (position 2, to_target 2, velocity 2).
+REACHER_TO_TARGET = slice(2, 4)
+
+
+def reacher_easy_reward(next_states: np.ndarray, initial_states: np.ndarray) -> np.ndarray:
+    """``(B,)``: the action repeat where the finger ends the step inside the target, else 0
+    (exact for 98 % of the random dataset's transitions; the rest enter or leave the target
+    within the step)."""
+    del initial_states  # the reward depends on the next state alone
+    distance = np.linalg.norm(np.asarray(next_states)[:, REACHER_TO_TARGET], axis=1)
+    inside = distance <= REACHER_EASY_TARGET_RADIUS + REACHER_FINGER_RADIUS
+    return get_task("reacher-easy").action_repeat * inside.astype(np.float32)
