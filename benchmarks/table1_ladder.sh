@@ -71,12 +71,26 @@ save() {  # save FOLDER SAVED: the record, each finished run's summary and the r
     xargs -0 -I{} cp --parents {} "$saved")
 }
 
+finished_seeds() {  # finished_seeds FOLDER VARIANT...: the fewest finished runs of a variant
+  python - "$@" <<'PY'
+import json, sys
+from pathlib import Path
+
+results = Path(sys.argv[1]) / "results.json"
+variants = json.loads(results.read_text())["variants"] if results.is_file() else {}
+print(min(variants.get(name, {}).get("finished", 0) for name in sys.argv[2:]))
+PY
+}
+
 experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment folder to SEEDS
   local cell=$1 name=$2 count=$3
   shift 3
   local folder=$out/$name/$cell-iql saved
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
+  # A cell that already has the seeds is left as it is: asking for fewer would rewrite its
+  # results with fewer runs.
+  (( $(finished_seeds "$folder" "$@") >= count )) && return 0
   local extra=()
   if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
     local real100k
