@@ -52,12 +52,16 @@ oracle=()
 case $task in reacher-easy | cartpole-swingup | ball-in-cup-catch)
   augment "s2p/$name-oracle" --oracle
   variants+=(real+oracle)
-  oracle=(--oracle-dataset "s2p/$name-oracle-v0")
+  # the version its source gave it, named exactly: the experiment's record keeps the id
+  oracle_folder=$(ls -d "${MINARI_DATASETS_PATH:-$HOME/.minari/datasets}/s2p/$name-oracle-v"* |
+    sort -V | tail -1)
+  oracle=(--oracle-dataset "s2p/$(basename "$oracle_folder")")
   ;;
 esac
 root100k=$out/datasets-100k
-[ -d "$root100k/s2p/$name-v0" ] ||
+compgen -G "$root100k/s2p/$name-v*" >/dev/null ||
   MINARI_DATASETS_PATH=$root100k $S2P datasets build "$name" --steps 100000
+real100k=$(ls -d "$root100k/s2p/$name-v"* | sort -V | tail -1)  # the current version's build
 latent=$out/latent/$name
 latent_done() {  # a run stopped by --max-minutes has a summary too: compare its steps
   python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['steps'] < $latent_steps)" \
@@ -68,7 +72,7 @@ latent_done || $S2P train latent --dataset "$dataset" --out "$latent" \
   --precision auto --threads 1 --resume
 
 # Encode every dataset once, before the workers that share the cache start.
-python - "$latent" "$dataset" "s2p/$name-s2p" "$root100k/s2p/$name-v0" \
+python - "$latent" "$dataset" "s2p/$name-s2p" "$real100k" \
   "${oracle[@]:1}" <<'PY'
 import sys
 from s2p_gym.offline.latent_features import cached_features
@@ -77,5 +81,5 @@ for dataset in sys.argv[2:]:
 PY
 
 $S2P experiment "$dataset" --algo "$algo" --latent-model "$latent" --variants "${variants[@]}" \
-  --real100k-dataset "$root100k/s2p/$name-v0" "${oracle[@]}" --steps 100000 \
+  --real100k-dataset "$real100k" "${oracle[@]}" --steps 100000 \
   --eval-every 10000 --eval-episodes 10 --workers 2 --out "$out/$name-$algo" --resume
