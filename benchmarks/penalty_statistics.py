@@ -22,7 +22,7 @@ import torch
 
 from s2p_gym.augment import rollout_policy
 from s2p_gym.data.loader import load_offline_data
-from s2p_gym.models.dynamics import UNCERTAINTY_TYPES, DynamicsEnsemble
+from s2p_gym.models.dynamics import UNCERTAINTY_TYPES, DynamicsEnsemble, uncertainties
 from s2p_gym.offline.experiment import parse_dataset
 from s2p_gym.tasks import get_task
 from s2p_gym.zoo import folder_or_entry
@@ -50,16 +50,12 @@ def elite_statistics(model, data, picked, mean, log_std, count: int) -> dict:
         predicted, _ = model(states, torch.as_tensor(data.actions[picked]))
     error = ((predicted - target) ** 2).mean(dim=(1, 2))  # (N,)
     best = torch.argsort(error)[:count]
-    elite_mean, elite_log_std = mean[best], log_std[best]
-    spread = elite_mean - elite_mean.mean(dim=0, keepdim=True)
-    max_var = torch.linalg.vector_norm(elite_log_std.exp(), dim=-1).amax(dim=0)
-    ens_var = torch.linalg.vector_norm(spread, dim=-1).amax(dim=0)
+    u = uncertainties(mean[best], log_std[best])
     return {
         "member_mse": error.round(decimals=4).tolist(),
         "members": sorted(best.tolist()),
-        "u": {"max_var": max_var.numpy(), "ens_var": ens_var.numpy(),
-              "average": (0.5 * (max_var + ens_var)).numpy()},
-    }  # fmt: skip
+        "u": {kind: values.numpy() for kind, values in u.items()},
+    }
 
 
 def main() -> None:

@@ -404,6 +404,12 @@ class _RolloutStats:
         }
 
 
+def _task_spec(config: AugmentConfig, task: str | None):
+    """The task whose models and rewards the augmentation runs: ``task`` if given (the
+    zero-shot commands), else the dataset's."""
+    return get_task(task) if task else task_of_dataset(config.dataset)
+
+
 def _prepare(
     config: AugmentConfig,
     data=None,
@@ -417,7 +423,7 @@ def _prepare(
     (what the main process and every worker build once)."""
     import minari
 
-    spec = get_task(task) if task else task_of_dataset(config.dataset)
+    spec = _task_spec(config, task)
     generator, dynamics = resolve_models(config, spec.name)
     from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
     from s2p_gym.models.generator import saved_config  # torch, likewise
@@ -502,7 +508,7 @@ def augment(
             f"--name {default}-next-state-reward."
         )
     if config.reward == "next-state":  # a task without one fails here, before any loading
-        (get_task(task) if task else task_of_dataset(config.dataset)).next_state_reward_function()
+        _task_spec(config, task).next_state_reward_function()
     name = config.name or augmented_dataset_name(config.dataset, config.states_only)
     # The newest local version of a version-less source, once: the output takes its version,
     # and the workers and the card read that same one.

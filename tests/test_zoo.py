@@ -342,23 +342,8 @@ def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
 
 
 def test_an_entry_keeps_a_pose_generators_keypoint_network(tmp_path):
-    from s2p_gym.models.generator import GeneratorConfig, S2PGenerator
-
-    torch.manual_seed(0)
-    config = GeneratorConfig(
-        state_dim=SPEC.state_dim,
-        image_size=SIZE,
-        w_dim=16,
-        mapping_layers=2,
-        base_channels=4,
-        max_channels=16,
-        mat_hidden=4,
-        pose_maps=True,
-        body_geoms=4,
-        image_encoder=True,
-        image_skips=True,
-    )
-    generator = S2PGenerator(config).eval()
+    pose = {"pose_maps": True, "body_geoms": 4, "image_encoder": True, "image_skips": True}
+    generator = tiny_generator(SPEC.state_dim, SIZE, **pose)
     generator.keypoints.set_radius(np.full(4, 0.1))
     generator.save(tmp_path / "generator")
     tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")

@@ -48,6 +48,7 @@ __all__ = [
     "EnsembleConfig",
     "gaussian_nll",
     "penalized_reward",
+    "uncertainties",
 ]
 
 DYNAMICS_FORMAT = "s2p-dynamics-v1"
@@ -179,6 +180,15 @@ def penalized_reward(
     if not math.isfinite(penalty):
         raise ValueError(f"Expected a finite penalty, got {penalty}.")
     return prediction.reward - penalty * prediction.uncertainty[kind]
+
+
+def uncertainties(mean: torch.Tensor, log_std: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Every :data:`UNCERTAINTY_TYPES` entry, ``(B,)``, of the members' predictions ``mean``
+    and ``log_std`` (each ``(N, B, ns + 1)``, normalised; the module docstring defines them)."""
+    max_var = torch.linalg.vector_norm(log_std.exp(), dim=-1).amax(dim=0)
+    spread = mean - mean.mean(dim=0, keepdim=True)
+    ens_var = torch.linalg.vector_norm(spread, dim=-1).amax(dim=0)
+    return {"max_var": max_var, "ens_var": ens_var, "average": 0.5 * (max_var + ens_var)}
 
 
 def gaussian_nll(mean: torch.Tensor, log_std: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -465,14 +475,7 @@ class DynamicsEnsemble(nn.Module):
             raw = torch.addcmul(self.target_mean, chosen, self.target_std)
             ns = self.config.state_dim
             next_state, reward = s + raw[:, :ns], raw[:, ns]
-            max_var = torch.linalg.vector_norm(log_std.exp(), dim=-1).amax(dim=0)
-            spread = mean - mean.mean(dim=0, keepdim=True)
-            ens_var = torch.linalg.vector_norm(spread, dim=-1).amax(dim=0)
-            uncertainty = {
-                "max_var": max_var,
-                "ens_var": ens_var,
-                "average": 0.5 * (max_var + ens_var),
-            }
+            uncertainty = uncertainties(mean, log_std)
         if numpy_in:
             return DynamicsPrediction(
                 next_state=next_state.cpu().numpy(),
