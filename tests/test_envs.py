@@ -7,6 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import s2p_gym
+from s2p_gym.envs import pixel_env, render_contexts
 from s2p_gym.envs.cheetah_jump import JUMP_HEIGHT
 from s2p_gym.tasks import TASKS, get_task
 
@@ -228,6 +229,44 @@ def test_render_quality_changes_pixels_not_state():
     suite, _, _ = rollout(make("walker-walk", render_quality="suite"), seed=2, steps=3)
     assert not np.array_equal(fast[-1]["pixels"], suite[-1]["pixels"])
     np.testing.assert_array_equal(fast[-1]["state"], suite[-1]["state"])
+
+
+def test_envs_of_one_task_share_a_rendering_context_and_draw_the_same_bytes(monkeypatch):
+    """Reacher moves its target at every reset, so the lent context meets a model that
+    changed after it was made; a second env keeps drawing after the first one closed."""
+    first, second = make("reacher-easy"), make("reacher-easy", image_size=32)
+    first.reset(seed=1)
+    second.reset(seed=2)
+    assert first.unwrapped.physics.contexts is second.unwrapped.physics.contexts
+    first.close()
+    _, info = second.reset(seed=3)
+    frames = [second.unwrapped.render_physics_state(info["physics"], info["scene"])]
+    frames.append(second.step(second.action_space.sample())[0]["pixels"])
+    physics, scene = second.unwrapped.physics.get_state(), second.unwrapped.scene_state()
+    shared = second.unwrapped.physics.contexts
+    second.close()
+
+    monkeypatch.setattr(pixel_env, "model_key", lambda physics: None)  # contexts of its own
+    alone = make("reacher-easy", image_size=32)
+    alone.reset(seed=0)
+    assert alone.unwrapped.physics.contexts is not shared
+    again = alone.unwrapped.render_physics_state(info["physics"], info["scene"])
+    np.testing.assert_array_equal(again, frames[0])
+    np.testing.assert_array_equal(alone.unwrapped.render_physics_state(physics, scene), frames[1])
+    alone.close()
+
+
+def test_idle_rendering_contexts_beyond_the_limit_are_freed(monkeypatch):
+    monkeypatch.setattr(render_contexts, "IDLE_CONTEXTS", 0)
+    monkeypatch.setattr(pixel_env, "model_key", lambda physics: "a model no other env has")
+    env = make("cartpole-swingup")
+    env.reset(seed=0)
+    contexts = env.unwrapped.physics.contexts
+    env.close()
+    assert contexts.mujoco.ptr is None  # freed when its last env closed
+    state_env = make("cartpole-swingup", obs_type="state")
+    assert state_env.unwrapped._model_key is None  # an env that never draws pays nothing
+    state_env.close()
 
 
 def test_async_vector_env_after_rendering_in_the_parent():

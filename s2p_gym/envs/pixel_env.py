@@ -18,6 +18,7 @@ from s2p_gym.envs.conversions import (
     to_physics_action,
     validate_action,
 )
+from s2p_gym.envs.render_contexts import RenderContextLease, model_key
 from s2p_gym.envs.reward_terms import REWARD_TERMS
 from s2p_gym.rendering import HeadlessRenderingError, render_failure_message, scene_callback_for
 from s2p_gym.tasks import TaskSpec, get_task
@@ -141,6 +142,11 @@ class S2PPixelEnv(gym.Env):
         # resetting here makes frames re-rendered in a never-reset env, such as a dataset's
         # recover_environment(), equal to the recorded ones. Episodes still need reset().
         self._dm_env.reset()
+        # Taken before any episode changes the model: envs of one task then share one
+        # rendering context (render_contexts), and a 64 px env's first frame costs 10x less.
+        renders = obs_type != "state" or render_mode is not None
+        self._model_key = model_key(self._physics) if renders else None
+        self._context_lease: RenderContextLease | None = None
         action_spec = self._dm_env.action_spec()
         self._action_minimum = np.asarray(action_spec.minimum, dtype=np.float64)
         self._action_maximum = np.asarray(action_spec.maximum, dtype=np.float64)
@@ -195,6 +201,9 @@ class S2PPixelEnv(gym.Env):
     def close(self) -> None:
         # Frees the OpenGL context now rather than at interpreter exit, where EGL may be gone.
         self._camera = None
+        lease = getattr(self, "_context_lease", None)
+        if lease is not None:
+            lease.release()  # a lent context outlives this env
         physics = getattr(self, "_physics", None)
         if physics is not None:
             physics.free()
@@ -294,6 +303,8 @@ class S2PPixelEnv(gym.Env):
     def _render_frame(self) -> np.ndarray:
         try:
             if self._camera is None:
+                if self._model_key is not None and self._context_lease is None:
+                    self._context_lease = RenderContextLease(self._physics, self._model_key)
                 # One camera for the env's life: Physics.render builds one (and allocates its
                 # scene) per frame, which costs as much as drawing a small frame.
                 self._camera = Camera(
