@@ -170,6 +170,7 @@ TASKS: dict[str, TaskSpec] = {
             state_layout=(("position", 4), ("velocity", 4)),
             expert_score=976.0,
             random_score=25.1,
+            next_state_reward="s2p_gym.envs.next_state_rewards:ball_in_cup_catch_reward",
         ),
         TaskSpec(
             name="cartpole-swingup",

@@ -183,6 +183,25 @@ def test_reacher_rewards_from_the_next_state_are_the_suites():
     assert rewards == expected == [4.0, 4.0, 4.0, 0.0, 0.0]
 
 
+def test_ball_in_cup_rewards_from_the_next_state_are_the_suites():
+    from dm_control import suite
+
+    from s2p_gym.envs.next_state_rewards import ball_in_cup_catch_reward
+
+    env = suite.load("ball_in_cup", "catch", task_kwargs={"random": 0})
+    physics = env.physics
+    rewards, expected = [], []
+    for dx, dz in ((0.0, 0.0), (0.02, -0.02), (0.024, 0.0), (0.0, 0.026), (0.1, 0.3)):
+        physics.data.qpos[:] = (0.1, -0.05, 0.0, 0.0)  # the cup somewhere, then the ball
+        physics.forward()
+        physics.data.qpos[2:] += physics.ball_to_target() + (dx, dz)
+        physics.forward()
+        state = np.concatenate([physics.data.qpos, physics.data.qvel])[None]
+        rewards.append(float(ball_in_cup_catch_reward(state, state)[0]))
+        expected.append(4.0 * env.task.get_reward(physics))  # 4 physics steps per policy step
+    assert rewards == expected == [4.0, 4.0, 4.0, 0.0, 0.0]
+
+
 def test_next_state_rewards_replace_the_reward_head_and_need_a_name(tmp_path, monkeypatch):
     from s2p_gym.envs.next_state_rewards import reacher_easy_reward
 
