@@ -475,6 +475,44 @@ def test_default_batch_sources_mix_and_cache(monkeypatch):
         sources("real100k", config)
 
 
+def test_the_imagined_states_variant_mixes_the_states_only_augmentation(monkeypatch):
+    from s2p_gym.offline import experiment
+
+    loads = []
+
+    def fake_load(dataset, progress=True):
+        loads.append(dataset)
+        data = tiny_data(seed=len(loads))
+        if dataset.endswith("-s2p"):
+            data.synthetic = np.ones(len(data), bool)
+        return data
+
+    monkeypatch.setattr(experiment, "load_dataset_source", fake_load)
+    with pytest.raises(ValueError, match="--observation state"):
+        ExperimentConfig(dataset="s2p/reacher-easy-random-states", variants=("real+imagined",))
+    config = ExperimentConfig(
+        dataset="s2p/reacher-easy-random-states", variants=("real+imagined",), observation="state"
+    )
+    assert config.imagined_id() == "s2p/reacher-easy-random-states-s2p"
+    mixed = experiment.DatasetBatchSources(progress=False, observation="state")(
+        "real+imagined", config
+    )
+    batch = mixed.sample(64, np.random.default_rng(0))
+    assert batch["latent"].shape == (64, tiny_data().states.shape[1])  # states, no frames
+    assert 0 < batch["synthetic"].sum() < 64
+    assert loads == ["s2p/reacher-easy-random-states", "s2p/reacher-easy-random-states-s2p"]
+    assert "states-s2p (f = 0.5)" in config.data_description("real+imagined")
+
+    def missing(dataset, progress=True):
+        if dataset.endswith("-s2p"):
+            raise FileNotFoundError(dataset)
+        return tiny_data()
+
+    monkeypatch.setattr(experiment, "load_dataset_source", missing)
+    with pytest.raises(FileNotFoundError, match="augment --dataset .* --states-only"):
+        experiment.DatasetBatchSources(progress=False, observation="state")("real+imagined", config)
+
+
 def test_an_experiment_encodes_latent_features_on_its_runs_device(tmp_path, monkeypatch):
     from s2p_gym.offline import experiment, latent_features
 

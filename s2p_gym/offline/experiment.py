@@ -22,7 +22,10 @@ Variants (``--variants real real+s2p real100k``):
 - ``s2p``: the imagined transitions of the synthetic dataset alone;
 - ``real+oracle``: as ``real+s2p``, with the same kind of imagined transitions rendered by
   MuJoCo instead of the generator (``s2p-gym augment --oracle``; reacher, cartpole,
-  ball-in-cup): what the generator's image errors cost, apart from the dynamics model's.
+  ball-in-cup): what the generator's image errors cost, apart from the dynamics model's;
+- ``real+imagined`` (``--observation state`` only): as ``real+s2p``, mixed with Algorithm 1's
+  imagined states without any frame (``s2p-gym augment --states-only``): whether model-based
+  augmentation helps at all, the effect S2P carries into pixels.
 
 Observations (``--observation``): ``pixels`` trains on frames (end to end, or in a latent
 model's space with ``--latent-model``); ``state`` trains on the datasets' state vectors and
@@ -79,9 +82,16 @@ __all__ = [
 
 Observation = Literal["pixels", "state"]
 """What the learners see: frames (or their latent features), or the state vectors."""
-Variant = Literal["real", "real+s2p", "real100k", "s2p", "real+oracle"]
+Variant = Literal["real", "real+s2p", "real100k", "s2p", "real+oracle", "real+imagined"]
 """The data a run of the experiment trains on (see the module docstring)."""
-VARIANTS: tuple[Variant, ...] = ("real", "real+s2p", "real100k", "s2p", "real+oracle")
+VARIANTS: tuple[Variant, ...] = (
+    "real",
+    "real+s2p",
+    "real100k",
+    "s2p",
+    "real+oracle",
+    "real+imagined",
+)
 
 # Table 1 of the S2P paper (normalised scores): "real" = the algorithm on 50k real
 # transitions, "real+s2p" = 50k real + 50k S2P, "real100k" = the parenthesised values, the
@@ -135,8 +145,12 @@ class ExperimentConfig:
     oracle_dataset: str | None = None
     """The oracle's augmented dataset (``s2p-gym augment --oracle --name ...``, a versioned id)
     for ``real+oracle``; required by it."""
+    imagined_dataset: str | None = None
+    """The states-only augmentation (``s2p-gym augment --states-only``) for
+    ``real+imagined`` (unset: ``s2p/<task>-<kind>-states-s2p``, that command's default)."""
     ratio: float = 0.5
-    """Share f of real transitions in each ``real+s2p`` batch (paper: 0.5)."""
+    """Share f of real transitions in each mixed batch (``real+s2p``, ``real+oracle``,
+    ``real+imagined``; paper: 0.5)."""
     observation: Observation = "pixels"
     """``pixels``: frames (end to end, or through ``latent_model``); ``state``: the datasets'
     state vectors, scored on the real env's states (see the module docstring)."""
@@ -179,6 +193,11 @@ class ExperimentConfig:
                 "A latent model encodes frames; with --observation state the learners read the "
                 "states: drop --latent-model, or train on pixels."
             )
+        if "real+imagined" in self.variants and self.observation != "state":
+            raise ValueError(
+                "real+imagined mixes in imagined states, which have no frames: pass "
+                "--observation state (on pixels, real+s2p and real+oracle are its variants)."
+            )
         parse_dataset(self.dataset)  # a dataset the runner cannot name fails here
 
     @property
@@ -204,6 +223,10 @@ class ExperimentConfig:
     def synthetic_id(self) -> str:
         """The S2P dataset: given, or ``s2p/<task>-<kind>-s2p``."""
         return self.synthetic_dataset or f"s2p/{self.dataset_name}-s2p"
+
+    def imagined_id(self) -> str:
+        """The states-only augmentation: given, or ``s2p/<task>-<kind>-states-s2p``."""
+        return self.imagined_dataset or f"s2p/{self.dataset_name}{STATES_SUFFIX}-s2p"
 
     def real100k_id(self) -> str:
         """The 100k-transition real dataset; a clear error says how to make one."""
@@ -238,6 +261,7 @@ class ExperimentConfig:
             "s2p": self.synthetic_id(),
             "real+oracle": f"{self.dataset} + {self.oracle_dataset or '(not given)'} "
             f"(f = {self.ratio:g})",
+            "real+imagined": f"{self.dataset} + {self.imagined_id()} (f = {self.ratio:g})",
         }[variant]
 
 
@@ -276,6 +300,8 @@ class DatasetBatchSources:
             return [config.synthetic_id()]
         if variant == "real+oracle":
             return [config.dataset, config.oracle_id()]
+        if variant == "real+imagined":
+            return [config.dataset, config.imagined_id()]
         raise ValueError(f"Unknown variant {variant!r}; choose from {', '.join(VARIANTS)}.")
 
     def _load(self, dataset: str, config: ExperimentConfig):
@@ -295,6 +321,11 @@ class DatasetBatchSources:
                         f"{config.dataset} first (README, augmentation) or pass "
                         "--synthetic-dataset."
                     ) from error
+                if dataset == config.imagined_id():
+                    raise FileNotFoundError(
+                        f"Imagined states {dataset} not found: make them with s2p-gym augment "
+                        f"--dataset {config.dataset} --states-only, or pass --imagined-dataset."
+                    ) from error
                 raise
         return self._cache[dataset]
 
@@ -303,9 +334,7 @@ class DatasetBatchSources:
         for dataset in list(self._cache):
             if dataset not in needed:
                 del self._cache[dataset]
-        if variant in ("real+s2p", "s2p", "real+oracle"):
-            # Imported here: the mixing module is not needed by the other variants.
-
+        if variant in ("real+s2p", "s2p", "real+oracle", "real+imagined"):
             if variant == "s2p":
                 # An augmented dataset also stores the real context frames (and transitions)
                 # in front of each rollout; a real share of 0 draws the imagined ones only.
