@@ -566,6 +566,11 @@ def test_experiment_config_ids_and_errors():
         ExperimentConfig(dataset="s2p/walker-walk-expert", variants=("real", "real"))
     with pytest.raises(ValueError, match="seeds"):
         ExperimentConfig(dataset="s2p/walker-walk-expert", seeds=0)
+    # Every dataset that only some variants read may be set when an experiment grows.
+    from s2p_gym.offline.experiment import VARIANT_DATASETS
+
+    fields = {field.name for field in dataclasses.fields(ExperimentConfig)}
+    assert set(VARIANT_DATASETS) == {name for name in fields if name.endswith("_dataset")}
 
 
 # -- exports -------------------------------------------------------------------------------------

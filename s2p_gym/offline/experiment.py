@@ -492,6 +492,7 @@ VARIANT_DATASETS = {
     "synthetic_dataset": ("real+s2p", "s2p"),
     "real100k_dataset": ("real100k",),
     "oracle_dataset": ("real+oracle",),
+    "imagined_dataset": ("real+imagined",),
 }
 """The settings that only some variants read: free to set while the record has none of them."""
 
