@@ -12,6 +12,13 @@
 # gymnasium; .ci/d3rlpy_tests makes one), seeds PEER_SEEDS, PEER_STEPS updates (d3rlpy's
 # batch is 256: half our speed per update), scored by the same evaluation.
 # The two are separate jobs so that they can run side by side, one core each.
+# Rung 1 (states: does model-based augmentation help?): real against real+imagined, 50k real
+# states mixed at f = 0.5 with 50k imagined ones (`augment --states-only`: Algorithm 1 without
+# the generator). Its inputs, each rebuilt where missing: the dynamics ensemble (the zoo's, or
+# `train dynamics` on the cell's states for a task the zoo lacks); the rollout policy eta as
+# the paper chooses it (section 5.4): random on mixed and expert data, and on random data a
+# state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the reward of the
+# predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
 # (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
@@ -30,6 +37,7 @@ cells_100k=" ${CELLS_100K:-reacher-easy-random cartpole-swingup-random} "
 seeds=${SEEDS:-3}
 steps=${STEPS:-100000}
 peer_seeds=(${PEER_SEEDS:-0})
+eta_steps=${ETA_STEPS:-$steps}
 results=benchmarks/results/table1
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 S2P="python -m s2p_gym"
@@ -48,6 +56,51 @@ states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k state
       MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --states-only \
         --steps 100000
   fi
+}
+
+in_zoo() {  # in_zoo TASK: whether the zoo ships TASK's models
+  python -c "import sys; from s2p_gym.zoo import has_entry; sys.exit(not has_entry(sys.argv[1]))" "$1"
+}
+
+has_next_state_reward() {  # has_next_state_reward TASK
+  python -c "import sys; from s2p_gym.tasks import get_task
+sys.exit(get_task(sys.argv[1]).next_state_reward is None)" "$1"
+}
+
+finished_run() {  # finished_run FOLDER: the run scaffold writes summary.json last
+  [ -f "$1/summary.json" ]
+}
+
+resume_flag() {  # resume_flag FOLDER: --resume where a run was begun
+  [ -d "$1" ] && echo --resume || true
+}
+
+imagined_id() {  # imagined_id CELL: the name of rung 1's imagined states
+  local task=${1%-*}
+  if has_next_state_reward "$task"; then echo "s2p/$1-states-s2p-next-state"; else echo "s2p/$1-states-s2p"; fi
+}
+
+imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined states
+  local cell=$1 task=${1%-*} kind=${1##*-} id args=()
+  id=$(imagined_id "$cell")
+  has_dataset "$id" && return 0
+  if ! in_zoo "$task"; then
+    local dynamics=$out/dynamics/$cell
+    finished_run "$dynamics" ||
+      $S2P train dynamics --dataset "s2p/$cell-states" --out "$dynamics" $(resume_flag "$dynamics")
+    args+=(--dynamics "$dynamics")
+  fi
+  if [ "$kind" = random ]; then
+    local eta=$out/eta/$cell
+    finished_run "$eta" ||
+      $S2P train eta --dataset "s2p/$cell-states" --seed 0 --steps "$eta_steps" \
+        --eval-every 10000 --eval-episodes 10 --out "$eta" $(resume_flag "$eta")
+    args+=(--policy "$eta")
+  else
+    args+=(--policy random)
+  fi
+  has_next_state_reward "$task" && args+=(--reward next-state --name "$id")
+  $S2P augment --dataset "s2p/$cell-states" --states-only "${args[@]}"
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
@@ -92,6 +145,9 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   # results with fewer runs.
   (( $(finished_seeds "$folder" "$@") >= count )) && return 0
   local extra=()
+  if [[ " $* " == *" real+imagined "* ]]; then
+    extra+=(--imagined-dataset "$(imagined_id "$cell")")
+  fi
   if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
     local real100k
     real100k=$(ls -d "$out/datasets-100k/s2p/$cell-states-v"* | sort -V | tail -1)
@@ -121,6 +177,17 @@ for rung in "${rungs[@]}"; do
       done
     done
     ;;
+  1)
+    for cell in "${cells[@]}"; do
+      states_inputs "$cell"
+      imagined_inputs "$cell"
+    done
+    for ((count = 1; count <= seeds; count++)); do
+      for cell in "${cells[@]}"; do
+        experiment "$cell" state "$count" real real+imagined
+      done
+    done
+    ;;
   peer)
     for cell in "${cells[@]}"; do
       states_inputs "$cell"
@@ -131,7 +198,7 @@ for rung in "${rungs[@]}"; do
       done
     done
     ;;
-  *) echo "rung $rung: not prepared yet (rungs: 0, peer)" >&2 && exit 2 ;;
+  *) echo "rung $rung: not prepared yet (rungs: 0, 1, peer)" >&2 && exit 2 ;;
   esac
 done
 python benchmarks/table1_report.py --ladder "$results" --out docs/results/table1-ladder.md
