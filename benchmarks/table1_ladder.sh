@@ -141,8 +141,7 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   local folder=$out/$name/$cell-iql saved
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
-  # A cell that already has the seeds is left as it is: asking for fewer would rewrite its
-  # results with fewer runs.
+  # A cell that already has the seeds has nothing to train: its datasets are not loaded.
   (( $(finished_seeds "$folder" "$@") >= count )) && return 0
   local extra=()
   if [[ " $* " == *" real+imagined "* ]]; then

@@ -420,6 +420,13 @@ def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
     record = json.loads((tmp_path / "exp" / "experiment.json").read_text())
     assert record["variants"] == ["real", "real+s2p"] and record["seeds"] == 2
     assert (tmp_path / "exp" / "real" / "seed0" / "summary.json").is_file()
+    # A resume asking for fewer variants and seeds reports every finished run all the same.
+    fewer = dataclasses.replace(same, synthetic_dataset=grown.synthetic_dataset)
+    results = run_experiment(fewer, lambda variant, config: tiny_data(), fake_evaluator)
+    assert results["variants"]["real+s2p"]["finished"] == 2
+    assert results["variants"]["real"]["finished"] == 1
+    saved = json.loads((tmp_path / "exp" / "results.json").read_text())
+    assert saved["variants"]["real+s2p"]["finished"] == 2
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):

@@ -576,10 +576,7 @@ def run_experiment(
         out = config.out_dir()
         if not (out / "experiment.json").is_file():
             raise FileNotFoundError(f"{out} holds no experiment to report on.")
-        finished = {job: _finished_summary(config, *job) for job in jobs}
-        jobs = [job for job, summary in finished.items() if summary is not None]
-        summaries = [finished[job] for job in jobs]
-        return _write_results(config, out, jobs, summaries)
+        return _write_results(*_recorded_runs(config, out, {}))
     if make_batch_source is None and "real100k" in config.variants:
         config.real100k_id()  # fail before training anything, naming the build command
     if make_batch_source is None and "real+oracle" in config.variants:
@@ -604,7 +601,27 @@ def run_experiment(
         summaries = _train_in_workers(config, jobs)
     if not distributed.is_main():  # under torchrun, rank 0 holds the scores and writes them
         return {}
-    return _write_results(config, out, jobs, summaries)
+    return _write_results(*_recorded_runs(config, out, dict(zip(jobs, summaries, strict=True))))
+
+
+def _recorded_runs(
+    config: ExperimentConfig, out: Path, trained: dict[tuple[Variant, int], dict]
+) -> tuple[ExperimentConfig, Path, list[tuple[Variant, int]], list[dict]]:
+    """What the results report: every finished run of the variants and seeds the folder's
+    record holds, so that a resume asking for fewer of them keeps the others."""
+    record = json.loads((out / "experiment.json").read_text())
+    recorded = dataclasses.replace(
+        config, variants=tuple(record["variants"]), seeds=int(record["seeds"])
+    )
+    runs = dict(trained)
+    for variant in recorded.variants:
+        for seed in range(recorded.seeds):
+            if (variant, seed) not in runs:
+                summary = _finished_summary(recorded, variant, seed)
+                if summary is not None:
+                    runs[variant, seed] = summary
+    jobs = [(v, s) for v in recorded.variants for s in range(recorded.seeds) if (v, s) in runs]
+    return recorded, out, jobs, [runs[job] for job in jobs]
 
 
 def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
