@@ -19,6 +19,8 @@
 # the paper chooses it (section 5.4): random on mixed and expert data, and on random data a
 # state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the reward of the
 # predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
+# IMAGINED_TRANSITIONS (unset: as many as the real data) and a MINARI_DATASETS_PATH of its own
+# make a dry run: STEPS=200 ETA_STEPS=200 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
 # (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
@@ -100,7 +102,8 @@ imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined 
     args+=(--policy random)
   fi
   has_next_state_reward "$task" && args+=(--reward next-state --name "$id")
-  $S2P augment --dataset "s2p/$cell-states" --states-only "${args[@]}"
+  $S2P augment --dataset "s2p/$cell-states" --states-only "${args[@]}" \
+    ${IMAGINED_TRANSITIONS:+--transitions "$IMAGINED_TRANSITIONS"}
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
