@@ -16,9 +16,10 @@
 # states mixed at f = 0.5 with 50k imagined ones (`augment --states-only`: Algorithm 1 without
 # the generator). Its inputs, each rebuilt where missing: the dynamics ensemble (the zoo's, or
 # `train dynamics` on the cell's states for a task the zoo lacks); the rollout policy eta as
-# the paper chooses it (section 5.4): random on mixed and expert data, and on random data a
-# state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the reward of the
-# predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
+# the paper chooses it (section 4.2): random on mixed and expert data, and on random data a
+# state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the uncertainty
+# as the paper found best (appendix B.2): ens_var on random data, max_var on mixed; the reward
+# of the predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
 # IMAGINED_TRANSITIONS (unset: as many as the real data) and a MINARI_DATASETS_PATH of its own
 # make a dry run: STEPS=200 ETA_STEPS=200 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
 #
@@ -77,9 +78,15 @@ resume_flag() {  # resume_flag FOLDER: --resume where a run was begun
   [ -d "$1" ] && echo --resume || true
 }
 
-imagined_id() {  # imagined_id CELL: the name of rung 1's imagined states
-  local task=${1%-*}
-  if has_next_state_reward "$task"; then echo "s2p/$1-states-s2p-next-state"; else echo "s2p/$1-states-s2p"; fi
+uncertainty() {  # uncertainty CELL: the paper's choice (appendix B.2), ens_var on random data
+  [ "${1##*-}" = random ] && echo ens_var || echo max_var
+}
+
+imagined_id() {  # imagined_id CELL: the name of rung 1's imagined states, its recipe spelled out
+  local id
+  id=s2p/$1-states-s2p-$(uncertainty "$1" | tr _ -)
+  has_next_state_reward "${1%-*}" && id+=-next-state
+  echo "$id"
 }
 
 imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined states
@@ -101,8 +108,9 @@ imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined 
   else
     args+=(--policy random)
   fi
-  has_next_state_reward "$task" && args+=(--reward next-state --name "$id")
-  $S2P augment --dataset "s2p/$cell-states" --states-only "${args[@]}" \
+  has_next_state_reward "$task" && args+=(--reward next-state)
+  $S2P augment --dataset "s2p/$cell-states" --states-only --uncertainty "$(uncertainty "$cell")" \
+    --name "$id" "${args[@]}" \
     ${IMAGINED_TRANSITIONS:+--transitions "$IMAGINED_TRANSITIONS"}
 }
 
