@@ -433,8 +433,13 @@ def _prepare(
     if data is None:
         # a generator with floor maps tracks its camera from the start frames' physics states
         with_physics = generator is not None and saved_config(generator).floor_maps
-        data = load_offline_data(source, progress=progress, with_physics=with_physics)
-    if config.states_only:  # held for nothing: the start states are all it reads
+        data = load_offline_data(
+            source,
+            progress=progress,
+            with_physics=with_physics,
+            with_frames=not config.states_only,  # the start states are all it reads
+        )
+    if config.states_only:  # frames handed in are held for nothing
         data = replace(data, frames_chw=None)
     elif data.frames_chw is None:
         raise ValueError(

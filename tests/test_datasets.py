@@ -472,6 +472,10 @@ def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, tiny_cartpo
     assert not list(path.parent.glob(".*partial"))
     with pytest.raises(ValueError, match=r"\.npy"):
         load_offline_data("s2p/cartpole-swingup-random", frames_file=tmp_path / "f.bin")
+    states_only = load_offline_data("s2p/cartpole-swingup-random", False, with_frames=False)
+    assert states_only.frames_chw is None
+    np.testing.assert_array_equal(states_only.states, in_memory.states)
+    np.testing.assert_array_equal(states_only.rewards, in_memory.rewards)
 
 
 # -- dataset versions ----------------------------------------------------------------------------

@@ -152,6 +152,7 @@ def load_offline_data(
     progress: bool = True,
     with_physics: bool = False,
     frames_file: str | os.PathLike | None = None,
+    with_frames: bool = True,
 ) -> OfflineData:
     """Reads a Minari dataset (object, id or folder: :func:`open_dataset`) whose observations
     are ``{"pixels", "state"}`` dicts or plain state vectors into :class:`OfflineData`;
@@ -162,7 +163,10 @@ def load_offline_data(
     written once, an episode at a time, into that ``.npy`` file, and :attr:`frames_chw` is a
     read-only memory map of it, so sampling reads only the pages its batches touch (the
     operating system's page cache keeps the hot ones). A file written for the same dataset
-    build is reused; batches are the same as from memory for the same seed."""
+    build is reused; batches are the same as from memory for the same seed.
+
+    ``with_frames=False`` keeps no frames (:attr:`frames_chw` is ``None``), for readers of
+    states alone: a 64 px dataset of 50k steps then needs 0.6 GB less."""
     dataset = open_dataset(dataset)
     total_steps, total_episodes = dataset.total_steps, dataset.total_episodes
     total_frames = total_steps + total_episodes
@@ -183,7 +187,7 @@ def load_offline_data(
             rewards = np.empty(total_steps, np.float32)
             terminals = np.empty(total_steps, bool)
             timeouts = np.empty(total_steps, bool)
-            if episode_pixels is not None:
+            if episode_pixels is not None and with_frames:
                 height, width, channels = episode_pixels.shape[1:]
                 shape = (total_frames, channels, height, width)
                 frames = mapped.open(shape) if mapped is not None else np.empty(shape, np.uint8)
