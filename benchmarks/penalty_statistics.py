@@ -62,7 +62,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", required=True)
     parser.add_argument("--dynamics", default=None, help="unset: the zoo's ensemble of the task")
-    parser.add_argument("--policy", default="random", help="random or an eta run folder")
+    parser.add_argument(
+        "--policy",
+        default="random",
+        help="random, an eta run folder, or data: the dataset's own actions, where the raw "
+        "reward is also scored against the recorded one (its mean absolute error)",
+    )
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument(
         "--reward",
@@ -89,7 +94,10 @@ def main() -> None:
     rng = np.random.default_rng(0)
     picked = rng.choice(len(data.actions), min(args.samples, len(data.actions)), replace=False)
     states = data.states[data.obs_index[picked]]
-    actions = rollout_policy(args.policy, data.actions.shape[1])(states, rng)
+    if args.policy == "data":
+        actions = data.actions[picked]
+    else:
+        actions = rollout_policy(args.policy, data.actions.shape[1])(states, rng)
     prediction = model.predict(states, actions, generator=torch.Generator().manual_seed(0))
     raw_reward = prediction.reward
     if args.reward == "next-state":
@@ -111,6 +119,11 @@ def main() -> None:
         },
         "widest_member_std": dict(zip(outputs, largest.mean(0).round(4).tolist(), strict=True)),
     }
+    if args.policy == "data":
+        recorded = data.rewards[picked]
+        report["recorded_reward_mean"] = float(recorded.mean())
+        report["raw_reward_mae"] = float(np.abs(np.asarray(raw_reward) - recorded).mean())
+        report["always_zero_mae"] = float(np.abs(recorded).mean())
     spread = (mean - mean.mean(dim=0, keepdim=True)).abs().amax(dim=0).numpy()
     report["ens_var_spread"] = dict(zip(outputs, spread.mean(0).round(4).tolist(), strict=True))
     if args.elites:
