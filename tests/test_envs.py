@@ -1,3 +1,4 @@
+import pickle
 import subprocess
 import sys
 
@@ -262,8 +263,9 @@ def test_idle_rendering_contexts_beyond_the_limit_are_freed(monkeypatch):
     env = make("cartpole-swingup")
     env.reset(seed=0)
     contexts = env.unwrapped.physics.contexts
+    pickle.loads(pickle.dumps(env.unwrapped._context_lease)).release()  # a copy holds no lease
     env.close()
-    assert contexts.mujoco.ptr is None  # freed when its last env closed
+    assert contexts.mujoco.ptr is None  # freed when its last env closed, once
     state_env = make("cartpole-swingup", obs_type="state")
     assert state_env.unwrapped._model_key is None  # an env that never draws pays nothing
     state_env.close()

@@ -71,6 +71,10 @@ class RenderContextLease:
             _users[self._key] = _users.get(self._key, 0) + 1
             _idle.pop(self._key, None)
 
+    def __getstate__(self) -> dict:
+        # A copy (or a pickle sent to another process) holds no lease: only this one releases.
+        return {"_physics": None, "_key": self._key}
+
     def release(self) -> None:
         """Takes the contexts back from the physics (idempotent)."""
         if self._physics is None:
