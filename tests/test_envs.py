@@ -1,6 +1,8 @@
+import multiprocessing
 import pickle
 import subprocess
 import sys
+import threading
 
 import gymnasium as gym
 import numpy as np
@@ -265,10 +267,68 @@ def test_idle_rendering_contexts_beyond_the_limit_are_freed(monkeypatch):
     contexts = env.unwrapped.physics.contexts
     pickle.loads(pickle.dumps(env.unwrapped._context_lease)).release()  # a copy holds no lease
     env.close()
-    assert contexts.mujoco.ptr is None  # freed when its last env closed, once
+    assert contexts.mujoco.ptr is None  # freed when its last env closed, and only then
+
+
+def test_a_state_env_that_draws_borrows_the_context_of_its_task():
+    drawing = make("cartpole-swingup")
+    _, info = drawing.reset(seed=0)
     state_env = make("cartpole-swingup", obs_type="state")
-    assert state_env.unwrapped._model_key is None  # an env that never draws pays nothing
+    assert state_env.unwrapped._model_key is None  # one that never draws takes no key
+    frame = state_env.unwrapped.render_physics_state(info["physics"], info["scene"])
+    assert state_env.unwrapped.physics.contexts is drawing.unwrapped.physics.contexts
+    here = drawing.unwrapped.render_physics_state(info["physics"], info["scene"])
+    np.testing.assert_array_equal(frame, here)
     state_env.close()
+    drawing.close()
+
+
+def test_another_thread_draws_with_a_context_of_its_own():
+    env = make("cartpole-swingup")
+    _, info = env.reset(seed=0)
+    drawn = {}
+
+    def draw_elsewhere():
+        other = make("cartpole-swingup")
+        other.reset(seed=0)
+        drawn["contexts"] = other.unwrapped.physics.contexts
+        drawn["frame"] = other.unwrapped.render_physics_state(info["physics"], info["scene"])
+        other.close()
+
+    thread = threading.Thread(target=draw_elsewhere)
+    thread.start()
+    thread.join()
+    assert drawn["contexts"] is not env.unwrapped.physics.contexts
+    here = env.unwrapped.render_physics_state(info["physics"], info["scene"])
+    np.testing.assert_array_equal(drawn["frame"], here)
+    env.close()
+
+
+def _draw_in_a_forked_child() -> None:
+    """Exits 1 where the child sees its parent's contexts (it cannot use them on a GPU)."""
+    if render_contexts._contexts:
+        sys.exit(1)
+    for task_name in ("reacher-easy", "finger-spin"):  # with the limit of 1, one is freed
+        child_env = make(task_name)
+        child_env.reset(seed=0)
+        child_env.close()
+    sys.exit(0 if len(render_contexts._contexts) == 1 else 2)
+
+
+def test_a_forked_child_makes_its_own_contexts_and_never_frees_its_parents(monkeypatch):
+    monkeypatch.setattr(render_contexts, "IDLE_CONTEXTS", 1)
+    for task_name in ("cartpole-swingup", "ball-in-cup-catch"):
+        env = make(task_name)
+        env.reset(seed=0)
+        env.close()
+    child = multiprocessing.get_context("fork").Process(target=_draw_in_a_forked_child)
+    child.start()
+    child.join(timeout=120)
+    assert child.exitcode == 0
+    again = make("ball-in-cup-catch")  # the parent's context is still there, and draws
+    assert again.reset(seed=0)[0]["pixels"].std() > 0
+    assert again.unwrapped.physics.contexts in render_contexts._contexts.values()
+    again.close()
 
 
 def test_async_vector_env_after_rendering_in_the_parent():

@@ -142,8 +142,9 @@ class S2PPixelEnv(gym.Env):
         # resetting here makes frames re-rendered in a never-reset env, such as a dataset's
         # recover_environment(), equal to the recorded ones. Episodes still need reset().
         self._dm_env.reset()
-        # Taken before any episode changes the model: envs of one task then share one
-        # rendering context (render_contexts), and a 64 px env's first frame costs 10x less.
+        # Taken before an episode changes the model, so that envs of one task share one
+        # rendering context (render_contexts); an env that is not made to draw takes it at
+        # its first frame, if it ever draws (the oracle's and the body maps' state envs).
         renders = obs_type != "state" or render_mode is not None
         self._model_key = model_key(self._physics) if renders else None
         self._context_lease: RenderContextLease | None = None
@@ -303,8 +304,9 @@ class S2PPixelEnv(gym.Env):
     def _render_frame(self) -> np.ndarray:
         try:
             if self._camera is None:
-                if self._model_key is not None and self._context_lease is None:
-                    self._context_lease = RenderContextLease(self._physics, self._model_key)
+                if self._context_lease is None or not self._context_lease.active:
+                    key = self._model_key or model_key(self._physics)
+                    self._context_lease = RenderContextLease(self._physics, key)
                 # One camera for the env's life: Physics.render builds one (and allocates its
                 # scene) per frame, which costs as much as drawing a small frame.
                 self._camera = Camera(
