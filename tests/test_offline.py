@@ -27,7 +27,13 @@ from s2p_gym.offline.algorithms import (
 )
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
 from s2p_gym.offline.evaluation import evaluate_policy
-from s2p_gym.offline.experiment import PAPER_TABLE1, ExperimentConfig, parse_dataset, run_experiment
+from s2p_gym.offline.experiment import (
+    PAPER_TABLE1,
+    VARIANT_DATASETS,
+    ExperimentConfig,
+    parse_dataset,
+    run_experiment,
+)
 from s2p_gym.offline.train import OfflineTrainConfig, read_eval_log, train
 from s2p_gym.plot import PALETTE, Series, line_plot, nice_ticks
 from s2p_gym.tasks import get_task, normalized_score
@@ -421,12 +427,15 @@ def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
     assert record["variants"] == ["real", "real+s2p"] and record["seeds"] == 2
     assert (tmp_path / "exp" / "real" / "seed0" / "summary.json").is_file()
     # A resume asking for fewer variants and seeds reports every finished run all the same.
-    fewer = dataclasses.replace(same, synthetic_dataset=grown.synthetic_dataset)
-    results = run_experiment(fewer, lambda variant, config: tiny_data(), fake_evaluator)
+    # A resume asking for fewer variants need not repeat their datasets: it keeps the record's.
+    results = run_experiment(same, lambda variant, config: tiny_data(), fake_evaluator)
     assert results["variants"]["real+s2p"]["finished"] == 2
     assert results["variants"]["real"]["finished"] == 1
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert saved["variants"]["real+s2p"]["finished"] == 2
+    assert saved["config"]["synthetic_dataset"] == "s2p/reacher-easy-random-x"
+    report = dataclasses.replace(config, report_only=True)  # asks for real alone, reports all
+    assert run_experiment(report)["variants"]["real+s2p"]["finished"] == 2
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):
@@ -460,7 +469,7 @@ def test_default_batch_sources_mix_and_cache(monkeypatch):
 
     loads = []
 
-    def fake_load(dataset, progress=True):
+    def fake_load(dataset, progress=True, with_frames=True):
         loads.append(dataset)
         data = tiny_data(seed=len(loads))
         if dataset.endswith("-s2p"):
@@ -487,7 +496,8 @@ def test_the_imagined_states_variant_mixes_the_states_only_augmentation(monkeypa
 
     loads = []
 
-    def fake_load(dataset, progress=True):
+    def fake_load(dataset, progress=True, with_frames=True):
+        assert not with_frames  # learners on states never read frames
         loads.append(dataset)
         data = tiny_data(seed=len(loads))
         if dataset.endswith("-s2p"):
@@ -510,7 +520,7 @@ def test_the_imagined_states_variant_mixes_the_states_only_augmentation(monkeypa
     assert loads == ["s2p/reacher-easy-random-states", "s2p/reacher-easy-random-states-s2p"]
     assert "states-s2p (f = 0.5)" in config.data_description("real+imagined")
 
-    def missing(dataset, progress=True):
+    def missing(dataset, progress=True, with_frames=True):
         if dataset.endswith("-s2p"):
             raise FileNotFoundError(dataset)
         return tiny_data()
@@ -530,7 +540,7 @@ def test_an_experiment_encodes_latent_features_on_its_runs_device(tmp_path, monk
         frames = len(tiny_data().episode_start)
         return latent_features.LatentFeatures(np.zeros((frames, 4), np.float32), None)
 
-    monkeypatch.setattr(experiment, "load_dataset_source", lambda dataset, progress: tiny_data())
+    monkeypatch.setattr(experiment, "load_dataset_source", lambda *args, **kwargs: tiny_data())
     monkeypatch.setattr(experiment, "cached_features", fake_features)
     config = ExperimentConfig(dataset="s2p/reacher-easy-random", latent_model="m")
     experiment.DatasetBatchSources(False, "m", device="cuda:1")("real", config)
@@ -574,8 +584,6 @@ def test_experiment_config_ids_and_errors():
     with pytest.raises(ValueError, match="seeds"):
         ExperimentConfig(dataset="s2p/walker-walk-expert", seeds=0)
     # Every dataset that only some variants read may be set when an experiment grows.
-    from s2p_gym.offline.experiment import VARIANT_DATASETS
-
     fields = {field.name for field in dataclasses.fields(ExperimentConfig)}
     assert set(VARIANT_DATASETS) == {name for name in fields if name.endswith("_dataset")}
 

@@ -70,7 +70,7 @@ def test_the_oracle_variant_needs_its_dataset_and_mixes_it(monkeypatch):
         experiment.run_experiment(config)
     loaded = []
 
-    def fake_load(dataset, progress=True):
+    def fake_load(dataset, progress=True, with_frames=True):
         from tiny_models import tiny_offline_data
 
         loaded.append(dataset)

@@ -226,7 +226,11 @@ class ExperimentConfig:
 
     def imagined_id(self) -> str:
         """The states-only augmentation: given, or ``s2p/<task>-<kind>-states-s2p``."""
-        return self.imagined_dataset or f"s2p/{self.dataset_name}{STATES_SUFFIX}-s2p"
+        if self.imagined_dataset:
+            return self.imagined_dataset
+        source = DatasetId.from_id_or_folder(self.dataset)
+        imagined = dataclasses.replace(source, states_only=True, augmented=True, version=None)
+        return str(imagined)
 
     def real100k_id(self) -> str:
         """The 100k-transition real dataset; a clear error says how to make one."""
@@ -265,9 +269,10 @@ class ExperimentConfig:
         }[variant]
 
 
-def load_dataset_source(dataset: str, progress: bool = True):
-    """An :class:`~s2p_gym.data.loader.OfflineData` from a Minari id or a dataset folder."""
-    return load_offline_data(dataset, progress=progress)
+def load_dataset_source(dataset: str, progress: bool = True, with_frames: bool = True):
+    """An :class:`~s2p_gym.data.loader.OfflineData` from a Minari id or a dataset folder
+    (without its frames for ``with_frames=False``: learners on states never read them)."""
+    return load_offline_data(dataset, progress=progress, with_frames=with_frames)
 
 
 class DatasetBatchSources:
@@ -307,7 +312,8 @@ class DatasetBatchSources:
     def _load(self, dataset: str, config: ExperimentConfig):
         if dataset not in self._cache:
             try:
-                data = load_dataset_source(dataset, self.progress)
+                with_frames = self.observation != "state"
+                data = load_dataset_source(dataset, self.progress, with_frames=with_frames)
                 if self.observation == "state":
                     data = LatentData(data, data.states)  # the states are the features
                 elif self.latent_model is not None:
@@ -322,9 +328,11 @@ class DatasetBatchSources:
                         "--synthetic-dataset."
                     ) from error
                 if dataset == config.imagined_id():
+                    name = f" --name {dataset}" if config.imagined_dataset else ""
                     raise FileNotFoundError(
                         f"Imagined states {dataset} not found: make them with s2p-gym augment "
-                        f"--dataset {config.dataset} --states-only, or pass --imagined-dataset."
+                        f"--dataset {config.dataset} --states-only{name}, or pass another "
+                        "--imagined-dataset."
                     ) from error
                 raise
         return self._cache[dataset]
@@ -497,6 +505,21 @@ VARIANT_DATASETS = {
 """The settings that only some variants read: free to set while the record has none of them."""
 
 
+def _with_recorded_datasets(config: ExperimentConfig) -> ExperimentConfig:
+    """On ``--resume`` (or ``--report-only``), a variant's dataset left unset takes the one
+    the folder's record holds: a resume that asks for other variants need not repeat them."""
+    record = config.out_dir() / "experiment.json"
+    if not (config.run.resume or config.report_only) or not record.is_file():
+        return config
+    saved = json.loads(record.read_text())
+    recorded = {
+        name: saved[name]
+        for name in VARIANT_DATASETS
+        if getattr(config, name) is None and saved.get(name) is not None
+    }
+    return dataclasses.replace(config, **recorded) if recorded else config
+
+
 def _flat_settings(settings: dict, prefix: str = "") -> dict[str, Any]:
     """``{"run.out": ..., "train.iql.hidden": ...}`` of a nested config dict, JSON-normalised
     (tuples as lists), without :data:`RESUMABLE_SETTINGS`."""
@@ -571,12 +594,14 @@ def run_experiment(
     Raises:
         FileExistsError: The experiment folder holds an experiment and ``resume`` is off.
     """
+    config = _with_recorded_datasets(config)
     jobs = [(variant, seed) for variant in config.variants for seed in range(config.seeds)]
     if config.report_only:
         out = config.out_dir()
         if not (out / "experiment.json").is_file():
             raise FileNotFoundError(f"{out} holds no experiment to report on.")
-        return _write_results(*_recorded_runs(config, out, {}))
+        recorded, jobs, summaries = _recorded_runs(config, out, {})
+        return _write_results(recorded, out, jobs, summaries)
     if make_batch_source is None and "real100k" in config.variants:
         config.real100k_id()  # fail before training anything, naming the build command
     if make_batch_source is None and "real+oracle" in config.variants:
@@ -601,12 +626,13 @@ def run_experiment(
         summaries = _train_in_workers(config, jobs)
     if not distributed.is_main():  # under torchrun, rank 0 holds the scores and writes them
         return {}
-    return _write_results(*_recorded_runs(config, out, dict(zip(jobs, summaries, strict=True))))
+    recorded, jobs, summaries = _recorded_runs(config, out, dict(zip(jobs, summaries, strict=True)))
+    return _write_results(recorded, out, jobs, summaries)
 
 
 def _recorded_runs(
     config: ExperimentConfig, out: Path, trained: dict[tuple[Variant, int], dict]
-) -> tuple[ExperimentConfig, Path, list[tuple[Variant, int]], list[dict]]:
+) -> tuple[ExperimentConfig, list[tuple[Variant, int]], list[dict]]:
     """What the results report: every finished run of the variants and seeds the folder's
     record holds, so that a resume asking for fewer of them keeps the others."""
     record = json.loads((out / "experiment.json").read_text())
@@ -621,7 +647,7 @@ def _recorded_runs(
                 if summary is not None:
                     runs[variant, seed] = summary
     jobs = [(v, s) for v in recorded.variants for s in range(recorded.seeds) if (v, s) in runs]
-    return recorded, out, jobs, [runs[job] for job in jobs]
+    return recorded, jobs, [runs[job] for job in jobs]
 
 
 def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:
