@@ -61,13 +61,20 @@ states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k state
   fi
 }
 
+# The two questions print yes or no, so that a Python that fails stops the ladder (exit 2),
+# not a no; `exit`, unlike set -e, holds inside an if.
 in_zoo() {  # in_zoo TASK: whether the zoo ships TASK's models
-  python -c "import sys; from s2p_gym.zoo import has_entry; sys.exit(not has_entry(sys.argv[1]))" "$1"
+  local answer
+  answer=$(python -c "import sys; from s2p_gym.zoo import has_entry
+print('yes' if has_entry(sys.argv[1]) else 'no')" "$1") || exit 2
+  [ "$answer" = yes ]
 }
 
 has_next_state_reward() {  # has_next_state_reward TASK
-  python -c "import sys; from s2p_gym.tasks import get_task
-sys.exit(get_task(sys.argv[1]).next_state_reward is None)" "$1"
+  local answer
+  answer=$(python -c "import sys; from s2p_gym.tasks import get_task
+print('no' if get_task(sys.argv[1]).next_state_reward is None else 'yes')" "$1") || exit 2
+  [ "$answer" = yes ]
 }
 
 finished_run() {  # finished_run FOLDER: the run scaffold writes summary.json last
@@ -155,7 +162,8 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   # A cell that already has the seeds has nothing to train: its datasets are not loaded.
   (( $(finished_seeds "$folder" "$@") >= count )) && return 0
   local extra=()
-  if [[ " $* " == *" real+imagined "* ]]; then
+  if [[ " $* " == *" real+imagined "* ]]; then  # its inputs only where a run is left to train
+    imagined_inputs "$cell"
     extra+=(--imagined-dataset "$(imagined_id "$cell")")
   fi
   if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
@@ -190,7 +198,6 @@ for rung in "${rungs[@]}"; do
   1)
     for cell in "${cells[@]}"; do
       states_inputs "$cell"
-      imagined_inputs "$cell"
     done
     for ((count = 1; count <= seeds; count++)); do
       for cell in "${cells[@]}"; do
