@@ -516,7 +516,7 @@ def test_the_imagined_states_variant_mixes_the_states_only_augmentation(monkeypa
     )
     batch = mixed.sample(64, np.random.default_rng(0))
     assert batch["latent"].shape == (64, tiny_data().states.shape[1])  # states, no frames
-    assert 0 < batch["synthetic"].sum() < 64
+    assert batch["synthetic"].sum() == 32  # f = 0.5 of 64
     assert loads == ["s2p/reacher-easy-random-states", "s2p/reacher-easy-random-states-s2p"]
     assert "states-s2p (f = 0.5)" in config.data_description("real+imagined")
 

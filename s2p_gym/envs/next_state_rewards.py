@@ -1,8 +1,8 @@
 """Rewards computed from the next state, for tasks whose observed state decides the reward.
 
-The dynamics ensemble's reward head learns a sparse reward as noise: on reacher-easy's random
-data it predicts a mean of 0.03 where the data's is 0.18, and its aleatoric std on the reward
-is what makes the ``max_var`` penalty large (docs/results/offline-rl.md, rung 1). Where the
+The dynamics ensemble's reward head learns a sparse reward as noise: it predicts far fewer
+rewarded steps than the data holds, and its aleatoric std on the reward is what makes the
+``max_var`` penalty large (docs/results/offline-rl.md, rung 1's inputs). Where the
 state vector determines the reward, it can be computed from the predicted next state instead
 (``augment --reward next-state``); the penalty still applies. Not in the paper, whose
 Algorithm 1 takes the learned reward.
@@ -29,8 +29,7 @@ REACHER_TO_TARGET = slice(2, 4)
 
 def reacher_easy_reward(next_states: np.ndarray, initial_states: np.ndarray) -> np.ndarray:
     """``(B,)``: the action repeat where the finger ends the step inside the target, else 0
-    (exact for 98 % of the random dataset's transitions; the rest enter or leave the target
-    within the step)."""
+    (inexact only where the finger enters or leaves the target within the step)."""
     del initial_states  # the reward depends on the next state alone
     distance = np.linalg.norm(np.asarray(next_states)[:, REACHER_TO_TARGET], axis=1)
     inside = distance <= REACHER_EASY_TARGET_RADIUS + REACHER_FINGER_RADIUS
