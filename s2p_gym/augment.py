@@ -86,7 +86,7 @@ class AugmentConfig:
     reward: Literal["model", "next-state"] = "model"
     """Where the raw imagined reward comes from: ``model``, the dynamics ensemble's reward
     head (Algorithm 1); ``next-state``, the task's reward computed from the predicted next
-    state, for tasks whose state decides it (reacher-easy;
+    state, for tasks whose state decides it (reacher-easy, ball-in-cup-catch;
     :mod:`s2p_gym.envs.next_state_rewards`). The penalty applies either way. Not in the
     paper."""
     oracle: bool = False
