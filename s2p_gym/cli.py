@@ -346,6 +346,14 @@ def _report_latent(summary: dict, config: Any) -> None:
     )
 
 
+def _report_state_encoder(summary: dict, config: Any) -> None:
+    print(
+        f"state encoder: {summary['steps']} steps; held-out R^2 mean "
+        f"{summary.get('holdout_r2_mean', float('nan')):.3f} (lowest "
+        f"{summary.get('holdout_r2_min', float('nan')):.3f}) -> {config.run.out}"
+    )
+
+
 def _report_eta(summary: dict, config: Any) -> None:
     score = summary.get("final_normalized_score")
     print(
@@ -423,6 +431,13 @@ COMMANDS: tuple[Command, ...] = (
         "s2p_gym.training.latent:LatentTrainConfig",
         "s2p_gym.training.latent:train",
         _report_latent,
+    ),
+    Command(
+        ("train", "state-encoder"),
+        "The state encoder: the other representation the offline learners can train in.",
+        "s2p_gym.training.state_encoder:StateEncoderTrainConfig",
+        "s2p_gym.training.state_encoder:train",
+        _report_state_encoder,
     ),
     Command(
         ("train", "eta"),

@@ -54,9 +54,13 @@ from s2p_gym.data.versions import current_id, current_version
 from s2p_gym.devices import resolve_device
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import atomic_path, write_json
-from s2p_gym.models.latent import LatentModel
 from s2p_gym.offline.algorithms import PIXEL_ENCODER_SETTINGS
-from s2p_gym.offline.latent_features import LatentData, cached_features
+from s2p_gym.offline.latent_features import (
+    LatentData,
+    cached_features,
+    load_representation,
+    representation_kind,
+)
 from s2p_gym.offline.train import (
     BatchSource,
     Evaluator,
@@ -155,9 +159,11 @@ class ExperimentConfig:
     """``pixels``: frames (end to end, or through ``latent_model``); ``state``: the datasets'
     state vectors, scored on the real env's states (see the module docstring)."""
     latent_model: str | None = None
-    """Run folder of a pretrained latent model (``s2p-gym train latent``): the learners train
-    in its latent space, on every dataset's frames encoded once and cached, and act through
-    it (the paper's protocol, appendix B). Unset: end to end on frame-stacked pixels."""
+    """Run folder of a pretrained representation: the latent model (``s2p-gym train latent``,
+    the paper's protocol, appendix B) or a state encoder (``s2p-gym train state-encoder``,
+    the state each frame stack shows). The learners train on its features, every dataset's
+    frames encoded once and cached, and act through it. Unset: end to end on frame-stacked
+    pixels."""
     report_only: bool = False
     """Train nothing: write results.json, results.md and curves.png from the runs finished so
     far (a sweep still running, or cut short), each variant over the seeds it has."""
@@ -413,6 +419,11 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
             "end by the critic, not the paper's pretrained SLAC latent model, so scores are "
             "comparable in trend rather than to the decimal."
         )
+    elif representation_kind(config.latent_model) == "state encoder":
+        protocol = (
+            f"on the states the pretrained state encoder {config.latent_model} reads from each "
+            "frame stack (features encoded once)."
+        )
     else:
         protocol = (
             f"in the latent space of the pretrained model {config.latent_model} (features "
@@ -441,12 +452,15 @@ def _train_or_reuse(
         "transitions": len(source) if hasattr(source, "__len__") else None,
         "experiment": str(config.out_dir()),
         "latent_model": config.latent_model,
+        "representation": None
+        if config.latent_model is None
+        else representation_kind(config.latent_model),
         "observation": config.observation,
     }
     if evaluator is None and config.observation == "state":
         evaluator = state_evaluator(config.train, config.task, seed)
     elif evaluator is None and config.latent_model is not None:
-        model = LatentModel.load(config.latent_model, device=resolve_device(config.run.device))
+        model = load_representation(config.latent_model, resolve_device(config.run.device))
         evaluator = latent_evaluator(config.train, config.task, seed, model)
     return train(config.train, source, run_config, config.task, seed, evaluator, metadata=metadata)
 

@@ -1,11 +1,19 @@
-"""Encode once: every frame of a dataset as the latent model's features, cached on disk.
+"""Encode once: every frame of a dataset as a pretrained representation's features, cached.
 
-The offline learners of the paper's protocol train in the latent space of a pretrained model
-(:mod:`s2p_gym.models.latent`). A frame's feature is the posterior mean given its episode's
-frames and actions so far (:meth:`LatentModel.filter`), deterministic, so it is computed once
-per (model, dataset build) and reused by every learner run of an experiment. Imagined
-episodes of an augmented dataset are filtered the same way: each holds real context frames
-followed by the generator's, with the actions between them.
+The offline learners of the paper's protocol train in the latent space of a pretrained model.
+Two representations are selectable (:func:`load_representation` tells them by their files):
+
+- the SLAC-style latent model (:mod:`s2p_gym.models.latent`, ``s2p-gym train latent``), the
+  paper's: a frame's feature is the posterior mean given its episode's frames and actions so
+  far (:meth:`LatentModel.filter`);
+- the state encoder (:mod:`s2p_gym.models.state_encoder`, ``s2p-gym train state-encoder``):
+  a frame's feature is the state it predicts from the frame and its predecessors (the
+  loader's stack).
+
+Both are deterministic, so the features are computed once per (model, dataset build) and
+reused by every learner run of an experiment. Imagined episodes of an augmented dataset are
+encoded the same way: each holds real context frames followed by the generator's, with the
+actions between them.
 
 The cache is one folder per pair, ``<cache>/<dataset name>/<model digest>-<build digest>/``
 holding ``features.safetensors`` (``(F, latent_dim)`` float32, frames in the loader's order)
@@ -29,21 +37,34 @@ import torch
 from tqdm import tqdm
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
-from s2p_gym.data.loader import OfflineData
+from s2p_gym.data.loader import OfflineData, build_identity, load_offline_data, open_dataset
+from s2p_gym.devices import resolve_device
+from s2p_gym.models.latent import LatentModel
+from s2p_gym.models.state_encoder import STATE_ENCODER_NAME, StateEncoder
 
 __all__ = [
     "CACHE_VARIABLE",
     "LatentData",
     "LatentFeatures",
     "LatentPolicy",
+    "StateEncoderPolicy",
+    "acting_policy",
     "cached_features",
     "encode_episodes",
+    "encode_stacks",
+    "load_representation",
+    "representation_kind",
 ]
 
 CACHE_VARIABLE = "S2P_GYM_FEATURE_CACHE"
 """Environment variable naming the cache folder (default ``~/.cache/s2p_gym/features``)."""
 _NAME = "features"
 _EPISODES_PER_BATCH = 16
+_STACKS_PER_BATCH = 256
+_LATENT_NAME = "latent"  # LatentModel.save's files: latent.safetensors, latent.json
+
+Representation = LatentModel | StateEncoder
+"""What the learners can train in on pixels: the latent model or the state encoder."""
 
 
 @dataclass
@@ -122,8 +143,6 @@ def _sha256(path: Path) -> str:
 
 def build_digest(dataset) -> str:
     """SHA-256 of :func:`~s2p_gym.data.loader.build_identity` (a Minari dataset object)."""
-    from s2p_gym.data.loader import build_identity
-
     identity = build_identity(dataset)
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
@@ -163,6 +182,60 @@ def encode_episodes(model, data: OfflineData, progress: bool = True) -> np.ndarr
     return features
 
 
+def _weights_file(model_dir: Path) -> Path:
+    """The weights of the representation saved in ``model_dir``; refuses a folder with
+    neither kind (or both)."""
+    found = [
+        model_dir / f"{name}.safetensors"
+        for name in (_LATENT_NAME, STATE_ENCODER_NAME)
+        if (model_dir / f"{name}.json").is_file()
+    ]
+    if len(found) != 1:
+        what = "both a latent model and a state encoder" if found else "no model"
+        raise ValueError(
+            f"{model_dir} holds {what}: pass the run folder of `s2p-gym train latent` "
+            "(latent.safetensors) or of `s2p-gym train state-encoder` (state_encoder.safetensors)."
+        )
+    return found[0]
+
+
+def representation_kind(model_dir: str | os.PathLike) -> str:
+    """``"latent model"`` or ``"state encoder"``: what ``model_dir`` holds."""
+    is_encoder = _weights_file(Path(model_dir)).name.startswith(STATE_ENCODER_NAME)
+    return "state encoder" if is_encoder else "latent model"
+
+
+def load_representation(
+    model_dir: str | os.PathLike, device: str | torch.device = "cpu"
+) -> Representation:
+    """The latent model or state encoder saved in ``model_dir``, on ``device``, in eval mode."""
+    if representation_kind(model_dir) == "state encoder":
+        return StateEncoder.load(model_dir, device)
+    return LatentModel.load(model_dir, device)
+
+
+def encode_stacks(encoder: StateEncoder, data: OfflineData, progress: bool = True) -> np.ndarray:
+    """Every frame of ``data`` through ``encoder``: its stack (the frame and its
+    predecessors, as the loader stacks them) to the predicted state; ``(F, state_dim)``
+    float32."""
+    if data.frames_chw is None:
+        raise ValueError("The dataset stores states only; the state encoder reads pixels.")
+    size = encoder.config.image_size
+    if data.frames_chw.shape[-1] != size:
+        raise ValueError(
+            f"The state encoder reads {size} px frames, the dataset's are "
+            f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
+        )
+    frames = np.arange(len(data.episode_start))
+    features = np.empty((len(frames), encoder.config.feature_dim), np.float32)
+    chunks = np.array_split(frames, max(1, -(-len(frames) // _STACKS_PER_BATCH)))
+    with torch.no_grad():
+        for chunk in tqdm(chunks, desc="encoding frames", unit="batch", disable=not progress):
+            stacks = data.stack_frames(chunk, encoder.config.frame_stack)
+            features[chunk] = encoder.encode(stacks).cpu().numpy()
+    return features
+
+
 def _cache_root() -> Path:
     default = Path.home() / ".cache" / "s2p_gym" / "features"
     return Path(os.environ.get(CACHE_VARIABLE, default))
@@ -174,15 +247,12 @@ def cached_features(
     cache: str | os.PathLike | None = None,
     device: str | torch.device = "auto",
 ) -> LatentFeatures:
-    """The features of ``dataset_id`` (an id or a dataset folder) under the latent model saved
-    in ``model_dir``: read from the cache when this (model, build) pair was encoded before,
-    else encoded on ``device`` (:func:`~s2p_gym.devices.resolve_device`) and cached."""
-    from s2p_gym.data.loader import load_offline_data, open_dataset
-    from s2p_gym.devices import resolve_device
-    from s2p_gym.models.latent import LatentModel
-
+    """The features of ``dataset_id`` (an id or a dataset folder) under the representation
+    saved in ``model_dir`` (:func:`load_representation`): read from the cache when this
+    (model, build) pair was encoded before, else encoded on ``device``
+    (:func:`~s2p_gym.devices.resolve_device`) and cached."""
     model_dir = Path(model_dir)
-    model_digest = _sha256(model_dir / "latent.safetensors")
+    model_digest = _sha256(_weights_file(model_dir))
     dataset = open_dataset(dataset_id)
     build = build_digest(dataset)
     name = dataset.storage.metadata.get("dataset_id", dataset_id).replace("/", "_")
@@ -191,16 +261,18 @@ def cached_features(
     if (folder / f"{_NAME}.json").is_file():
         tensors, _ = load_tensors(folder, _NAME)
         return LatentFeatures(tensors["features"].numpy(), folder)
-    model = LatentModel.load(model_dir, device=resolve_device(device))
+    model = load_representation(model_dir, device=resolve_device(device))
     data = load_offline_data(dataset).resized(model.config.image_size)
-    features = encode_episodes(model, data)
+    encode = encode_stacks if isinstance(model, StateEncoder) else encode_episodes
+    features = encode(model, data)
     meta = {
         "dataset": dataset_id,
         "model": str(model_dir),
+        "representation": type(model).__name__,
         "model_sha256": model_digest,
         "build_sha256": build,
         "frames": len(features),
-        "latent_dim": int(features.shape[1]),
+        "feature_dim": int(features.shape[1]),
     }
     save_tensors(folder, _NAME, {"features": torch.from_numpy(features)}, meta)
     return LatentFeatures(features, folder)
@@ -241,3 +313,31 @@ class LatentPolicy:
         action = self.learner.act(self.latent(np.asarray(stack)[-3:]))
         self._action = torch.from_numpy(np.asarray(action, np.float32)[None]).to(self.device)
         return action
+
+
+class StateEncoderPolicy:
+    """A learner on a state encoder's features acting in the real env: each stack of the
+    encoder's ``frame_stack`` frames ``(3k, S, S)`` uint8 is encoded, the same features
+    :func:`encode_stacks` caches for the data (``evaluate_policy(..., frame_stack=k)``)."""
+
+    def __init__(self, encoder: StateEncoder, learner) -> None:
+        if learner.obs_shape != (encoder.config.feature_dim,):
+            raise ValueError(
+                f"The learner reads observations {learner.obs_shape}; the state encoder gives "
+                f"({encoder.config.feature_dim},)."
+            )
+        self.encoder, self.learner = encoder.eval(), learner
+
+    @torch.no_grad()
+    def act(self, stack: np.ndarray) -> np.ndarray:
+        """The learner's deterministic action for the state read from ``stack``."""
+        feature = self.encoder.encode(np.ascontiguousarray(stack)[None])[0]
+        return self.learner.act(feature.cpu().numpy())
+
+
+def acting_policy(model: Representation, learner) -> tuple[LatentPolicy | StateEncoderPolicy, int]:
+    """The policy acting through ``model``'s features in the real env, and the frames per
+    stack it reads."""
+    if isinstance(model, StateEncoder):
+        return StateEncoderPolicy(model, learner), model.config.frame_stack
+    return LatentPolicy(model, learner), 1

@@ -43,7 +43,7 @@ from s2p_gym.offline.algorithms import (
     make_algorithm,
 )
 from s2p_gym.offline.evaluation import evaluate_policy, evaluate_state_policy, evaluation_seed
-from s2p_gym.offline.latent_features import LatentPolicy
+from s2p_gym.offline.latent_features import acting_policy
 from s2p_gym.plot import Series, line_plot
 from s2p_gym.tasks import get_task
 from s2p_gym.training import distributed
@@ -187,17 +187,19 @@ def _real_env_evaluator(
 
 
 def latent_evaluator(config: OfflineTrainConfig, task: str, seed: int, model) -> Evaluator:
-    """The real-env evaluator of a learner on ``model``'s latent features
-    (:class:`~s2p_gym.offline.latent_features.LatentPolicy`: each frame filtered online), on
-    the same episodes as :func:`_real_env_evaluator`'s."""
+    """The real-env evaluator of a learner on the features of ``model`` (a latent model, each
+    frame filtered online, or a state encoder, each stack encoded:
+    :func:`~s2p_gym.offline.latent_features.acting_policy`), on the same episodes as
+    :func:`_real_env_evaluator`'s."""
 
     def evaluate(algorithm: OfflineAlgorithm, step: int) -> dict[str, Any]:
+        policy, frame_stack = acting_policy(model, algorithm)
         return evaluate_policy(
-            LatentPolicy(model, algorithm),
+            policy,
             task,
             episodes=config.eval_episodes,
             seed=evaluation_seed(seed),
-            frame_stack=1,
+            frame_stack=frame_stack,
             image_size=model.config.image_size,
         )
 
