@@ -4,6 +4,7 @@
 #
 #   bash benchmarks/table1_ladder.sh OUT [RUNG...]
 #   bash benchmarks/table1_ladder.sh runs/ladder 0          # rung 0 alone
+#   bash benchmarks/table1_ladder.sh runs/ladder 1 2 3      # the augmentation rungs
 #   PEER_PYTHON=/path/to/d3rlpy-venv/bin/python bash benchmarks/table1_ladder.sh runs/ladder peer
 #
 # Rung 0 (is the learner sound?): IQL on each cell's 50k real states (variant real) and on
@@ -20,8 +21,15 @@
 # state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the uncertainty
 # as the paper found best (appendix B.2): ens_var on random data, max_var on mixed; the reward
 # of the predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
-# IMAGINED_TRANSITIONS (unset: as many as the real data) and a MINARI_DATASETS_PATH of its own
-# make a dry run: STEPS=200 ETA_STEPS=200 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
+# Rungs 2 and 3 (pixels): IQL on the features of a state encoder (`train state-encoder` on the
+# cell's 50k pixel dataset, seed 0, ENCODER_STEPS steps: the frame stack's state), one
+# experiment folder per cell. Rung 2: real, real+oracle (the same kind of imagined transitions,
+# MuJoCo's frames: reacher, cartpole, ball-in-cup, whose state determines the physics) and
+# real100k; rung 3 adds real+s2p (the zoo's generator), and trains rung 2's variants where
+# they are missing.
+# IMAGINED_TRANSITIONS (unset: as many as the real
+# data), ENCODER_STEPS and a MINARI_DATASETS_PATH of its own make a dry run:
+# STEPS=200 ETA_STEPS=200 ENCODER_STEPS=20 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
 # (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
@@ -41,6 +49,7 @@ seeds=${SEEDS:-3}
 steps=${STEPS:-100000}
 peer_seeds=(${PEER_SEEDS:-0})
 eta_steps=${ETA_STEPS:-$steps}
+encoder_steps=${ENCODER_STEPS:-3000}
 results=benchmarks/results/table1
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 S2P="python -m s2p_gym"
@@ -89,16 +98,28 @@ uncertainty() {  # uncertainty CELL: the paper's choice (appendix B.2), ens_var 
   [ "${1##*-}" = random ] && echo ens_var || echo max_var
 }
 
-imagined_id() {  # imagined_id CELL: the name of rung 1's imagined states, its recipe spelled out
-  local id
-  id=s2p/$1-states-s2p-$(uncertainty "$1" | tr _ -)
+has_oracle() {  # has_oracle TASK: whether the observed state determines the physics state
+  local answer
+  answer=$(python -c "import sys; from s2p_gym.envs.state_physics import ORACLE_TASKS
+print('yes' if sys.argv[1] in ORACLE_TASKS else 'no')" "$1") || exit 2
+  [ "$answer" = yes ]
+}
+
+imagined_id() {  # imagined_id CELL MODE: the name of the imagined data, its recipe spelled out
+  local id  # MODE states (rung 1), oracle (rung 2: MuJoCo's frames) or s2p (rung 3: the zoo's)
+  case $2 in
+  states) id=s2p/$1-states-s2p ;;
+  oracle) id=s2p/$1-oracle ;;
+  s2p) id=s2p/$1-s2p ;;
+  esac
+  id+=-$(uncertainty "$1" | tr _ -)
   has_next_state_reward "${1%-*}" && id+=-next-state
   echo "$id"
 }
 
-imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined states
-  local cell=$1 task=${1%-*} kind=${1##*-} id args=()
-  id=$(imagined_id "$cell")
+imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imagined transitions
+  local cell=$1 mode=$2 task=${1%-*} kind=${1##*-} id args=()
+  id=$(imagined_id "$cell" "$mode")
   has_dataset "$id" && return 0
   if ! in_zoo "$task"; then
     local dynamics=$out/dynamics/$cell
@@ -116,9 +137,25 @@ imagined_inputs() {  # imagined_inputs CELL: the ensemble, eta and 50k imagined 
     args+=(--policy random)
   fi
   has_next_state_reward "$task" && args+=(--reward next-state)
-  $S2P augment --dataset "s2p/$cell-states" --states-only --uncertainty "$(uncertainty "$cell")" \
-    --name "$id" "${args[@]}" \
+  case $mode in
+  states) args+=(--dataset "s2p/$cell-states" --states-only) ;;
+  oracle) args+=(--dataset "s2p/$cell" --oracle) ;;
+  s2p) args+=(--dataset "s2p/$cell") ;;  # the zoo's generator
+  esac
+  $S2P augment --uncertainty "$(uncertainty "$cell")" --name "$id" "${args[@]}" \
     ${IMAGINED_TRANSITIONS:+--transitions "$IMAGINED_TRANSITIONS"}
+}
+
+pixel_inputs() {  # pixel_inputs CELL: the 50k and (CELLS_100K) 100k pixel datasets, the encoder
+  local cell=$1 encoder=$out/encoders/$1
+  has_dataset "s2p/$cell" || $S2P datasets build "$cell"
+  if [[ $cells_100k == *" $cell "* ]]; then
+    has_dataset "s2p/$cell" "$out/datasets-100k" ||
+      MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --steps 100000
+  fi
+  finished_run "$encoder" ||
+    $S2P train state-encoder --dataset "s2p/$cell" --seed 0 --steps "$encoder_steps" \
+      --out "$encoder" $(resume_flag "$encoder")
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
@@ -154,25 +191,38 @@ PY
 }
 
 experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment folder to SEEDS
-  local cell=$1 name=$2 count=$3
+  local cell=$1 name=$2 count=$3  # NAME: state (rungs 0-1) or pixels-encoder (rungs 2-3)
   shift 3
-  local folder=$out/$name/$cell-iql saved
+  local folder=$out/$name/$cell-iql saved dataset=s2p/$cell extra=()
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
   # A cell that already has the seeds has nothing to train: its datasets are not loaded.
   (( $(finished_seeds "$folder" "$@") >= count )) && return 0
-  local extra=()
-  if [[ " $* " == *" real+imagined "* ]]; then  # its inputs only where a run is left to train
-    imagined_inputs "$cell"
-    extra+=(--imagined-dataset "$(imagined_id "$cell")")
+  if [ "$name" = state ]; then
+    dataset+=-states extra+=(--observation state)
+  else
+    extra+=(--latent-model "$out/encoders/$cell")
+  fi
+  # Each variant's inputs are made only where a run is left to train.
+  if [[ " $* " == *" real+imagined "* ]]; then
+    imagined_inputs "$cell" states
+    extra+=(--imagined-dataset "$(imagined_id "$cell" states)")
+  fi
+  if [[ " $* " == *" real+oracle "* ]]; then
+    imagined_inputs "$cell" oracle
+    extra+=(--oracle-dataset "$(imagined_id "$cell" oracle)")
+  fi
+  if [[ " $* " == *" real+s2p "* ]]; then
+    imagined_inputs "$cell" s2p
+    extra+=(--synthetic-dataset "$(imagined_id "$cell" s2p)")
   fi
   if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
     local real100k
-    real100k=$(ls -d "$out/datasets-100k/s2p/$cell-states-v"* | sort -V | tail -1)
+    real100k=$(ls -d "$out/datasets-100k/$dataset-v"* | sort -V | tail -1)
     extra+=(--real100k-dataset "$real100k")
   fi
   [ -f "$folder/experiment.json" ] && extra+=(--resume)
-  $S2P experiment "s2p/$cell-states" --observation state --variants "$@" --seeds "$count" \
+  $S2P experiment "$dataset" --variants "$@" --seeds "$count" \
     --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
   save "$folder" "$saved"
   cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
@@ -205,6 +255,20 @@ for rung in "${rungs[@]}"; do
       done
     done
     ;;
+  2 | 3)
+    for cell in "${cells[@]}"; do
+      pixel_inputs "$cell"
+    done
+    for ((count = 1; count <= seeds; count++)); do
+      for cell in "${cells[@]}"; do
+        variants=(real)
+        has_oracle "${cell%-*}" && variants+=(real+oracle)
+        [[ $cells_100k == *" $cell "* ]] && variants+=(real100k)
+        [ "$rung" = 3 ] && in_zoo "${cell%-*}" && variants+=(real+s2p)
+        experiment "$cell" pixels-encoder "$count" "${variants[@]}"
+      done
+    done
+    ;;
   peer)
     for cell in "${cells[@]}"; do
       states_inputs "$cell"
@@ -215,7 +279,7 @@ for rung in "${rungs[@]}"; do
       done
     done
     ;;
-  *) echo "rung $rung: not prepared yet (rungs: 0, 1, peer)" >&2 && exit 2 ;;
+  *) echo "rung $rung: not prepared (rungs: 0, 1, 2, 3, peer)" >&2 && exit 2 ;;
   esac
 done
 python benchmarks/table1_report.py --ladder "$results" --out docs/results/table1-ladder.md

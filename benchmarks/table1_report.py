@@ -82,7 +82,7 @@ LADDER_CELLS = (
     "ball-in-cup-catch-random",
     "cheetah-run-mixed",
 )
-RUNGS = {"state": "states", "pixel": "pixels"}
+RUNGS = {"state": "states", "pixels-encoder": "pixels, state encoder"}
 """The prefix of a ladder results file and the observation it names."""
 BOOTSTRAP_RESAMPLES = 10_000
 
