@@ -219,9 +219,14 @@ class _Learner:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(config.initial_alpha), requires_grad=True)
         self.target_entropy = -float(action_dim)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.lr)
+        # foreach: one multi-tensor kernel per Adam formula instead of one per parameter, the
+        # same arithmetic (torch picks it by default on CUDA only).
+        adam = partial(torch.optim.Adam, lr=config.lr, foreach=True)
+        self.actor_optimizer = adam(self.actor.parameters())
+        self.critic_optimizer = adam(self.critic.parameters())
+        self.alpha_optimizer = adam([self.log_alpha])
+        self._critic_parameters = list(self.critic.parameters())
+        self._target_parameters = list(self.critic_target.parameters())
 
     def update(self, batch: list[torch.Tensor]) -> dict[str, float]:
         state, action, reward, next_state, terminal = batch
@@ -239,23 +244,24 @@ class _Learner:
         critic_loss.backward()
         self.critic_optimizer.step()
 
+        # The actor's loss reaches the critic's weights, whose gradients the critic's next
+        # step would discard: frozen, the backward pass skips them (the same arithmetic).
+        self.critic.requires_grad_(False)
         new_action, log_prob = self.actor.sample(state)
         actor_q = torch.min(*self.critic(state, new_action))
         actor_loss = (alpha * log_prob - actor_q).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
+        self.critic.requires_grad_(True)
 
         alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
         self.alpha_optimizer.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_optimizer.step()
 
-        with torch.no_grad():
-            for target_param, param in zip(
-                self.critic_target.parameters(), self.critic.parameters(), strict=True
-            ):
-                target_param.lerp_(param, self.config.tau)
+        with torch.no_grad():  # Polyak averaging, all parameters in one multi-tensor call
+            torch._foreach_lerp_(self._target_parameters, self._critic_parameters, self.config.tau)
         return {"critic": critic_loss.item(), "actor": actor_loss.item(), "alpha": alpha.item()}
 
     def tensors(self) -> tuple[dict, dict]:
@@ -276,7 +282,10 @@ class _Learner:
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
         for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
-            optimizer_from_tensors(getattr(self, name), name, tensors, meta[name])
+            optimizer = getattr(self, name)
+            optimizer_from_tensors(optimizer, name, tensors, meta[name])
+            for group in optimizer.param_groups:  # a checkpoint of the per-parameter loop
+                group["foreach"] = True
 
 
 def snapshot_schedule(config: SACConfig) -> list[int]:
