@@ -60,14 +60,17 @@ has_dataset() {  # has_dataset ID [ROOT]
     "import minari, s2p_gym, sys; minari.load_dataset(sys.argv[1])" "$1" >/dev/null 2>&1
 }
 
-states_inputs() {  # states_inputs CELL: the 50k and (for CELLS_100K) 100k states datasets
-  local cell=$1
-  has_dataset "s2p/$cell-states" || $S2P datasets build "$cell" --states-only
-  if [[ $cells_100k == *" $cell "* ]]; then
-    has_dataset "s2p/$cell-states" "$out/datasets-100k" ||
-      MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --states-only \
-        --steps 100000
-  fi
+states_inputs() {  # states_inputs CELL: the 50k states dataset
+  has_dataset "s2p/$1-states" || $S2P datasets build "$1" --states-only
+}
+
+real100k_inputs() {  # real100k_inputs CELL NAME: the 100k dataset of an experiment, its folder
+  local cell=$1 id=s2p/$1 flags=()
+  [ "$2" = state ] && id+=-states flags+=(--states-only)
+  has_dataset "$id" "$out/datasets-100k" ||
+    MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --steps 100000 \
+      "${flags[@]}" >&2
+  ls -d "$out/datasets-100k/$id-v"* | sort -V | tail -1  # the newest version built there
 }
 
 # The two questions print yes or no, so that a Python that fails stops the ladder (exit 2),
@@ -86,8 +89,10 @@ print('no' if get_task(sys.argv[1]).next_state_reward is None else 'yes')" "$1")
   [ "$answer" = yes ]
 }
 
-finished_run() {  # finished_run FOLDER: the run scaffold writes summary.json last
-  [ -f "$1/summary.json" ]
+finished_run() {  # finished_run FOLDER [STEPS]: the run scaffold writes summary.json last;
+  [ -f "$1/summary.json" ] || return 1  # with STEPS, a run stopped short of them is not done
+  [ -z "${2:-}" ] || python -c "import json, sys
+sys.exit(json.load(open(sys.argv[1]))['steps'] < int(sys.argv[2]))" "$1/summary.json" "$2"
 }
 
 resume_flag() {  # resume_flag FOLDER: --resume where a run was begun
@@ -129,7 +134,7 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
   fi
   if [ "$kind" = random ]; then
     local eta=$out/eta/$cell
-    finished_run "$eta" ||
+    finished_run "$eta" "$eta_steps" ||
       $S2P train eta --dataset "s2p/$cell-states" --seed 0 --steps "$eta_steps" \
         --eval-every 10000 --eval-episodes 10 --out "$eta" $(resume_flag "$eta")
     args+=(--policy "$eta")
@@ -146,14 +151,10 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
     ${IMAGINED_TRANSITIONS:+--transitions "$IMAGINED_TRANSITIONS"}
 }
 
-pixel_inputs() {  # pixel_inputs CELL: the 50k and (CELLS_100K) 100k pixel datasets, the encoder
+pixel_inputs() {  # pixel_inputs CELL: the 50k pixel dataset and the state encoder
   local cell=$1 encoder=$out/encoders/$1
   has_dataset "s2p/$cell" || $S2P datasets build "$cell"
-  if [[ $cells_100k == *" $cell "* ]]; then
-    has_dataset "s2p/$cell" "$out/datasets-100k" ||
-      MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --steps 100000
-  fi
-  finished_run "$encoder" ||
+  finished_run "$encoder" "$encoder_steps" ||
     $S2P train state-encoder --dataset "s2p/$cell" --seed 0 --steps "$encoder_steps" \
       --out "$encoder" $(resume_flag "$encoder")
 }
@@ -216,9 +217,9 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
     imagined_inputs "$cell" s2p
     extra+=(--synthetic-dataset "$(imagined_id "$cell" s2p)")
   fi
-  if [[ " $* " == *" real100k "* ]]; then  # the newest version built in the 100k root
+  if [[ " $* " == *" real100k "* ]]; then
     local real100k
-    real100k=$(ls -d "$out/datasets-100k/$dataset-v"* | sort -V | tail -1)
+    real100k=$(real100k_inputs "$cell" "$name") || exit 2
     extra+=(--real100k-dataset "$real100k")
   fi
   [ -f "$folder/experiment.json" ] && extra+=(--resume)
