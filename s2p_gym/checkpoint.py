@@ -113,7 +113,15 @@ def optimizer_from_tensors(optimizer, prefix: str, tensors: dict, meta: dict) ->
             continue
         index, key = name[len(prefix) + 1 :].split(".", 1)
         state.setdefault(int(index), {})[key] = tensor
+    # How the update runs (a loop per parameter or multi-tensor kernels) is this code's choice,
+    # not a hyperparameter of the saved run: the live optimiser's is kept.
+    implementation = [
+        {key: group[key] for key in ("foreach", "fused") if key in group}
+        for group in optimizer.param_groups
+    ]
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    for group, kept in zip(optimizer.param_groups, implementation, strict=True):
+        group.update(kept)
 
 
 def random_state(device, rng=None) -> tuple[dict, dict]:

@@ -133,3 +133,37 @@ def test_config_parses_with_the_flags_of_the_cli():
     ]:
         with pytest.raises(ValueError, match=message):
             SACConfig(**bad)
+
+
+def test_the_multi_tensor_updates_are_the_per_parameter_arithmetic_and_survive_a_resume():
+    from s2p_gym.checkpoint import optimizer_from_tensors, optimizer_to_tensors
+    from s2p_gym.models.actor_critic import TwinCritic, adam, polyak_update
+
+    torch.manual_seed(0)
+    nets = [TwinCritic(3, 1, 8) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    optimizers = [adam(nets[0].parameters(), 1e-2), torch.optim.Adam(nets[1].parameters(), 1e-2)]
+    targets = [TwinCritic(3, 1, 8) for _ in range(2)]
+    targets[1].load_state_dict(targets[0].state_dict())
+    for _ in range(3):
+        state, action = torch.randn(4, 3), torch.randn(4, 1)
+        for net, optimizer in zip(nets, optimizers, strict=True):
+            optimizer.zero_grad()
+            sum(q.sum() for q in net(state, action)).backward()
+            optimizer.step()
+        polyak_update(targets[0], nets[0], 0.1)
+        with torch.no_grad():
+            for kept, param in zip(targets[1].parameters(), nets[1].parameters(), strict=True):
+                kept.lerp_(param, 0.1)
+    for ours, loop in zip([nets[0], targets[0]], [nets[1], targets[1]], strict=True):
+        for a, b in zip(ours.parameters(), loop.parameters(), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # A checkpoint of the per-parameter loop resumes on the multi-tensor path, and back.
+    tensors, meta = optimizer_to_tensors(optimizers[1], "opt")
+    assert meta["param_groups"][0]["foreach"] is None
+    optimizer_from_tensors(optimizers[0], "opt", tensors, meta)
+    assert optimizers[0].param_groups[0]["foreach"] is True
+    torch.testing.assert_close(
+        optimizers[0].state_dict()["state"][0]["exp_avg"],
+        optimizers[1].state_dict()["state"][0]["exp_avg"],
+    )

@@ -15,9 +15,31 @@ from torch import nn
 
 from s2p_gym.checkpoint import load_tensors, save_tensors
 
-__all__ = ["LOG_STD_MAX", "LOG_STD_MIN", "Actor", "TwinCritic", "load_actor", "mlp", "save_actor"]
+__all__ = [
+    "LOG_STD_MAX",
+    "LOG_STD_MIN",
+    "Actor",
+    "TwinCritic",
+    "adam",
+    "load_actor",
+    "mlp",
+    "polyak_update",
+    "save_actor",
+]
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual SAC bounds on the policy's log-std
+
+
+def adam(parameters, lr: float) -> torch.optim.Adam:
+    """Adam on torch's multi-tensor path: one kernel per formula over all parameters instead of
+    one per parameter, the same arithmetic (torch takes it by default on CUDA only)."""
+    return torch.optim.Adam(parameters, lr=lr, foreach=True)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) target + tau source``, every parameter in one multi-tensor call."""
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
 def mlp(in_size: int, out_size: int, hidden_size: int) -> nn.Sequential:

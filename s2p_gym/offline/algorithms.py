@@ -45,7 +45,15 @@ from s2p_gym.checkpoint import (
     optimizer_to_tensors,
     save_tensors,
 )
-from s2p_gym.models.actor_critic import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinCritic, mlp
+from s2p_gym.models.actor_critic import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    Actor,
+    TwinCritic,
+    adam,
+    mlp,
+    polyak_update,
+)
 from s2p_gym.offline.encoder import PixelEncoder, random_shift
 
 __all__ = [
@@ -224,12 +232,6 @@ class GaussianPolicy(nn.Module):
         """``log pi(action | z)``, summed over action dimensions."""
         std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
         return torch.distributions.Normal(self(z), std).log_prob(action).sum(-1)
-
-
-def _soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    with torch.no_grad():
-        for target_param, param in zip(target.parameters(), source.parameters(), strict=True):
-            target_param.lerp_(param, tau)
 
 
 def _gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -468,7 +470,7 @@ class BC(OfflineAlgorithm):
 
     def _make_optimizers(self) -> None:
         parameters = [p for name in ("encoder", "actor") for p in self.networks[name].parameters()]
-        self.optimizers["bc"] = torch.optim.Adam(parameters, lr=self.config.lr)
+        self.optimizers["bc"] = adam(parameters, self.config.lr)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return self.networks["actor"](z)
@@ -503,9 +505,9 @@ class IQL(OfflineAlgorithm):
     def _make_optimizers(self) -> None:
         config, net = self.config, self.networks
         critic_parameters = [*net["encoder"].parameters(), *net["critic"].parameters()]
-        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=config.lr_q)
-        self.optimizers["value"] = torch.optim.Adam(net["value"].parameters(), lr=config.lr_q)
-        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=config.lr_pi)
+        self.optimizers["critic"] = adam(critic_parameters, config.lr_q)
+        self.optimizers["value"] = adam(net["value"].parameters(), config.lr_q)
+        self.optimizers["actor"] = adam(net["actor"].parameters(), config.lr_pi)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return self.networks["actor"](z)
@@ -542,7 +544,7 @@ class IQL(OfflineAlgorithm):
         (value_loss + actor_loss + critic_loss).backward()
         for optimizer in self.optimizers.values():
             optimizer.step()
-        _soft_update(net["critic_target"], net["critic"], config.tau)
+        polyak_update(net["critic_target"], net["critic"], config.tau)
         return {
             "critic": critic_loss.item(),
             "value": value_loss.item(),
@@ -572,9 +574,9 @@ class CQL(OfflineAlgorithm):
     def _make_optimizers(self) -> None:
         config, net = self.config, self.networks
         critic_parameters = [*net["encoder"].parameters(), *net["critic"].parameters()]
-        self.optimizers["critic"] = torch.optim.Adam(critic_parameters, lr=config.lr_q)
-        self.optimizers["actor"] = torch.optim.Adam(net["actor"].parameters(), lr=config.lr_pi)
-        self.optimizers["alpha"] = torch.optim.Adam(net["log_alpha"].parameters(), lr=config.lr_pi)
+        self.optimizers["critic"] = adam(critic_parameters, config.lr_q)
+        self.optimizers["actor"] = adam(net["actor"].parameters(), config.lr_pi)
+        self.optimizers["alpha"] = adam(net["log_alpha"].parameters(), config.lr_pi)
 
     def _policy_action(self, z: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.networks["actor"](z)[0])
@@ -655,7 +657,7 @@ class CQL(OfflineAlgorithm):
         log_temperature = net["log_alpha"].value
         temperature_loss = -(log_temperature * (log_prob.detach() + self.target_entropy)).mean()
         _gradient_step(self.optimizers["alpha"], temperature_loss)
-        _soft_update(net["critic_target"], net["critic"], config.tau)
+        polyak_update(net["critic_target"], net["critic"], config.tau)
         return {
             "critic": critic_loss.item(),
             "bellman": bellman.item(),

@@ -37,7 +37,7 @@ from s2p_gym.checkpoint import (
 )
 from s2p_gym.config import Inline
 from s2p_gym.io import write_json
-from s2p_gym.models.actor_critic import Actor, TwinCritic, save_actor
+from s2p_gym.models.actor_critic import Actor, TwinCritic, adam, polyak_update, save_actor
 from s2p_gym.tasks import get_task
 from s2p_gym.training.run import Run, RunConfig
 
@@ -219,14 +219,9 @@ class _Learner:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(config.initial_alpha), requires_grad=True)
         self.target_entropy = -float(action_dim)
-        # foreach: one multi-tensor kernel per Adam formula instead of one per parameter, the
-        # same arithmetic (torch picks it by default on CUDA only).
-        adam = partial(torch.optim.Adam, lr=config.lr, foreach=True)
-        self.actor_optimizer = adam(self.actor.parameters())
-        self.critic_optimizer = adam(self.critic.parameters())
-        self.alpha_optimizer = adam([self.log_alpha])
-        self._critic_parameters = list(self.critic.parameters())
-        self._target_parameters = list(self.critic_target.parameters())
+        self.actor_optimizer = adam(self.actor.parameters(), config.lr)
+        self.critic_optimizer = adam(self.critic.parameters(), config.lr)
+        self.alpha_optimizer = adam([self.log_alpha], config.lr)
 
     def update(self, batch: list[torch.Tensor]) -> dict[str, float]:
         state, action, reward, next_state, terminal = batch
@@ -260,8 +255,7 @@ class _Learner:
         alpha_loss.backward()
         self.alpha_optimizer.step()
 
-        with torch.no_grad():  # Polyak averaging, all parameters in one multi-tensor call
-            torch._foreach_lerp_(self._target_parameters, self._critic_parameters, self.config.tau)
+        polyak_update(self.critic_target, self.critic, self.config.tau)
         return {"critic": critic_loss.item(), "actor": actor_loss.item(), "alpha": alpha.item()}
 
     def tensors(self) -> tuple[dict, dict]:
@@ -282,10 +276,7 @@ class _Learner:
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
         for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
-            optimizer = getattr(self, name)
-            optimizer_from_tensors(optimizer, name, tensors, meta[name])
-            for group in optimizer.param_groups:  # a checkpoint of the per-parameter loop
-                group["foreach"] = True
+            optimizer_from_tensors(getattr(self, name), name, tensors, meta[name])
 
 
 def snapshot_schedule(config: SACConfig) -> list[int]:
