@@ -22,8 +22,8 @@
 # as the paper found best (appendix B.2): ens_var on random data, max_var on mixed; the reward
 # of the predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
 # Rungs 2 and 3 (pixels): IQL on the features of a state encoder (`train state-encoder` on the
-# cell's 50k pixel dataset, seed 0, ENCODER_STEPS steps: the frame stack's state), one
-# experiment folder per cell. Rung 2: real, real+oracle (the same kind of imagined transitions,
+# cell's 50k pixel dataset, seed 0, ENCODER_STEPS steps: the frame stack's state, kept in
+# float16 under benchmarks/results/table1/encoders/: commit it), one experiment folder per cell. Rung 2: real, real+oracle (the same kind of imagined transitions,
 # MuJoCo's frames: reacher, cartpole, ball-in-cup, whose state determines the physics) and
 # real100k; rung 3 adds real+s2p (the zoo's generator), and trains rung 2's variants where
 # they are missing.
@@ -69,7 +69,7 @@ real100k_inputs() {  # real100k_inputs CELL NAME: the 100k dataset of an experim
   [ "$2" = state ] && id+=-states flags+=(--states-only)
   has_dataset "$id" "$out/datasets-100k" ||
     MINARI_DATASETS_PATH=$out/datasets-100k $S2P datasets build "$cell" --steps 100000 \
-      "${flags[@]}" >&2
+      "${flags[@]}" >&2 || return 1
   ls -d "$out/datasets-100k/$id-v"* | sort -V | tail -1  # the newest version built there
 }
 
@@ -126,6 +126,7 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
   local cell=$1 mode=$2 task=${1%-*} kind=${1##*-} id args=()
   id=$(imagined_id "$cell" "$mode")
   has_dataset "$id" && return 0
+  states_inputs "$cell"  # eta and a missing ensemble learn from the cell's states
   if ! in_zoo "$task"; then
     local dynamics=$out/dynamics/$cell
     finished_run "$dynamics" ||
@@ -152,11 +153,16 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
 }
 
 pixel_inputs() {  # pixel_inputs CELL: the 50k pixel dataset and the state encoder
-  local cell=$1 encoder=$out/encoders/$1
+  local cell=$1 run=$out/encoders/$1 shipped=$results/encoders/$1
   has_dataset "s2p/$cell" || $S2P datasets build "$cell"
-  finished_run "$encoder" "$encoder_steps" ||
+  [ -f "$shipped/state_encoder.json" ] && return 0
+  finished_run "$run" "$encoder_steps" ||
     $S2P train state-encoder --dataset "s2p/$cell" --seed 0 --steps "$encoder_steps" \
-      --out "$encoder" $(resume_flag "$encoder")
+      --out "$run" $(resume_flag "$run")
+  # The runs read the float16 copy committed here: the same model on every machine.
+  python -c "import sys; from s2p_gym.models.state_encoder import StateEncoder
+StateEncoder.load(sys.argv[1]).save(sys.argv[2], half=True)" "$run" "$shipped" || exit 2
+  cp "$run/summary.json" "$run/log.csv" "$shipped/"
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
@@ -202,7 +208,8 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   if [ "$name" = state ]; then
     dataset+=-states extra+=(--observation state)
   else
-    extra+=(--latent-model "$out/encoders/$cell")
+    pixel_inputs "$cell"
+    extra+=(--latent-model "$results/encoders/$cell")
   fi
   # Each variant's inputs are made only where a run is left to train.
   if [[ " $* " == *" real+imagined "* ]]; then
@@ -257,9 +264,6 @@ for rung in "${rungs[@]}"; do
     done
     ;;
   2 | 3)
-    for cell in "${cells[@]}"; do
-      pixel_inputs "$cell"
-    done
     for ((count = 1; count <= seeds; count++)); do
       for cell in "${cells[@]}"; do
         variants=(real)

@@ -158,7 +158,7 @@ def test_the_multi_tensor_updates_are_the_per_parameter_arithmetic_and_survive_a
     for ours, loop in zip([nets[0], targets[0]], [nets[1], targets[1]], strict=True):
         for a, b in zip(ours.parameters(), loop.parameters(), strict=True):
             torch.testing.assert_close(a, b, rtol=0, atol=0)
-    # A checkpoint of the per-parameter loop resumes on the multi-tensor path, and back.
+    # A checkpoint of the per-parameter loop resumes on the multi-tensor path.
     tensors, meta = optimizer_to_tensors(optimizers[1], "opt")
     assert meta["param_groups"][0]["foreach"] is None
     optimizer_from_tensors(optimizers[0], "opt", tensors, meta)

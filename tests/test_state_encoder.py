@@ -1,6 +1,8 @@
 """The state encoder: the second representation the offline learners can train in on pixels."""
 
+import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ import torch
 
 from s2p_gym.cli import main
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.models.latent import LatentModel, LatentModelConfig
 from s2p_gym.models.state_encoder import (
     StateEncoder,
     StateEncoderArchitecture,
@@ -53,6 +56,16 @@ def test_the_encoder_reads_uint8_stacks_into_standardised_states_and_round_trips
     encoder.save(tmp_path / "encoder")
     loaded = StateEncoder.load(tmp_path / "encoder")
     torch.testing.assert_close(loaded.encode(stacks), encoder.encode(stacks), rtol=0, atol=0)
+    encoder.save(tmp_path / "half", half=True)  # the size to ship: the rounded model, in float32
+    halved = StateEncoder.load(tmp_path / "half")
+    assert next(halved.parameters()).dtype == torch.float32
+    weight = next(encoder.parameters())
+    torch.testing.assert_close(next(halved.parameters()), weight.half().float(), rtol=0, atol=0)
+    sizes = [
+        (tmp_path / name / "state_encoder.safetensors").stat().st_size
+        for name in ("encoder", "half")
+    ]
+    assert sizes[1] < 0.6 * sizes[0]
     with pytest.raises(ValueError, match="power of two"):
         StateEncoderConfig(image_size=24, state_dim=5)
 
@@ -72,7 +85,7 @@ def test_training_reads_the_state_better_than_at_the_start_and_keeps_its_files(
     header, rows = log[0], log[1:]
     assert [row[0] for row in rows] == ["1", "75", "150"] and "r2_4" in header
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["steps"] == 150 and summary["feature_dim"] == 5
+    assert summary["steps"] == 150 and summary["latent_dim"] == 5
     assert len(summary["holdout_r2"]) == 5
     assert summary["holdout_mse"] == pytest.approx(float(rows[-1][header.index("holdout_mse")]))
     split = json.loads((out / "split.json").read_text())
@@ -127,8 +140,12 @@ def test_features_are_each_frames_stack_encoded_once_and_cached(
     again = cached_features(tmp_path / "encoder", DATASET, tmp_path / "cache")
     assert again.folder == first.folder
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ValueError, match="train state-encoder"):
+    with pytest.raises(ValueError, match="holds no model.*train state-encoder"):
         cached_features(tmp_path / "empty", DATASET, tmp_path / "cache")
+    latent = LatentModelConfig(action_dim=1, image_size=16, feature_dim=8, z1_dim=2, z2_dim=4)
+    LatentModel(latent).save(tmp_path / "encoder")  # a latent model beside the encoder
+    with pytest.raises(ValueError, match="both a latent model and a state encoder"):
+        cached_features(tmp_path / "encoder", DATASET, tmp_path / "cache")
 
 
 def test_a_state_encoder_policy_acts_on_the_stacks_the_real_env_gives():
@@ -151,7 +168,9 @@ def test_a_state_encoder_policy_acts_on_the_stacks_the_real_env_gives():
         StateEncoderPolicy(encoder, make_algorithm("bc", (12,), 1, BCConfig(hidden=8)))
 
 
-def test_an_experiment_cell_runs_on_a_state_encoders_features(tmp_path, tiny_cartpole, monkeypatch):
+def test_an_experiment_cell_runs_on_a_state_encoders_features(
+    tmp_path, tiny_cartpole, monkeypatch, capsys
+):
     monkeypatch.setenv("S2P_GYM_FEATURE_CACHE", str(tmp_path / "cache"))
     small_encoder().save(tmp_path / "encoder")
     out = tmp_path / "cell"
@@ -163,3 +182,27 @@ def test_an_experiment_cell_runs_on_a_state_encoders_features(tmp_path, tiny_car
     assert summary["obs_shape"] == [5]
     assert summary["metadata"]["representation"] == "state encoder"
     assert "pretrained state encoder" in (out / "results.md").read_text()
+    # Another encoder saved in the same folder is another experiment: no seed mixes the two.
+    other = small_encoder()
+    with torch.no_grad():
+        next(other.parameters()).add_(1.0)
+    other.save(tmp_path / "encoder")
+    assert main([*args, "--seeds", "2", "--resume"]) == 2
+    assert "representation.sha256" in capsys.readouterr().err
+    # The report needs the record, not the model (a machine that only writes it).
+    shutil.rmtree(tmp_path / "encoder")
+    (out / "results.md").unlink()
+    assert main([*args, "--report-only"]) == 0
+    assert "pretrained state encoder" in (out / "results.md").read_text()
+
+
+def test_a_component_constant_over_the_scored_frames_has_no_r2(tiny_cartpole):
+    data = load_offline_data(DATASET, progress=False)
+    states = data.states.copy()
+    states[:, 4] = 0.25
+    data = dataclasses.replace(data, states=states)
+    encoder = small_encoder()
+    encoder.set_statistics(states)
+    scores = held_out_scores(encoder, data, np.arange(40))
+    assert np.isnan(scores["holdout_r2"][4]) and not np.isnan(scores["holdout_r2"][:4]).any()
+    assert scores["holdout_r2_min"] == pytest.approx(min(scores["holdout_r2"][:4]), abs=1e-4)

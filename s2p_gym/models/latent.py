@@ -38,10 +38,18 @@ from torch import nn
 
 from s2p_gym.checkpoint import config_from_dict, load_tensors, save_tensors
 
-__all__ = ["LATENT_FORMAT", "LatentArchitecture", "LatentModel", "LatentModelConfig", "conv_plan"]
+__all__ = [
+    "LATENT_FORMAT",
+    "LATENT_NAME",
+    "LatentArchitecture",
+    "LatentModel",
+    "LatentModelConfig",
+    "conv_plan",
+]
 
 LATENT_FORMAT = "s2p-latent-v1"
-_CHECKPOINT_NAME = "latent"
+LATENT_NAME = "latent"
+"""The model's files in a run folder: ``latent.safetensors`` and ``latent.json``."""
 _LEAKY_SLOPE = 0.2
 _MIN_STD = 1e-5
 
@@ -303,15 +311,15 @@ class LatentModel(nn.Module):
     def save(self, directory: str | os.PathLike) -> Path:
         """Writes ``latent.safetensors`` and ``latent.json`` into ``directory``."""
         meta = {"format": LATENT_FORMAT, "config": self.config.to_dict()}
-        return save_tensors(directory, _CHECKPOINT_NAME, self.state_dict(), meta)
+        return save_tensors(directory, LATENT_NAME, self.state_dict(), meta)
 
     @classmethod
     def load(cls, directory: str | os.PathLike, device: str | torch.device = "cpu") -> LatentModel:
         """Rebuilds a model saved by :meth:`save`, on ``device``, in eval mode."""
-        tensors, meta = load_tensors(directory, _CHECKPOINT_NAME)
+        tensors, meta = load_tensors(directory, LATENT_NAME)
         if meta.get("format") != LATENT_FORMAT:
             raise ValueError(
-                f"{Path(directory) / (_CHECKPOINT_NAME + '.json')} has format "
+                f"{Path(directory) / (LATENT_NAME + '.json')} has format "
                 f"{meta.get('format')!r}, expected {LATENT_FORMAT!r}."
             )
         model = cls(LatentModelConfig.from_dict(meta["config"]))

@@ -51,7 +51,7 @@ class StateEncoderArchitecture:
     """Frames per stack: three give velocities as differences (DrQ's and SLAC's choice)."""
     channels: int = 32
     """Channels of the first convolution; each stride-2 convolution after it doubles them
-    (at most 8x)."""
+    (at most 4x: the linear layer after the 4x4 map holds most of the weights)."""
     hidden: int = 256
     """Width of the hidden layer between the convolutions and the state."""
 
@@ -94,8 +94,8 @@ class StateEncoderConfig(StateEncoderArchitecture):
         return config_from_dict(cls, data, "state encoder config")
 
     @property
-    def feature_dim(self) -> int:
-        """Size of the feature the learners read: the state's."""
+    def latent_dim(self) -> int:
+        """Size of the feature the learners read (the state's), named as the latent model's."""
         return self.state_dim
 
 
@@ -111,7 +111,7 @@ class StateEncoder(nn.Module):
         while size > _SMALLEST_MAP:
             layers += [nn.Conv2d(channels_in, channels, 3, stride=2, padding=1), nn.ReLU()]
             channels_in, size = channels, size // 2
-            channels = min(2 * channels, 8 * config.channels)
+            channels = min(2 * channels, 4 * config.channels)
         self.convolutions = nn.Sequential(*layers)
         self.head = nn.Sequential(
             nn.Flatten(),
@@ -152,10 +152,15 @@ class StateEncoder(nn.Module):
         images = stacks.to(self.state_mean.device).float() / 127.5 - 1.0
         return self(images)
 
-    def save(self, directory: str | os.PathLike) -> Path:
-        """Writes ``state_encoder.safetensors`` and ``state_encoder.json`` into ``directory``."""
+    def save(self, directory: str | os.PathLike, half: bool = False) -> Path:
+        """Writes ``state_encoder.safetensors`` and ``state_encoder.json`` into ``directory``;
+        ``half``: the weights in float16, the size to ship in a repository (:meth:`load`
+        reads them back into float32: that rounded model is then the one every user runs)."""
+        tensors = self.state_dict()
+        if half:
+            tensors = {name: tensor.half() for name, tensor in tensors.items()}
         meta = {"format": STATE_ENCODER_FORMAT, "config": self.config.to_dict()}
-        return save_tensors(directory, STATE_ENCODER_NAME, self.state_dict(), meta)
+        return save_tensors(directory, STATE_ENCODER_NAME, tensors, meta)
 
     @classmethod
     def load(cls, directory: str | os.PathLike, device: str | torch.device = "cpu") -> StateEncoder:

@@ -59,6 +59,7 @@ from s2p_gym.offline.latent_features import (
     LatentData,
     cached_features,
     load_representation,
+    representation_identity,
     representation_kind,
 )
 from s2p_gym.offline.train import (
@@ -419,7 +420,7 @@ def _results_markdown(config: ExperimentConfig, variants: dict[str, dict]) -> st
             "end by the critic, not the paper's pretrained SLAC latent model, so scores are "
             "comparable in trend rather than to the decimal."
         )
-    elif representation_kind(config.latent_model) == "state encoder":
+    elif _recorded_representation_kind(config) == "state encoder":
         protocol = (
             f"on the states the pretrained state encoder {config.latent_model} reads from each "
             "frame stack (features encoded once)."
@@ -452,9 +453,7 @@ def _train_or_reuse(
         "transitions": len(source) if hasattr(source, "__len__") else None,
         "experiment": str(config.out_dir()),
         "latent_model": config.latent_model,
-        "representation": None
-        if config.latent_model is None
-        else representation_kind(config.latent_model),
+        "representation": _recorded_representation_kind(config),
         "observation": config.observation,
     }
     if evaluator is None and config.observation == "state":
@@ -563,7 +562,10 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 "skipped, interrupted ones resume), or choose another --out."
             )
         saved_record = json.loads(record.read_text())
-        saved, asked = _flat_settings(saved_record), _flat_settings(asdict(config))
+        asked_record = _record(config)
+        if "representation" not in saved_record:  # recorded before the weights' hash was
+            saved_record["representation"] = asked_record["representation"]
+        saved, asked = _flat_settings(saved_record), _flat_settings(asked_record)
         for name, readers in VARIANT_DATASETS.items():
             if not set(readers) & set(saved_record["variants"]):
                 saved.pop(name, None), asked.pop(name, None)
@@ -579,16 +581,35 @@ def _start_experiment(config: ExperimentConfig) -> Path:
                 "its own settings (experiment.json), or choose another --out."
             )
         # What the folder holds: every variant and seed ever asked.
-        grown = json.loads(json.dumps(asdict(config)))
+        grown = json.loads(json.dumps(asked_record))
         grown["variants"] = list(dict.fromkeys([*saved_record["variants"], *config.variants]))
         grown["seeds"] = max(saved_record["seeds"], config.seeds)
         if grown != saved_record:
             write_json(record, grown)
     else:
         out.mkdir(parents=True, exist_ok=True)
-        write_json(record, asdict(config))
+        write_json(record, _record(config))
     distributed.barrier()
     return out
+
+
+def _record(config: ExperimentConfig) -> dict[str, Any]:
+    """``experiment.json``: the settings, and the identity of the representation the learners
+    read (its kind and weights' hash: a model retrained in the same folder is another one)."""
+    representation = None
+    if config.latent_model is not None:
+        representation = representation_identity(config.latent_model)
+    return {**asdict(config), "representation": representation}
+
+
+def _recorded_representation_kind(config: ExperimentConfig) -> str | None:
+    """The representation's kind as the experiment recorded it (its folder may be gone from
+    a machine that only writes the report), else as its folder says."""
+    if config.latent_model is None:
+        return None
+    record = config.out_dir() / "experiment.json"
+    recorded = json.loads(record.read_text()).get("representation") if record.is_file() else None
+    return recorded["kind"] if recorded else representation_kind(config.latent_model)
 
 
 def run_experiment(

@@ -16,7 +16,8 @@ encoded the same way: each holds real context frames followed by the generator's
 actions between them.
 
 The cache is one folder per pair, ``<cache>/<dataset name>/<model digest>-<build digest>/``
-holding ``features.safetensors`` (``(F, latent_dim)`` float32, frames in the loader's order)
+holding ``features.safetensors`` (``(F, D)`` float32, D the representation's
+``config.latent_dim``, frames in the loader's order)
 and ``features.json`` (what made it). The model digest is the SHA-256 of its weights file; the
 build digest is that of the dataset's Minari metadata (id, episode and step counts, its
 requirements with the simulator versions), so a rebuilt dataset or a retrained model never
@@ -39,7 +40,7 @@ from tqdm import tqdm
 from s2p_gym.checkpoint import load_tensors, save_tensors
 from s2p_gym.data.loader import OfflineData, build_identity, load_offline_data, open_dataset
 from s2p_gym.devices import resolve_device
-from s2p_gym.models.latent import LatentModel
+from s2p_gym.models.latent import LATENT_NAME, LatentModel
 from s2p_gym.models.state_encoder import STATE_ENCODER_NAME, StateEncoder
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "encode_episodes",
     "encode_stacks",
     "load_representation",
+    "representation_identity",
     "representation_kind",
 ]
 
@@ -61,7 +63,6 @@ CACHE_VARIABLE = "S2P_GYM_FEATURE_CACHE"
 _NAME = "features"
 _EPISODES_PER_BATCH = 16
 _STACKS_PER_BATCH = 256
-_LATENT_NAME = "latent"  # LatentModel.save's files: latent.safetensors, latent.json
 
 Representation = LatentModel | StateEncoder
 """What the learners can train in on pixels: the latent model or the state encoder."""
@@ -69,7 +70,7 @@ Representation = LatentModel | StateEncoder
 
 @dataclass
 class LatentFeatures:
-    """Per-frame latent features of a dataset: ``features (F, latent_dim)`` in the order of
+    """Per-frame features of a dataset: ``features (F, latent_dim)`` in the order of
     :class:`~s2p_gym.data.loader.OfflineData`'s frames, and the cache folder they came from."""
 
     features: np.ndarray
@@ -86,7 +87,8 @@ class LatentData:
     ``latent``/``next_latent`` ``(B, D)`` float32 where pixel batches hold ``pixels``, and
     the rest of :meth:`OfflineData.batch`'s entries; two of them (real and augmented) mix in
     a :class:`~s2p_gym.data.mixing.MixedSampler` like pixel data. The features already carry
-    the episode's history (the filter), so ``frame_stack`` is ignored."""
+    the frame's history (the latent model's filter, the state encoder's stack), so
+    ``frame_stack`` is ignored."""
 
     frames_chw = None  # no pixels: what MixedSampler checks before mixing two sources
 
@@ -187,7 +189,7 @@ def _weights_file(model_dir: Path) -> Path:
     neither kind (or both)."""
     found = [
         model_dir / f"{name}.safetensors"
-        for name in (_LATENT_NAME, STATE_ENCODER_NAME)
+        for name in (LATENT_NAME, STATE_ENCODER_NAME)
         if (model_dir / f"{name}.json").is_file()
     ]
     if len(found) != 1:
@@ -203,6 +205,15 @@ def representation_kind(model_dir: str | os.PathLike) -> str:
     """``"latent model"`` or ``"state encoder"``: what ``model_dir`` holds."""
     is_encoder = _weights_file(Path(model_dir)).name.startswith(STATE_ENCODER_NAME)
     return "state encoder" if is_encoder else "latent model"
+
+
+def representation_identity(model_dir: str | os.PathLike) -> dict[str, str]:
+    """What ``model_dir`` holds and the SHA-256 of its weights: an experiment records it, so
+    that no seed of it trains on another model saved under the same folder."""
+    return {
+        "kind": representation_kind(model_dir),
+        "sha256": _sha256(_weights_file(Path(model_dir))),
+    }
 
 
 def load_representation(
@@ -227,7 +238,7 @@ def encode_stacks(encoder: StateEncoder, data: OfflineData, progress: bool = Tru
             f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
         )
     frames = np.arange(len(data.episode_start))
-    features = np.empty((len(frames), encoder.config.feature_dim), np.float32)
+    features = np.empty((len(frames), encoder.config.latent_dim), np.float32)
     chunks = np.array_split(frames, max(1, -(-len(frames) // _STACKS_PER_BATCH)))
     with torch.no_grad():
         for chunk in tqdm(chunks, desc="encoding frames", unit="batch", disable=not progress):
@@ -272,7 +283,7 @@ def cached_features(
         "model_sha256": model_digest,
         "build_sha256": build,
         "frames": len(features),
-        "feature_dim": int(features.shape[1]),
+        "latent_dim": int(features.shape[1]),
     }
     save_tensors(folder, _NAME, {"features": torch.from_numpy(features)}, meta)
     return LatentFeatures(features, folder)
@@ -321,10 +332,10 @@ class StateEncoderPolicy:
     :func:`encode_stacks` caches for the data (``evaluate_policy(..., frame_stack=k)``)."""
 
     def __init__(self, encoder: StateEncoder, learner) -> None:
-        if learner.obs_shape != (encoder.config.feature_dim,):
+        if learner.obs_shape != (encoder.config.latent_dim,):
             raise ValueError(
                 f"The learner reads observations {learner.obs_shape}; the state encoder gives "
-                f"({encoder.config.feature_dim},)."
+                f"({encoder.config.latent_dim},)."
             )
         self.encoder, self.learner = encoder.eval(), learner
 

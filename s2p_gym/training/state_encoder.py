@@ -53,6 +53,7 @@ TRAINER = "trainer"
 HOLDOUT_FRAMES = 2048
 """Held-out frames scored at each checkpoint (the same ones every time, spread evenly)."""
 _SCORE_BATCH = 256
+_CONSTANT_VARIANCE = 1e-12  # of a standardised component: it did not move over the frames
 
 
 @dataclass
@@ -99,7 +100,9 @@ def episode_frames(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def held_out_scores(encoder: StateEncoder, data: OfflineData, frames: np.ndarray) -> dict:
-    """The standardised squared error over ``frames`` and each state component's R^2."""
+    """The standardised squared error over ``frames`` and each state component's R^2 (NaN
+    for a component constant over ``frames``, which has no variance to explain; the mean and
+    the lowest leave it out)."""
     was_training = encoder.training
     encoder.eval()
     predictions = []
@@ -113,22 +116,28 @@ def held_out_scores(encoder: StateEncoder, data: OfflineData, frames: np.ndarray
     )
     target = target.cpu().double()
     squared = (predicted - target) ** 2
-    variance = target.var(0, unbiased=False).clamp_min(1e-12)
-    r2 = 1.0 - squared.mean(0) / variance
+    variance = target.var(0, unbiased=False)
+    moving = variance > _CONSTANT_VARIANCE
+    r2 = torch.where(
+        moving, 1.0 - squared.mean(0) / variance.clamp_min(_CONSTANT_VARIANCE), float("nan")
+    )
     return {
         "holdout_mse": float(squared.mean()),
-        "holdout_r2_mean": float(r2.mean()),
-        "holdout_r2_min": float(r2.min()),
+        "holdout_r2_mean": float(r2[moving].mean()) if moving.any() else float("nan"),
+        "holdout_r2_min": float(r2[moving].min()) if moving.any() else float("nan"),
         "holdout_r2": [round(float(value), 4) for value in r2],
     }
 
 
-def _write_checkpoint(folder: Path, model, optimizer, step: int, config, rng, device) -> None:
+def _write_checkpoint(
+    folder: Path, model, optimizer, step: int, loss: float, config, rng, device
+) -> None:
     tensors = module_to_tensors(model, "model")
     optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
     random_tensors, random_meta = random_state(device, rng)
     meta = {
         "step": step,
+        "loss": loss,
         "model": model.config.to_dict(),
         "optimizer": optimizer_meta,
         "config": config,
@@ -165,7 +174,7 @@ def train(config: StateEncoderTrainConfig) -> dict:
     model.set_statistics(data.states[train_frames])
     model = model.to(run.device)
     optimizer = torch.optim.Adam(model.parameters(), config.lr)
-    initial = 0
+    initial, loss = 0, float("nan")
     rng = np.random.default_rng([config.seed, 0])  # the batches
     if run.checkpoint is not None:
         tensors, saved = load_tensors(run.checkpoint, TRAINER)
@@ -177,12 +186,13 @@ def train(config: StateEncoderTrainConfig) -> dict:
         model.load_state_dict(module_state_from_tensors(tensors, "model"))
         optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
         restore_random_state(tensors, saved, run.device, rng)
-        initial = saved["step"]
+        initial, loss = saved["step"], saved["loss"]
     run.distribute([optimizer], config.seed, initial)
     if run.is_main:
         split = {"dataset": config.dataset, "holdout_episode_starts": holdout_starts.tolist()}
         write_json(run.out / "split.json", split)
-    loss, scores = float("nan"), {}
+    # A resumed run with no step left reports the scores of the model it holds.
+    scores = held_out_scores(model, data, holdout) if initial >= config.steps else {}
     for step in run.steps(config.steps, initial=initial):
         frames = distributed.shard(
             train_frames[rng.integers(0, len(train_frames), config.batch_size)]
@@ -201,8 +211,8 @@ def train(config: StateEncoderTrainConfig) -> dict:
             scores = held_out_scores(model, data, holdout)
             run.save_checkpoint(
                 step,
-                lambda folder, step=step: _write_checkpoint(
-                    folder, model, optimizer, step, asdict(config), rng, run.device
+                lambda folder, step=step, loss=loss: _write_checkpoint(
+                    folder, model, optimizer, step, loss, asdict(config), rng, run.device
                 ),
             )
             model.save(run.out)
@@ -214,4 +224,4 @@ def train(config: StateEncoderTrainConfig) -> dict:
                 f"(standardised), R^2 mean {scores['holdout_r2_mean']:.3f}, "
                 f"lowest {scores['holdout_r2_min']:.3f}"
             )
-    return run.finish({"loss": loss, **scores, "feature_dim": model_config.feature_dim})
+    return run.finish({"loss": loss, **scores, "latent_dim": model_config.latent_dim})
