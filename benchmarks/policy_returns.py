@@ -6,7 +6,8 @@ SAC's evaluations during training reset with seeds ``10_000 + step`` and its fin
 far from both, so a policy cannot have been picked on them.
 
     python benchmarks/policy_returns.py --json benchmarks/results/policy_returns.json
-    python benchmarks/policy_returns.py --tasks cheetah-run --policy runs/sac/cheetah-run/policy/expert
+    python benchmarks/policy_returns.py --tasks cheetah-run \
+        --policy runs/sac/cheetah-run/policy/expert
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from s2p_gym.devices import cpu_description
 from s2p_gym.io import write_json
 from s2p_gym.models.actor_critic import load_actor
 from s2p_gym.policies.sac import evaluate
-from s2p_gym.tasks import TASKS, get_task
+from s2p_gym.tasks import get_task
 
 SHIPPED = Path(__file__).resolve().parents[1] / "s2p_gym" / "policies" / "shipped"
 TARGET_SHARE = 0.9
@@ -29,8 +30,10 @@ TARGET_SHARE = 0.9
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--tasks", nargs="*", help="tasks of the table (default: every shipped one)")
-    parser.add_argument("--policy", type=Path, help="a policy's path stem instead of the shipped expert (one task)")
+    parser.add_argument("--tasks", nargs="*", help="tasks (default: every shipped policy's)")
+    parser.add_argument(
+        "--policy", type=Path, help="a policy's path stem instead of the shipped expert (one task)"
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=7_000_000, help="first episode seed")
     parser.add_argument("--json", type=Path, help="where the figures go")
@@ -54,7 +57,9 @@ def main() -> None:
             "line_90": line,
             "meets_line": None if line is None else bool(np.mean(returns) >= line),
         }
-        share = "" if spec.expert_score is None else f" ({np.mean(returns) / spec.expert_score:.0%} of the paper's)"
+        share = ""
+        if spec.expert_score is not None:
+            share = f" ({np.mean(returns) / spec.expert_score:.0%} of the paper's)"
         print(
             f"{name:<20} {np.mean(returns):7.1f} +- {np.std(returns):5.1f}{share}; "
             f"90 % line {line if line is None else round(line, 1)}"
