@@ -1,4 +1,4 @@
-"""The shipped behaviour policies on episode seeds that neither their training nor their
+r"""The shipped behaviour policies on episode seeds that neither their training nor their
 selection used: deterministic returns beside the paper's expert score and its 90 % line.
 
 SAC's evaluations during training reset with seeds ``10_000 + step`` and its final score with
