@@ -280,6 +280,12 @@ def _report_demo(report: dict, _config: Any) -> None:
 
 
 def _report_sac(summary: dict, _config: Any) -> None:
+    if summary.get("stopped"):
+        print(
+            f"{summary['task']}: stopped at step {summary['steps']} of "
+            f"{summary['total_steps']}; the same command with --resume continues it"
+        )
+        return
     print(
         f"{summary['task']}: expert return {summary['expert_return_mean']:.1f} "
         f"+- {summary['expert_return_std']:.1f} (paper {summary['paper_expert_score']})"

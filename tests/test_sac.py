@@ -167,3 +167,20 @@ def test_the_multi_tensor_updates_are_the_per_parameter_arithmetic_and_survive_a
         optimizers[0].state_dict()["state"][0]["exp_avg"],
         optimizers[1].state_dict()["state"][0]["exp_avg"],
     )
+
+
+def test_a_run_out_of_time_stops_between_episodes_and_resumes_bit_for_bit(tmp_path):
+    straight = tiny_config(tmp_path / "straight", checkpoint_every=1000)
+    train(straight)
+    cut = tiny_config(tmp_path / "cut", checkpoint_every=1000)
+    cut.run.max_minutes = 1e-9  # out of time at once: the first episode end is the stop
+    stopped = train(cut)
+    episode = 125  # cartpole-swingup: 1000 physics steps at action repeat 8
+    assert stopped["stopped"] and stopped["steps"] == episode
+    assert not (tmp_path / "cut" / "sac" / "policy" / "expert.json").exists()
+    train(tiny_config(tmp_path / "cut", checkpoint_every=1000, resume=True))
+    for name in ("expert", "snapshot_0000200", "snapshot_0000250"):
+        ours, _ = load_actor(tmp_path / "cut" / "sac" / "policy" / name)
+        reference, _ = load_actor(tmp_path / "straight" / "sac" / "policy" / name)
+        for a, b in zip(ours.parameters(), reference.parameters(), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)

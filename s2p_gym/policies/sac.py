@@ -16,9 +16,11 @@ The run folder is the shared one of :class:`~s2p_gym.training.run.Run`. A checkp
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import tempfile
+import time
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -295,9 +297,13 @@ def train(config: SACConfig) -> dict:
     import gymnasium as gym
 
     spec = get_task(config.task)
-    run = Run(
-        config.run.filled(task=spec.name), f"SAC {spec.name}", CHECKPOINT_MARKER, autocasts=False
-    )
+    # --max-minutes stops the run at the first episode end after the time is up, not at any
+    # step: a checkpoint between episodes resumes bit for bit (the next episode's reset is
+    # the uninterrupted run's), one inside an episode could not restore the simulator's state.
+    minutes = config.run.max_minutes
+    run_config = dataclasses.replace(config.run.filled(task=spec.name), max_minutes=None)
+    run = Run(run_config, f"SAC {spec.name}", CHECKPOINT_MARKER, autocasts=False)
+    deadline = None if minutes is None else time.perf_counter() + 60 * minutes
     env = gym.make(spec.env_id, obs_type="state")
     state_dim, action_dim = spec.state_dim, env.action_space.shape[0]
     torch.manual_seed(config.seed)
@@ -317,8 +323,8 @@ def train(config: SACConfig) -> dict:
             weights.with_suffix(".json").unlink(missing_ok=True)
     schedule = snapshot_schedule(config)
 
-    state, _ = env.reset(seed=config.seed + episodes)  # a resumed run starts a fresh episode
-    episode_return, last_return, losses = 0.0, float("nan"), {}
+    state, _ = env.reset(seed=config.seed + episodes)  # checkpoints lie between episodes
+    episode_return, last_return, losses, out_of_time = 0.0, float("nan"), {}, False
     for step in run.steps(config.total_steps, initial=resumed_step):
         done = step - 1  # steps finished before this one
         if done in schedule:
@@ -336,12 +342,13 @@ def train(config: SACConfig) -> dict:
             episodes += 1
             last_return, episode_return = episode_return, 0.0
             state, _ = env.reset(seed=config.seed + episodes)
+            out_of_time = deadline is not None and time.perf_counter() >= deadline
         if step >= config.learning_starts:
             losses = learner.update(buffer.sample(config.batch_size, rng))
         if step % 1000 == 0:
             run.postfix(ret=last_return, **losses)
 
-        final = run.final_step
+        final = run.final_step or out_of_time
         if step % config.eval_every == 0 or final:
             returns = evaluate(learner.actor, spec.env_id, config.eval_episodes, 10_000 + step)
             run.log(
@@ -358,7 +365,12 @@ def train(config: SACConfig) -> dict:
             run.save_checkpoint(
                 step, partial(_write_checkpoint, config, learner, buffer, rng, counters)
             )
+        if out_of_time and step < config.total_steps:
+            run.write(f"SAC {spec.name}: stopped at step {step}, after {minutes:g} min.")
+            break
     env.close()
+    if out_of_time and step < config.total_steps:  # no expert: the run is not done
+        return run.finish({"task": spec.name, "total_steps": config.total_steps, "stopped": True})
     return run.finish(_write_policy_card(config, learner, policy))
 
 
