@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 from tiny_models import tiny_dynamics, tiny_generator, tiny_offline_data
 
 from s2p_gym import augment as augment_module
+from s2p_gym import zoo
 from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
 from s2p_gym.data import versions
 from s2p_gym.data.build import BuildConfig, build_dataset
@@ -132,7 +133,8 @@ def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(
     assert augmented.spec.dataset_id == "s2p/cartpole-swingup-random-states-s2p-v0"
     assert minari.load_dataset(STATES).total_steps == 250  # its source, states only
     assert load_offline_data(augmented, progress=False).synthetic.sum() == 250
-    with pytest.raises(FileNotFoundError, match="--states-only"):  # no walker-run models
+    monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")  # a task without models
+    with pytest.raises(FileNotFoundError, match="--states-only"):
         minari.load_dataset("s2p/walker-run-random-states-s2p", download=True)
 
 

@@ -426,12 +426,16 @@ def test_download_true_builds_a_missing_dataset_as_the_cli_does(
         np.testing.assert_array_equal(ours.actions, theirs.actions)
 
 
-def test_download_true_names_the_command_for_ids_that_need_models(minari_root):
+def test_download_true_names_the_command_for_ids_that_need_models(
+    minari_root, tmp_path, monkeypatch
+):
     from s2p_gym import zoo
-    from s2p_gym.tasks import TASKS
 
-    # A task the zoo has no models for (with them, download=True augments: the test above).
-    task = next(t for t, spec in TASKS.items() if not spec.zero_shot and not zoo.has_entry(t))
+    # A task the zoo has no models for (with them, download=True augments: the test above);
+    # here no zoo ships any.
+    monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")
+    monkeypatch.delenv(zoo.ZOO_PATH_VARIABLE, raising=False)
+    task = "finger-spin"
     with pytest.raises(FileNotFoundError, match=f"s2p-gym augment --dataset s2p/{task}-mixed"):
         minari.load_dataset(f"s2p/{task}-mixed-s2p", download=True)
     with pytest.raises(FileNotFoundError, match="zero-shot cheetah-jump"):

@@ -318,8 +318,10 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(
     assert minari.load_dataset("s2p/reacher-easy-random").total_steps == 250  # its source
     episode = next(augmented.iterate_episodes())
     assert episode.infos["synthetic"][-1] and episode.observations["pixels"].shape[1] == SIZE
+    # A task whose models the zoo lacks (here none ship: only this test's zoo is looked in).
+    monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")
     with pytest.raises(FileNotFoundError, match="s2p-gym augment"):
-        minari.load_dataset("s2p/finger-spin-random-s2p", download=True)  # not in the zoo
+        minari.load_dataset("s2p/finger-spin-random-s2p", download=True)
 
 
 def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
