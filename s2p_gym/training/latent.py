@@ -24,16 +24,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from s2p_gym.checkpoint import (
-    load_tensors,
-    module_state_from_tensors,
-    module_to_tensors,
-    optimizer_from_tensors,
-    optimizer_to_tensors,
-    random_state,
-    restore_random_state,
-    save_tensors,
-)
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import pair_targets, split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
@@ -41,12 +31,16 @@ from s2p_gym.devices import autocast
 from s2p_gym.io import write_json
 from s2p_gym.models.latent import LatentArchitecture, LatentModel, LatentModelConfig
 from s2p_gym.training import distributed
-from s2p_gym.training.run import Run, RunConfig
+from s2p_gym.training.run import (
+    TRAINER,
+    Run,
+    RunConfig,
+    read_trainer_checkpoint,
+    write_trainer_checkpoint,
+)
 
 __all__ = ["LatentTrainConfig", "SequenceSampler", "train"]
 
-TRAINER = "trainer"
-"""Name of a checkpoint's files, ``trainer.safetensors``/``.json``: model, optimiser, step."""
 HOLDOUT_SEQUENCES = 32
 """Held-out windows scored at each checkpoint (the same ones every time)."""
 
@@ -169,20 +163,6 @@ def _save_strip(path: Path, real: np.ndarray, decoded: np.ndarray, frames: int) 
     Image.fromarray(np.concatenate(rows, axis=0)).save(path)
 
 
-def _write_checkpoint(folder: Path, model, optimizer, step: int, config, rng, device) -> None:
-    tensors = module_to_tensors(model, "model")
-    optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
-    random_tensors, random_meta = random_state(device, rng)
-    meta = {
-        "step": step,
-        "model": model.config.to_dict(),
-        "optimizer": optimizer_meta,
-        "config": config,
-        **random_meta,
-    }
-    save_tensors(folder, TRAINER, tensors | optimizer_tensors | random_tensors, meta)
-
-
 def train(config: LatentTrainConfig) -> dict:
     """Trains the latent model of ``config`` in ``config.run.out`` (or resumes it); returns the
     summary (also in ``summary.json``)."""
@@ -208,15 +188,9 @@ def train(config: LatentTrainConfig) -> dict:
     initial = 0
     rng = np.random.default_rng([config.seed, 0])  # the batches
     if run.checkpoint is not None:
-        tensors, saved = load_tensors(run.checkpoint, TRAINER)
-        if saved["model"] != model_config.to_dict():
-            raise ValueError(
-                f"Cannot resume {run.out}: its latent model is {saved['model']}, these "
-                f"arguments build {model_config.to_dict()}. Pass the run's own arguments."
-            )
-        model.load_state_dict(module_state_from_tensors(tensors, "model"))
-        optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
-        restore_random_state(tensors, saved, run.device, rng)
+        saved = read_trainer_checkpoint(
+            run.checkpoint, model, optimizer, rng, run.device, "latent model"
+        )
         initial = saved["step"]
     run.distribute([optimizer], config.seed, initial)
     if run.is_main:
@@ -239,7 +213,7 @@ def train(config: LatentTrainConfig) -> dict:
             scores, (real, decoded) = held_out_scores(model, holdout_images, holdout_actions)
             run.save_checkpoint(
                 step,
-                lambda folder, step=step: _write_checkpoint(
+                lambda folder, step=step: write_trainer_checkpoint(
                     folder, model, optimizer, step, asdict(config), rng, run.device
                 ),
             )

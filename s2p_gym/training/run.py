@@ -29,6 +29,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from s2p_gym.checkpoint import (
+    load_tensors,
+    module_state_from_tensors,
+    module_to_tensors,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    random_state,
+    restore_random_state,
+    save_tensors,
+)
 from s2p_gym.config import ComputeConfig
 from s2p_gym.devices import resolve_compute, resolve_device
 from s2p_gym.io import append_csv_row, process_alive, write_json, writer_pid
@@ -322,3 +332,36 @@ def latest_checkpoint(out: str | os.PathLike, marker: str) -> Path | None:
             if step is not None and (path / marker).is_file():
                 complete.append((step, path))
     return max(complete)[1] if complete else None
+
+
+TRAINER = "trainer"
+"""Name of a trainer checkpoint's files, ``trainer.safetensors``/``.json``: model, optimiser,
+step, random streams (:func:`write_trainer_checkpoint`)."""
+
+
+def write_trainer_checkpoint(
+    folder: Path, model, optimizer, step: int, config: dict, rng, device, **extra: Any
+) -> None:
+    """One model and its optimiser in ``folder``: weights, optimiser state, both random
+    streams, the step, the model's config, the run's ``config`` and ``extra`` figures."""
+    tensors = module_to_tensors(model, "model")
+    optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
+    random_tensors, random_meta = random_state(device, rng)
+    meta = {"step": step, **extra, "model": model.config.to_dict(), "optimizer": optimizer_meta}
+    meta |= {"config": config, **random_meta}
+    save_tensors(folder, TRAINER, tensors | optimizer_tensors | random_tensors, meta)
+
+
+def read_trainer_checkpoint(checkpoint: Path, model, optimizer, rng, device, what: str) -> dict:
+    """Restores what :func:`write_trainer_checkpoint` wrote into ``model``, ``optimizer`` and
+    ``rng``; returns its metadata. Refuses a checkpoint of another model (``what`` names it)."""
+    tensors, saved = load_tensors(checkpoint, TRAINER)
+    if saved["model"] != model.config.to_dict():
+        raise ValueError(
+            f"Cannot resume {checkpoint.parent.parent}: its {what} is {saved['model']}, these "
+            f"arguments build {model.config.to_dict()}. Pass the run's own arguments."
+        )
+    model.load_state_dict(module_state_from_tensors(tensors, "model"))
+    optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
+    restore_random_state(tensors, saved, device, rng)
+    return saved

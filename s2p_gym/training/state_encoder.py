@@ -18,22 +18,11 @@ The run folder (:class:`~s2p_gym.training.run.Run`) holds ``checkpoints/step_<N>
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from s2p_gym.checkpoint import (
-    load_tensors,
-    module_state_from_tensors,
-    module_to_tensors,
-    optimizer_from_tensors,
-    optimizer_to_tensors,
-    random_state,
-    restore_random_state,
-    save_tensors,
-)
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import split_episodes
 from s2p_gym.data.loader import OfflineData, load_offline_data
@@ -44,12 +33,16 @@ from s2p_gym.models.state_encoder import (
     StateEncoderConfig,
 )
 from s2p_gym.training import distributed
-from s2p_gym.training.run import Run, RunConfig
+from s2p_gym.training.run import (
+    TRAINER,
+    Run,
+    RunConfig,
+    read_trainer_checkpoint,
+    write_trainer_checkpoint,
+)
 
 __all__ = ["StateEncoderTrainConfig", "held_out_scores", "train"]
 
-TRAINER = "trainer"
-"""Name of a checkpoint's files, ``trainer.safetensors``/``.json``: model, optimiser, step."""
 HOLDOUT_FRAMES = 2048
 """Held-out frames scored at each checkpoint (the same ones every time, spread evenly)."""
 _SCORE_BATCH = 256
@@ -129,23 +122,6 @@ def held_out_scores(encoder: StateEncoder, data: OfflineData, frames: np.ndarray
     }
 
 
-def _write_checkpoint(
-    folder: Path, model, optimizer, step: int, loss: float, config, rng, device
-) -> None:
-    tensors = module_to_tensors(model, "model")
-    optimizer_tensors, optimizer_meta = optimizer_to_tensors(optimizer, "opt")
-    random_tensors, random_meta = random_state(device, rng)
-    meta = {
-        "step": step,
-        "loss": loss,
-        "model": model.config.to_dict(),
-        "optimizer": optimizer_meta,
-        "config": config,
-        **random_meta,
-    }
-    save_tensors(folder, TRAINER, tensors | optimizer_tensors | random_tensors, meta)
-
-
 def train(config: StateEncoderTrainConfig) -> dict:
     """Trains the state encoder of ``config`` in its run folder (or resumes it); returns the
     summary (also in ``summary.json``)."""
@@ -177,15 +153,9 @@ def train(config: StateEncoderTrainConfig) -> dict:
     initial, loss = 0, float("nan")
     rng = np.random.default_rng([config.seed, 0])  # the batches
     if run.checkpoint is not None:
-        tensors, saved = load_tensors(run.checkpoint, TRAINER)
-        if saved["model"] != model_config.to_dict():
-            raise ValueError(
-                f"Cannot resume {run.out}: its encoder is {saved['model']}, these arguments "
-                f"build {model_config.to_dict()}. Pass the run's own arguments."
-            )
-        model.load_state_dict(module_state_from_tensors(tensors, "model"))
-        optimizer_from_tensors(optimizer, "opt", tensors, saved["optimizer"])
-        restore_random_state(tensors, saved, run.device, rng)
+        saved = read_trainer_checkpoint(
+            run.checkpoint, model, optimizer, rng, run.device, "encoder"
+        )
         initial, loss = saved["step"], saved["loss"]
     run.distribute([optimizer], config.seed, initial)
     if run.is_main:
@@ -211,8 +181,8 @@ def train(config: StateEncoderTrainConfig) -> dict:
             scores = held_out_scores(model, data, holdout)
             run.save_checkpoint(
                 step,
-                lambda folder, step=step, loss=loss: _write_checkpoint(
-                    folder, model, optimizer, step, loss, asdict(config), rng, run.device
+                lambda folder, step=step, loss=loss: write_trainer_checkpoint(
+                    folder, model, optimizer, step, asdict(config), rng, run.device, loss=loss
                 ),
             )
             model.save(run.out)
