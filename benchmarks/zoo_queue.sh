@@ -10,13 +10,16 @@
 # so the same command continues after an interruption. Fixed step counts (not minutes) keep a
 # resumed run the run that was not interrupted. Environment: KIND (mixed), GENERATOR_STEPS
 # (2000), EVAL_SEED (1000), EVAL_STEPS (2500), GENERATOR (a generator run to reuse instead of
-# training one, e.g. walker-walk's for walker-run).
+# training one, e.g. walker-walk's for walker-run), FLOOR_MAPS (1: the camera the tracking
+# view follows as an input, docs/design.md "Floor maps"; for walker and cheetah).
 set -euo pipefail
 out=${1:?usage: zoo_queue.sh OUT TASK [TASK ...]}
 shift
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1
 S2P="python -m s2p_gym"
 kind=${KIND:-mixed} steps=${GENERATOR_STEPS:-2000}
+floor_flag=""
+[[ "${FLOOR_MAPS:-0}" == 1 ]] && floor_flag="--floor-maps"
 eval_seed=${EVAL_SEED:-1000} eval_steps=${EVAL_STEPS:-2500}
 eval_data="$out/unseen-datasets"
 resume_if() { [[ -d "$1/checkpoints" ]] && echo --resume || true; }
@@ -36,7 +39,7 @@ for task in "$@"; do
       --pose-maps --image-encoder --image-skips --pe-frequencies 6 \
       --adversarial-weight 0 --l1-weight 0 --l2-weight 10 \
       --checkpoint-every 250 --sample-every 250 --holdout-eval-episodes 2 --threads 1 \
-      $(resume_if "$run/generator")
+      $floor_flag $(resume_if "$run/generator")
   fi
   [[ -f "$run/held_out.json" ]] ||
     $S2P evaluate generator --checkpoint "$generator" --dataset "$dataset" --max-episodes 5 \
