@@ -148,6 +148,24 @@ def test_features_are_each_frames_stack_encoded_once_and_cached(
         cached_features(tmp_path / "encoder", DATASET, tmp_path / "cache")
 
 
+def test_both_representations_refuse_frames_they_were_not_trained_on(tiny_cartpole):
+    from s2p_gym.offline.latent_features import encode_episodes, encode_stacks
+
+    data = load_offline_data(DATASET, progress=False).resized(32)  # the models read 16 px
+    latent = LatentModel(
+        LatentModelConfig(action_dim=1, image_size=16, feature_dim=8, z1_dim=2, z2_dim=4)
+    )
+    with pytest.raises(ValueError, match=r"The state encoder reads 16 px.*data.resized\(16\)"):
+        encode_stacks(small_encoder(), data, progress=False)
+    with pytest.raises(ValueError, match=r"The latent model reads 16 px.*data.resized\(16\)"):
+        encode_episodes(latent, data, progress=False)
+    states_only = dataclasses.replace(data, frames_chw=None)
+    with pytest.raises(ValueError, match="states only; the state encoder reads pixels"):
+        encode_stacks(small_encoder(), states_only, progress=False)
+    with pytest.raises(ValueError, match="states only; the latent model reads pixels"):
+        encode_episodes(latent, states_only, progress=False)
+
+
 def test_a_state_encoder_policy_acts_on_the_stacks_the_real_env_gives():
     from s2p_gym.offline.algorithms import BCConfig, make_algorithm
     from s2p_gym.offline.evaluation import evaluate_policy

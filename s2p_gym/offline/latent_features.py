@@ -149,17 +149,21 @@ def build_digest(dataset) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 
+def _check_frames(data: OfflineData, size: int, reader: str) -> None:
+    """Raises unless ``data`` holds frames of ``size`` px, the size ``reader`` was trained on."""
+    if data.frames_chw is None:
+        raise ValueError(f"The dataset stores states only; {reader} reads pixels.")
+    if data.frames_chw.shape[-1] != size:
+        raise ValueError(
+            f"{reader.capitalize()} reads {size} px frames, the dataset's are "
+            f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
+        )
+
+
 def encode_episodes(model, data: OfflineData, progress: bool = True) -> np.ndarray:
     """Filters every episode of ``data`` through ``model`` (a :class:`LatentModel`);
     ``(F, latent_dim)`` float32. Episodes are batched by length."""
-    if data.frames_chw is None:
-        raise ValueError("The dataset stores states only; the latent model encodes pixels.")
-    size = model.config.image_size
-    if data.frames_chw.shape[-1] != size:
-        raise ValueError(
-            f"The latent model encodes {size} px frames, the dataset's are "
-            f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
-        )
+    _check_frames(data, model.config.image_size, "the latent model")
     transition = np.full(len(data.episode_start), -1, np.int64)
     transition[data.obs_index] = np.arange(len(data.obs_index))
     starts, lengths = np.unique(data.episode_start, return_counts=True)
@@ -229,14 +233,7 @@ def encode_stacks(encoder: StateEncoder, data: OfflineData, progress: bool = Tru
     """Every frame of ``data`` through ``encoder``: its stack (the frame and its
     predecessors, as the loader stacks them) to the predicted state; ``(F, state_dim)``
     float32."""
-    if data.frames_chw is None:
-        raise ValueError("The dataset stores states only; the state encoder reads pixels.")
-    size = encoder.config.image_size
-    if data.frames_chw.shape[-1] != size:
-        raise ValueError(
-            f"The state encoder reads {size} px frames, the dataset's are "
-            f"{data.frames_chw.shape[-1]} px; pass data.resized({size})."
-        )
+    _check_frames(data, encoder.config.image_size, "the state encoder")
     frames = np.arange(len(data.episode_start))
     features = np.empty((len(frames), encoder.config.latent_dim), np.float32)
     chunks = np.array_split(frames, max(1, -(-len(frames) // _STACKS_PER_BATCH)))
