@@ -194,18 +194,10 @@ def list_zoo(config: ZooListConfig) -> None:
     for task, entry in entries.items():
         card = entry.card
         episode = card["generator"]["held_out"]["episode"]
-        figures = {
-            who: f"{episode[f'{who}psnr']:.2f} / {episode[f'{who}ssim']:.3f}"
-            for who in ("", "copy_prev_")
-        }
-        for who in ("", "copy_prev_"):
-            if f"{who}body_psnr" in episode:
-                figures[who] += (
-                    f" [{episode[f'{who}body_psnr']:.2f} / {episode[f'{who}body_ssim']:.3f}]"
-                )
         print(
             f"{task:<20}{entry.dataset_id():<32}{card['generator']['steps']:>7}"
-            f"{entry.size_bytes / 1e6:>6.1f}  {figures['']} ({figures['copy_prev_']})"
+            f"{entry.size_bytes / 1e6:>6.1f}  {zoo.generator_scores(episode)} "
+            f"({zoo.score_pair(episode, 'copy_prev_')})"
         )
         for problem in entry.data_drift():
             print(f"{'':<20}data drift: {problem}")

@@ -134,6 +134,29 @@ def test_zoo_list_prints_each_entry(own_zoo, capsys):
     assert "| 20.00 / 0.500 [15.00 / 0.400] | 25.00 / 0.900 [12.00 / 0.300] |" in row
 
 
+def test_a_floor_map_entry_lists_the_figures_of_the_camera_tracked_from_the_states(
+    tmp_path, monkeypatch, capsys
+):
+    figures = CARD["generator"]["held_out"]["episode"] | {
+        "tracked_psnr": 19.0, "tracked_ssim": 0.45,
+        "tracked_body_psnr": 14.0, "tracked_body_ssim": 0.35,
+    }  # fmt: skip
+    evaluation = tmp_path / "evaluation.json"
+    evaluation.write_text(json.dumps({"episode": figures, "episodes": 5}))
+    assert export._scores(json.loads(evaluation.read_text()))["episode"] == figures
+    tiny_generator(SPEC.state_dim, SIZE).save(tmp_path / "generator")
+    tiny_dynamics(SPEC.state_dim, 2).save(tmp_path / "dynamics")
+    card = {**CARD, "generator": {"steps": 3, "held_out": {"episode": figures}}}
+    export.export_entry(TASK, tmp_path / "generator", tmp_path / "dynamics", card, tmp_path / "z")
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(tmp_path / "z"))
+    tracked = "camera tracked from the states 19.00 / 0.450 [14.00 / 0.350]"
+    assert main(["zoo", "list"]) == 0
+    line = [row for row in capsys.readouterr().out.splitlines() if row.startswith(TASK)][0]
+    assert f"20.00 / 0.500 [15.00 / 0.400]; {tracked} (25.00" in line
+    assert main(["zoo", "list", "--markdown"]) == 0
+    assert f"; {tracked} | 25.00 / 0.900" in capsys.readouterr().out
+
+
 def test_zoo_list_flags_an_entry_whose_data_builds_otherwise_today(tmp_path, monkeypatch, capsys):
     from s2p_gym.data.build import default_build_identity
 

@@ -34,7 +34,9 @@ __all__ = [
     "markdown_table",
     "entry",
     "folder_or_entry",
+    "generator_scores",
     "has_entry",
+    "score_pair",
 ]
 
 SHIPPED = Path(__file__).resolve().parent
@@ -168,12 +170,23 @@ def _version_note(build: dict[str, Any]) -> str:
     return f"{age} (behaviour policy: {recorded.policy})"
 
 
-def _pair(figures: dict[str, float], who: str = "") -> str:
-    """``PSNR / SSIM [body PSNR / body SSIM]`` of one model (``who=""``) or of copying the
-    previous real frame (``who="copy_prev_"``)."""
+def score_pair(figures: dict[str, float], who: str = "") -> str:
+    """``PSNR / SSIM [body PSNR / body SSIM]`` of one model (``who=""``), of copying the
+    previous real frame (``who="copy_prev_"``) or of the model with the camera tracked from the
+    states (``who="tracked_"``)."""
     text = f"{figures[f'{who}psnr']:.2f} / {figures[f'{who}ssim']:.3f}"
     if f"{who}body_psnr" in figures:
         text += f" [{figures[f'{who}body_psnr']:.2f} / {figures[f'{who}body_ssim']:.3f}]"
+    return text
+
+
+def generator_scores(figures: dict[str, float]) -> str:
+    """The model's :func:`score_pair`; for a generator with floor maps, also the figures
+    with the camera tracked from the states, which is how the synthetic env draws a whole
+    episode (the first figures place the camera where the stored physics had it)."""
+    text = score_pair(figures)
+    if "tracked_psnr" in figures:
+        text += f"; camera tracked from the states {score_pair(figures, 'tracked_')}"
     return text
 
 
@@ -215,7 +228,8 @@ def markdown_table(found: dict[str, ZooEntry]) -> str:
                 else " | | |"
             )
             lines.append(
-                f"| {first} | {name} | {_pair(episode)} | {_pair(episode, 'copy_prev_')} | "
+                f"| {first} | {name} | {generator_scores(episode)} | "
+                f"{score_pair(episode, 'copy_prev_')} | "
                 f"{dynamics if row == 0 else ''} |"
             )
     return "\n".join(lines)

@@ -100,7 +100,7 @@ def export_entry(
 
 _SCORE_KEYS = tuple(
     f"{who}{region}{metric}"
-    for who in ("", "copy_prev_")
+    for who in ("", "copy_prev_", "tracked_")
     for region in ("", "body_")
     for metric in ("psnr", "ssim")
 )
