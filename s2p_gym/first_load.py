@@ -7,7 +7,12 @@ one from the recipe its version recorded (:mod:`s2p_gym.data.versions`), and ref
 the version to use, when its behaviour policy no longer ships. An augmented id (``-s2p``) is
 augmented from its real dataset of the same version (built first if need be) with the zoo's
 models of its task, and a ``-states-s2p`` id from its states-only dataset with the zoo's
-dynamics alone (``augment --states-only``).
+dynamics alone (``augment --states-only``). The zero-shot ids are made as their commands
+make them, with the zoo's models of the task they borrow from (section 4.4):
+``s2p/walker-run-<kind>-s2p`` from walker-run's states with walker-walk's generator
+(``zero-shot walker-run``), and
+``s2p/cheetah-jump-<kind>`` and its ``-s2p`` from cheetah-run's data with cheetah-run's models
+(``zero-shot cheetah-jump``, which writes both).
 ``import s2p_gym`` installs :func:`build_on_first_load` as the builder of
 :mod:`s2p_gym.data.minari_ids`: it runs the pipeline, which sits above the data layer that
 resolves the ids.
@@ -25,6 +30,7 @@ from s2p_gym.augment import AugmentConfig, augment
 from s2p_gym.data.build import build_dataset, recipe_config
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.minari_ids import command_that_makes, refuse_unbuildable
+from s2p_gym.zero_shot import CheetahJumpConfig, WalkerRunConfig, cheetah_jump, walker_run
 
 __all__ = ["build_on_first_load"]
 
@@ -34,26 +40,51 @@ def build_on_first_load(dataset_id: str) -> str:
     from its version's recipe (the current version without one), one worker per core; an
     augmented one (``-s2p``, ``-states-s2p``) is augmented from its real dataset of the same
     version (``-states`` for ``-states-s2p``; built first if need be) with the zoo's models of
-    its task.
+    its task; a zero-shot one (module docstring) by its ``zero-shot`` command.
 
     Raises:
         UnbuildableVersionError: an old version whose behaviour policy no longer ships (or one
             the table lacks), naming the version to use.
-        FileNotFoundError: for an id this cannot make (zero-shot ids, an augmented id whose
-            task the zoo lacks), naming the command that does.
+        FileNotFoundError: for an id this cannot make (an augmented id whose task the zoo
+            lacks, a zero-shot id whose source task the zoo lacks), naming the command that
+            does.
     """
     target = DatasetId.parse(dataset_id)
-    zero_shot = target.task == "cheetah-jump" or (
-        target.task == "walker-run" and target.augmented and not target.states_only
-    )
-    augmentable = zoo.has_entry(target.task)
     refuse_unbuildable(dataset_id)
-    if zero_shot or (target.augmented and not augmentable):
-        raise FileNotFoundError(
-            f"Dataset {dataset_id} cannot be made on first load: make it with "
-            f"`{command_that_makes(dataset_id)}`."
-        )
+    if target.task == "cheetah-jump" and not target.states_only:
+        return _zero_shot(target, "cheetah-run", _cheetah_jump)
+    if target.task == "walker-run" and target.augmented and not target.states_only:
+        return _zero_shot(target, "walker-walk", _walker_run)
+    if target.task == "cheetah-jump" or (target.augmented and not zoo.has_entry(target.task)):
+        _refuse(dataset_id)
     return _augment_with_zoo(target) if target.augmented else _build(target)
+
+
+def _refuse(dataset_id: str) -> None:
+    raise FileNotFoundError(
+        f"Dataset {dataset_id} cannot be made on first load: make it with "
+        f"`{command_that_makes(dataset_id)}`."
+    )
+
+
+def _zero_shot(target: DatasetId, models_of: str, make) -> str:
+    if not zoo.has_entry(models_of):
+        _refuse(str(target))
+    return make(target)
+
+
+def _cheetah_jump(target: DatasetId) -> str:
+    # Both ids at the source's version: cheetah-jump-<kind>-v<N> relabels cheetah-run-<kind>-v<N>.
+    source = dataclasses.replace(target, task="cheetah-run", augmented=False)
+    minari.load_dataset(str(source), download=True)  # built first when missing
+    cards = cheetah_jump(CheetahJumpConfig(augment=AugmentConfig(dataset=str(source))))
+    return cards["augmented" if target.augmented else "relabelled"]["dataset_id"]
+
+
+def _walker_run(target: DatasetId) -> str:
+    states = dataclasses.replace(target, augmented=False, states_only=True)
+    minari.load_dataset(str(states), download=True)  # built first when missing
+    return walker_run(WalkerRunConfig(states_dataset=str(states)))["dataset_id"]
 
 
 def _build(target: DatasetId) -> str:

@@ -1,6 +1,8 @@
 """The pretrained zoo and the synthetic envs by id, on tiny untrained models."""
 
+import functools
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -345,6 +347,46 @@ def test_augmented_ids_are_made_on_first_load_with_the_zoos_models(
     monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")
     with pytest.raises(FileNotFoundError, match="s2p-gym augment"):
         minari.load_dataset("s2p/finger-spin-random-s2p", download=True)
+
+
+def test_zero_shot_ids_are_made_on_first_load_with_the_models_they_borrow(
+    tmp_path, monkeypatch, tiny_recipes
+):
+    import minari
+
+    root = tmp_path / "zoo"
+    for task in ("walker-walk", "cheetah-run"):
+        state_dim = get_task(task).state_dim
+        tiny_generator(state_dim, SIZE).save(tmp_path / task / "generator")
+        tiny_dynamics(state_dim, 6).save(tmp_path / task / "dynamics")  # both have 6 actions
+        export.export_entry(
+            task, tmp_path / task / "generator", tmp_path / task / "dynamics", CARD, root
+        )
+    monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")
+    monkeypatch.setenv(zoo.ZOO_PATH_VARIABLE, str(root))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    tiny_recipes(steps=250, image_size=SIZE)
+    # walker-run's pixels drawn for its states by walker-walk's generator (section 4.4)
+    walker = minari.load_dataset("s2p/walker-run-random-s2p", download=True)
+    assert walker.spec.dataset_id == "s2p/walker-run-random-s2p-v0"
+    states = minari.load_dataset("s2p/walker-run-random-states")  # built first, one episode
+    assert walker.total_steps == states.total_steps == get_task("walker-run").episode_steps
+    assert next(walker.iterate_episodes()).observations["pixels"].shape[1:] == (SIZE, SIZE, 3)
+    # cheetah-run's data relabelled with the jump reward, then augmented with its models; a
+    # tiny build never leaps the paper's 0.2 m that a rollout's start must clear, so any may
+    from s2p_gym import first_load
+    from s2p_gym.zero_shot import CheetahJumpConfig
+
+    monkeypatch.setattr(
+        first_load, "CheetahJumpConfig", functools.partial(CheetahJumpConfig, min_height=-1e9)
+    )
+    jump = minari.load_dataset("s2p/cheetah-jump-random-s2p", download=True)
+    assert jump.spec.dataset_id == "s2p/cheetah-jump-random-s2p-v0"
+    relabelled = minari.load_dataset("s2p/cheetah-jump-random")  # written beside it
+    assert relabelled.total_steps == minari.load_dataset("s2p/cheetah-run-random").total_steps
+    shutil.rmtree(root / "walker-walk")  # no walker-walk entry: the command is named
+    with pytest.raises(FileNotFoundError, match="zero-shot walker-run"):
+        minari.load_dataset("s2p/walker-run-expert-s2p", download=True)
 
 
 def test_demo_takes_the_zoos_models_by_default(own_zoo, tmp_path):
