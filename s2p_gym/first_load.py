@@ -30,7 +30,6 @@ from s2p_gym.augment import AugmentConfig, augment
 from s2p_gym.data.build import build_dataset, recipe_config
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.minari_ids import command_that_makes, refuse_unbuildable
-from s2p_gym.zero_shot import CheetahJumpConfig, WalkerRunConfig, cheetah_jump, walker_run
 
 __all__ = ["build_on_first_load"]
 
@@ -74,6 +73,10 @@ def _zero_shot(target: DatasetId, models_of: str, make) -> str:
 
 
 def _cheetah_jump(target: DatasetId) -> str:
+    # zero_shot loads torch and the models: `import s2p_gym`, which installs this builder,
+    # imports neither
+    from s2p_gym.zero_shot import CheetahJumpConfig, cheetah_jump
+
     # Both ids at the source's version: cheetah-jump-<kind>-v<N> relabels cheetah-run-<kind>-v<N>.
     source = dataclasses.replace(target, task="cheetah-run", augmented=False)
     minari.load_dataset(str(source), download=True)  # built first when missing
@@ -82,6 +85,8 @@ def _cheetah_jump(target: DatasetId) -> str:
 
 
 def _walker_run(target: DatasetId) -> str:
+    from s2p_gym.zero_shot import WalkerRunConfig, walker_run  # torch: as in _cheetah_jump
+
     states = dataclasses.replace(target, augmented=False, states_only=True)
     minari.load_dataset(str(states), download=True)  # built first when missing
     return walker_run(WalkerRunConfig(states_dataset=str(states)))["dataset_id"]

@@ -374,11 +374,12 @@ def test_zero_shot_ids_are_made_on_first_load_with_the_models_they_borrow(
     assert next(walker.iterate_episodes()).observations["pixels"].shape[1:] == (SIZE, SIZE, 3)
     # cheetah-run's data relabelled with the jump reward, then augmented with its models; a
     # tiny build never leaps the paper's 0.2 m that a rollout's start must clear, so any may
-    from s2p_gym import first_load
-    from s2p_gym.zero_shot import CheetahJumpConfig
+    from s2p_gym import zero_shot
 
     monkeypatch.setattr(
-        first_load, "CheetahJumpConfig", functools.partial(CheetahJumpConfig, min_height=-1e9)
+        zero_shot,
+        "CheetahJumpConfig",
+        functools.partial(zero_shot.CheetahJumpConfig, min_height=-1e9),
     )
     jump = minari.load_dataset("s2p/cheetah-jump-random-s2p", download=True)
     assert jump.spec.dataset_id == "s2p/cheetah-jump-random-s2p-v0"
