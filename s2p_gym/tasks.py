@@ -48,6 +48,10 @@ class TaskSpec:
         next_state_reward: ``"module:function"`` of the same form, the task's own reward
             where the observed state decides it, for ``augment --reward next-state``
             (:mod:`s2p_gym.envs.next_state_rewards`); ``None``: not available.
+        unbounded_angles: Places in the flat state of hinge angles without a joint range
+            (reacher's shoulder, cheetah's torso pitch): they wind past a full turn, which a
+            frame shows only modulo the turn, so a model reading the state from pixels
+            predicts their sine and cosine (``train state-encoder --periodic-angles``).
     """
 
     name: str
@@ -67,6 +71,7 @@ class TaskSpec:
     models_from: str | None = None
     state_reward: str | None = None
     next_state_reward: str | None = None
+    unbounded_angles: tuple[int, ...] = ()
 
     @property
     def state_dim(self) -> int:
@@ -118,6 +123,8 @@ def _entry_point(name: str | None):
 
 
 _CHEETAH_STATE = (("position", 8), ("velocity", 9))
+# cheetah's position is qpos without rootx: rootz, then rooty, the torso's unlimited pitch
+_CHEETAH_PITCH = 1
 _WALKER_STATE = (("orientations", 14), ("height", 1), ("velocity", 9))
 
 # Rows follow the paper's appendix table (expert score, random score, action repeat,
@@ -134,6 +141,7 @@ TASKS: dict[str, TaskSpec] = {
             action_repeat=4,
             episode_steps=250,
             state_layout=_CHEETAH_STATE,
+            unbounded_angles=(_CHEETAH_PITCH,),
             expert_score=900.0,
             random_score=12.6,
         ),
@@ -196,6 +204,7 @@ TASKS: dict[str, TaskSpec] = {
             # The target is placed by moving its geom, which the physics state does not hold.
             scene_fields=(("geom_pos", "target", "x"), ("geom_pos", "target", "y")),
             next_state_reward="s2p_gym.envs.next_state_rewards:reacher_easy_reward",
+            unbounded_angles=(0,),  # the shoulder; the wrist's range is +-160 degrees
         ),
         TaskSpec(
             name="finger-spin",
@@ -217,6 +226,7 @@ TASKS: dict[str, TaskSpec] = {
             action_repeat=4,
             episode_steps=250,
             state_layout=_CHEETAH_STATE,
+            unbounded_angles=(_CHEETAH_PITCH,),
             loader="s2p_gym.envs.cheetah_jump:load",
             zero_shot=True,
             models_from="cheetah-run",

@@ -44,7 +44,7 @@ def test_the_encoder_reads_uint8_stacks_into_standardised_states_and_round_trips
     states = np.random.default_rng(0).normal(3.0, 2.0, (100, 5))
     states[:, 4] = 7.0  # a component that never moved is centred, not blown up
     encoder.set_statistics(states)
-    standard = encoder.standardise(torch.from_numpy(states).float())
+    standard = encoder.targets(torch.from_numpy(states).float())
     assert abs(float(standard[:, :4].std(0, unbiased=False).mean()) - 1.0) < 1e-4
     assert float(standard[:, 4].abs().max()) == 0.0
     stacks = np.random.default_rng(1).integers(0, 256, (2, 9, 16, 16), dtype=np.uint8)
@@ -224,3 +224,44 @@ def test_a_component_constant_over_the_scored_frames_has_no_r2(tiny_cartpole):
     scores = held_out_scores(encoder, data, np.arange(40))
     assert np.isnan(scores["holdout_r2"][4]) and not np.isnan(scores["holdout_r2"][:4]).any()
     assert scores["holdout_r2_min"] == pytest.approx(min(scores["holdout_r2"][:4]), abs=1e-4)
+
+
+def test_periodic_angles_are_predicted_as_sine_and_cosine_and_saved_with_the_model(tmp_path):
+    architecture = StateEncoderArchitecture(periodic_angles=True, **SMALL)
+    config = StateEncoderConfig.build(architecture, 16, 6, unbounded_angles=(0,))
+    assert config.angle_components == (0,) and config.latent_dim == 7
+    plain = StateEncoderConfig.build(StateEncoderArchitecture(**SMALL), 16, 6, (0,))
+    assert plain.angle_components == () and plain.latent_dim == 6
+    encoder = StateEncoder(config).eval()
+    states = np.random.default_rng(0).normal(0.0, 3.0, (50, 6))
+    encoder.set_statistics(states)
+    wound = states.copy()
+    wound[:, 0] += 2 * np.pi  # a full turn more: the same frame, the same targets
+    targets = encoder.targets(torch.from_numpy(states).float())
+    torch.testing.assert_close(targets, encoder.targets(torch.from_numpy(wound).float()))
+    torch.testing.assert_close(targets[:, 0], torch.sin(torch.from_numpy(states[:, 0]).float()))
+    torch.testing.assert_close(targets[:, 6], torch.cos(torch.from_numpy(states[:, 0]).float()))
+    stacks = np.zeros((2, 9, 16, 16), np.uint8)
+    assert encoder.encode(stacks).shape == (2, 7)
+    encoder.save(tmp_path / "periodic")
+    assert StateEncoder.load(tmp_path / "periodic").config == config
+    # An encoder saved before the option reads back as one without periodic angles.
+    saved = json.loads((tmp_path / "periodic" / "state_encoder.json").read_text())
+    for key in ("periodic_angles", "angle_components"):
+        del saved["config"][key]
+    assert StateEncoderConfig.from_dict(saved["config"]).latent_dim == 6
+    with pytest.raises(ValueError, match="distinct places in a state of 6"):
+        StateEncoderConfig(image_size=16, state_dim=6, angle_components=(6,))
+
+
+def test_training_takes_the_periodic_angles_of_the_datasets_task():
+    from s2p_gym.training.state_encoder import _unbounded_angles
+
+    periodic = StateEncoderArchitecture(periodic_angles=True)
+    reacher = StateEncoderTrainConfig(dataset="s2p/reacher-easy-random-v0", model=periodic)
+    assert _unbounded_angles(reacher) == (0,)
+    folder = StateEncoderTrainConfig(dataset="runs/d/s2p/cheetah-run-mixed-v1", model=periodic)
+    assert _unbounded_angles(folder) == (1,)
+    assert _unbounded_angles(dataclasses.replace(reacher, model=StateEncoderArchitecture())) == ()
+    with pytest.raises(ValueError, match="s2p dataset id or folder"):
+        _unbounded_angles(dataclasses.replace(reacher, dataset="other/thing-v0"))

@@ -70,3 +70,30 @@ def test_lookup_errors_name_the_known_tasks():
     with pytest.raises(KeyError, match="S2P/CheetahRun-v0"):
         task_for_env_id("S2P/Nope-v0")
     assert task_for_env_id("S2P/WalkerWalk-v0").name == "walker-walk"
+
+
+def test_unbounded_angles_are_the_states_hinges_without_a_range(task_name):
+    """Turning each hinge without a joint range moves exactly the places the table names, by
+    as much as it turned (so the sine/cosine targets see the angle itself)."""
+    spec = get_task(task_name)
+    dm_env = load_dm_control_env(spec)
+    dm_env.reset()
+    physics, model = dm_env.physics, dm_env.physics.model
+
+    def flat_state() -> np.ndarray:
+        observation = dm_env.task.get_observation(physics)
+        return np.concatenate([np.ravel(value) for value in observation.values()])
+
+    before = flat_state()
+    turned: list[int] = []
+    for joint in range(model.njnt):
+        if model.jnt_type[joint] != 3 or model.jnt_limited[joint]:  # 3: mjJNT_HINGE
+            continue
+        address = model.jnt_qposadr[joint]
+        physics.data.qpos[address] += 0.1
+        physics.forward()
+        after = flat_state()
+        physics.data.qpos[address] -= 0.1
+        physics.forward()
+        turned += np.flatnonzero(np.isclose(after - before, 0.1, atol=1e-9)).tolist()
+    assert tuple(sorted(turned)) == spec.unbounded_angles

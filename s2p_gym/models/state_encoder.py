@@ -10,8 +10,12 @@ gets wrong about a frame (an imagined frame's artefacts included) reaches the le
 is what the pixel rungs measure.
 
 The prediction is of the *standardised* state (the training data's mean and std, kept in the
-model), so every component counts alike in the loss and the feature is on one scale. Frames
-are ``uint8`` stacks ``(B, 3 * frame_stack, S, S)``, oldest first, as the loader stacks them.
+model), so every component counts alike in the loss and the feature is on one scale. With
+``periodic_angles``, each unbounded hinge angle of the task (``TaskSpec.unbounded_angles``)
+is predicted as its sine in the angle's place and its cosine after the state: a frame shows
+such an angle only modulo a full turn, so the winding angle itself cannot be read from it.
+Frames are ``uint8`` stacks ``(B, 3 * frame_stack, S, S)``, oldest first, as the loader stacks
+them.
 """
 
 from __future__ import annotations
@@ -54,6 +58,10 @@ class StateEncoderArchitecture:
     (at most 4x: the linear layer after the 4x4 map holds most of the weights)."""
     hidden: int = 256
     """Width of the hidden layer between the convolutions and the state."""
+    periodic_angles: bool = False
+    """Predict the sine and cosine of the task's unbounded hinge angles (reacher's shoulder,
+    cheetah's pitch) instead of the angle, which a frame shows only modulo a full turn; the
+    feature grows by one entry per such angle."""
 
     def __post_init__(self) -> None:
         for name in ("frame_stack", "channels", "hidden"):
@@ -69,6 +77,9 @@ class StateEncoderConfig(StateEncoderArchitecture):
     """Side of the square frames."""
     state_dim: int = 1
     """Size of the state vector predicted (the feature the learners read)."""
+    angle_components: tuple[int, ...] = ()
+    """The state's unbounded hinge angles, predicted as sine and cosine (the task's
+    ``unbounded_angles`` with ``periodic_angles``, else none)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -79,28 +90,54 @@ class StateEncoderConfig(StateEncoderArchitecture):
             )
         if self.state_dim < 1:
             raise ValueError(f"state_dim must be >= 1, got {self.state_dim}.")
+        self.angle_components = tuple(int(index) for index in self.angle_components)
+        outside = [i for i in self.angle_components if not 0 <= i < self.state_dim]
+        if outside or len(set(self.angle_components)) != len(self.angle_components):
+            raise ValueError(
+                f"angle_components must be distinct places in a state of {self.state_dim}, "
+                f"got {list(self.angle_components)}."
+            )
 
     @classmethod
     def build(
-        cls, architecture: StateEncoderArchitecture, image_size: int, state_dim: int
+        cls,
+        architecture: StateEncoderArchitecture,
+        image_size: int,
+        state_dim: int,
+        unbounded_angles: tuple[int, ...] = (),
     ) -> StateEncoderConfig:
-        return cls(**dataclasses.asdict(architecture), image_size=image_size, state_dim=state_dim)
+        """The config for frames of ``image_size`` and states of ``state_dim`` whose task has
+        ``unbounded_angles`` (used with ``periodic_angles`` only)."""
+        angles = tuple(unbounded_angles) if architecture.periodic_angles else ()
+        return cls(
+            **dataclasses.asdict(architecture),
+            image_size=image_size,
+            state_dim=state_dim,
+            angle_components=angles,
+        )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        data["angle_components"] = list(self.angle_components)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StateEncoderConfig:
-        return config_from_dict(cls, data, "state encoder config")
+        # Encoders saved before the periodic angles predicted every angle as it is.
+        return config_from_dict(
+            cls, data, "state encoder config", optional=("periodic_angles", "angle_components")
+        )
 
     @property
     def latent_dim(self) -> int:
-        """Size of the feature the learners read (the state's), named as the latent model's."""
-        return self.state_dim
+        """Size of the feature the learners read (the state's, plus a cosine per periodic
+        angle), named as the latent model's."""
+        return self.state_dim + len(self.angle_components)
 
 
 class StateEncoder(nn.Module):
-    """Frame stack -> standardised state. ``forward`` takes float images in ``[-1, 1]``;
+    """Frame stack -> standardised state (:meth:`targets`). ``forward`` takes float images in
+    ``[-1, 1]``;
     :meth:`encode` takes the loader's ``uint8`` stacks."""
 
     def __init__(self, config: StateEncoderConfig) -> None:
@@ -118,7 +155,7 @@ class StateEncoder(nn.Module):
             nn.Linear(channels_in * _SMALLEST_MAP**2, config.hidden),
             nn.LayerNorm(config.hidden),
             nn.ReLU(),
-            nn.Linear(config.hidden, config.state_dim),
+            nn.Linear(config.hidden, config.latent_dim),
         )
         self.register_buffer("state_mean", torch.zeros(config.state_dim))
         self.register_buffer("state_std", torch.ones(config.state_dim))
@@ -132,16 +169,24 @@ class StateEncoder(nn.Module):
             std = constant_safe_std(states.std(0))
             self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
-    def standardise(self, states: torch.Tensor) -> torch.Tensor:
-        """States in the units the encoder predicts."""
-        return (states - self.state_mean) / self.state_std
+    def targets(self, states: torch.Tensor) -> torch.Tensor:
+        """``(B, state_dim)`` states -> ``(B, latent_dim)``: what the encoder predicts for
+        them (standardised, each periodic angle as its sine, its cosine appended)."""
+        standard = (states - self.state_mean) / self.state_std
+        angles = list(self.config.angle_components)
+        if not angles:
+            return standard
+        raw = states[:, angles]
+        standard = standard.clone()
+        standard[:, angles] = torch.sin(raw)
+        return torch.cat([standard, torch.cos(raw)], 1)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """``(B, 3k, S, S)`` float in ``[-1, 1]`` -> ``(B, state_dim)`` standardised states."""
+        """``(B, 3k, S, S)`` float in ``[-1, 1]`` -> ``(B, latent_dim)`` predicted targets."""
         return self.head(self.convolutions(images))
 
     def encode(self, stacks: torch.Tensor | np.ndarray) -> torch.Tensor:
-        """``(B, 3k, S, S)`` uint8 stacks (the loader's) -> ``(B, state_dim)`` features."""
+        """``(B, 3k, S, S)`` uint8 stacks (the loader's) -> ``(B, latent_dim)`` features."""
         stacks = torch.as_tensor(np.asarray(stacks) if isinstance(stacks, np.ndarray) else stacks)
         expected = (3 * self.config.frame_stack, self.config.image_size, self.config.image_size)
         if stacks.dtype != torch.uint8 or tuple(stacks.shape[1:]) != expected:

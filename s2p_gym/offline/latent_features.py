@@ -231,7 +231,7 @@ def load_representation(
 
 def encode_stacks(encoder: StateEncoder, data: OfflineData, progress: bool = True) -> np.ndarray:
     """Every frame of ``data`` through ``encoder``: its stack (the frame and its
-    predecessors, as the loader stacks them) to the predicted state; ``(F, state_dim)``
+    predecessors, as the loader stacks them) to the predicted state; ``(F, latent_dim)``
     float32."""
     _check_frames(data, encoder.config.image_size, "the state encoder")
     frames = np.arange(len(data.episode_start))

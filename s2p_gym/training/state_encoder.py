@@ -4,10 +4,11 @@ The cheaper of the two representations the offline learners can train in on pixe
 (:mod:`s2p_gym.models.state_encoder`; the other is the SLAC-style latent model). Each step
 draws ``batch_size`` frames of training episodes, stacks each with its ``frame_stack - 1``
 predecessors as the loader does (the episode's first frame repeated before it starts), and
-takes one Adam step on the squared error to the frame's standardised state. Whole episodes
+takes one Adam step on the squared error to the frame's standardised state (with
+``--periodic-angles``, the task's unbounded hinge angles as sine and cosine). Whole episodes
 are held out (``split.json``); every checkpoint scores the held-out frames' squared error and
-each state component's R^2 (1: the component is read exactly; 0: no better than its mean),
-logged to ``log.csv``.
+each target's R^2 (1: the component is read exactly; 0: no better than its mean), logged to
+``log.csv``.
 
 The run folder (:class:`~s2p_gym.training.run.Run`) holds ``checkpoints/step_<N>/trainer.*``
 (model, optimiser, step: ``--resume``), the drop-in model ``state_encoder.safetensors``/
@@ -25,6 +26,7 @@ import torch.nn.functional as F
 
 from s2p_gym.config import Inline
 from s2p_gym.data.episodes import split_episodes
+from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.io import write_json
 from s2p_gym.models.state_encoder import (
@@ -32,6 +34,7 @@ from s2p_gym.models.state_encoder import (
     StateEncoderArchitecture,
     StateEncoderConfig,
 )
+from s2p_gym.tasks import get_task
 from s2p_gym.training import distributed
 from s2p_gym.training.run import (
     TRAINER,
@@ -86,6 +89,20 @@ class StateEncoderTrainConfig:
             raise ValueError(f"holdout_fraction must be in (0, 1), got {self.holdout_fraction}.")
 
 
+def _unbounded_angles(config: StateEncoderTrainConfig) -> tuple[int, ...]:
+    """The task's unbounded hinge angles where the encoder predicts them periodically."""
+    if not config.model.periodic_angles:
+        return ()
+    try:
+        task = DatasetId.from_id_or_folder(config.dataset).task
+    except ValueError as error:
+        raise ValueError(
+            f"--periodic-angles reads the task's unbounded angles from an s2p dataset id or "
+            f"folder; {config.dataset!r} is neither ({error})."
+        ) from None
+    return get_task(task).unbounded_angles
+
+
 def episode_frames(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
     """Every frame of the episodes that start at ``episode_starts``."""
     return np.flatnonzero(np.isin(data.episode_start, episode_starts))
@@ -93,9 +110,10 @@ def episode_frames(data: OfflineData, episode_starts: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def held_out_scores(encoder: StateEncoder, data: OfflineData, frames: np.ndarray) -> dict:
-    """The standardised squared error over ``frames`` and each state component's R^2 (NaN
-    for a component constant over ``frames``, which has no variance to explain; the mean and
-    the lowest leave it out)."""
+    """The squared error to the targets over ``frames`` (standardised state, periodic angles
+    as sine and cosine: :meth:`StateEncoder.targets`) and each target's R^2 (NaN for one
+    constant over ``frames``, which has no variance to explain; the mean and the lowest leave
+    it out)."""
     was_training = encoder.training
     encoder.eval()
     predictions = []
@@ -104,9 +122,7 @@ def held_out_scores(encoder: StateEncoder, data: OfflineData, frames: np.ndarray
         predictions.append(encoder.encode(stacks).cpu())
     encoder.train(was_training)
     predicted = torch.cat(predictions).double()
-    target = encoder.standardise(
-        torch.from_numpy(data.states[frames]).to(encoder.state_mean.device)
-    )
+    target = encoder.targets(torch.from_numpy(data.states[frames]).to(encoder.state_mean.device))
     target = target.cpu().double()
     squared = (predicted - target) ** 2
     variance = target.var(0, unbiased=False)
@@ -144,7 +160,7 @@ def train(config: StateEncoderTrainConfig) -> dict:
         np.linspace(0, len(holdout) - 1, min(HOLDOUT_FRAMES, len(holdout))).astype(int)
     ]
     model_config = StateEncoderConfig.build(
-        config.model, data.frames_chw.shape[-1], data.states.shape[1]
+        config.model, data.frames_chw.shape[-1], data.states.shape[1], _unbounded_angles(config)
     )
     model = StateEncoder(model_config)
     model.set_statistics(data.states[train_frames])
@@ -168,7 +184,7 @@ def train(config: StateEncoderTrainConfig) -> dict:
             train_frames[rng.integers(0, len(train_frames), config.batch_size)]
         )
         stacks = data.stack_frames(frames, model_config.frame_stack)
-        target = model.standardise(torch.from_numpy(data.states[frames]).to(run.device))
+        target = model.targets(torch.from_numpy(data.states[frames]).to(run.device))
         batch_loss = F.mse_loss(model.encode(stacks), target)
         optimizer.zero_grad(set_to_none=True)
         batch_loss.backward()
