@@ -27,6 +27,9 @@
 # MuJoCo's frames: reacher, cartpole, ball-in-cup, whose state determines the physics) and
 # real100k; rung 3 adds real+s2p (the zoo's generator), and trains rung 2's variants where
 # they are missing.
+# REPRESENTATION picks the encoder of rungs 2 and 3: "encoder" (the default) or
+# "encoder-periodic" (`--periodic-angles`: the unbounded hinge angles as sine and cosine), each
+# with its own encoders (<cell>, <cell>-periodic) and results (pixels-<REPRESENTATION>_...).
 # IMAGINED_TRANSITIONS (unset: as many as the real
 # data), ENCODER_STEPS and a MINARI_DATASETS_PATH of its own make a dry run:
 # STEPS=200 ETA_STEPS=200 ENCODER_STEPS=20 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
@@ -50,6 +53,13 @@ steps=${STEPS:-100000}
 peer_seeds=(${PEER_SEEDS:-0})
 eta_steps=${ETA_STEPS:-$steps}
 encoder_steps=${ENCODER_STEPS:-3000}
+representation=${REPRESENTATION:-encoder}
+case $representation in
+encoder) encoder_flags=() ;;
+encoder-periodic) encoder_flags=(--periodic-angles) ;;
+*) echo "REPRESENTATION=$representation: expected encoder or encoder-periodic" >&2 && exit 2 ;;
+esac
+encoder_suffix=${representation#encoder}  # "" or -periodic: the encoder's folder names
 results=benchmarks/results/table1
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 S2P="python -m s2p_gym"
@@ -153,12 +163,12 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
 }
 
 pixel_inputs() {  # pixel_inputs CELL: the 50k pixel dataset and the state encoder
-  local cell=$1 run=$out/encoders/$1 shipped=$results/encoders/$1
+  local cell=$1 run=$out/encoders/$1$encoder_suffix shipped=$results/encoders/$1$encoder_suffix
   has_dataset "s2p/$cell" || $S2P datasets build "$cell"
   [ -f "$shipped/state_encoder.json" ] && return 0
   finished_run "$run" "$encoder_steps" ||
     $S2P train state-encoder --dataset "s2p/$cell" --seed 0 --steps "$encoder_steps" \
-      --out "$run" $(resume_flag "$run")
+      "${encoder_flags[@]}" --out "$run" $(resume_flag "$run")
   # The runs read the float16 copy committed here: the same model on every machine.
   python -c "import sys; from s2p_gym.models.state_encoder import StateEncoder
 StateEncoder.load(sys.argv[1]).save(sys.argv[2], half=True)" "$run" "$shipped" || exit 2
@@ -198,7 +208,7 @@ PY
 }
 
 experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment folder to SEEDS
-  local cell=$1 name=$2 count=$3  # NAME: state (rungs 0-1) or pixels-encoder (rungs 2-3)
+  local cell=$1 name=$2 count=$3  # NAME: state (rungs 0-1) or pixels-<REPRESENTATION> (2-3)
   shift 3
   local folder=$out/$name/$cell-iql saved dataset=s2p/$cell extra=()
   saved=$(saved_runs "$name" "$cell")
@@ -209,7 +219,7 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
     dataset+=-states extra+=(--observation state)
   else
     pixel_inputs "$cell"
-    extra+=(--latent-model "$results/encoders/$cell")
+    extra+=(--latent-model "$results/encoders/$cell$encoder_suffix")
   fi
   # Each variant's inputs are made only where a run is left to train.
   if [[ " $* " == *" real+imagined "* ]]; then
@@ -270,7 +280,7 @@ for rung in "${rungs[@]}"; do
         has_oracle "${cell%-*}" && variants+=(real+oracle)
         [[ $cells_100k == *" $cell "* ]] && variants+=(real100k)
         [ "$rung" = 3 ] && in_zoo "${cell%-*}" && variants+=(real+s2p)
-        experiment "$cell" pixels-encoder "$count" "${variants[@]}"
+        experiment "$cell" "pixels-$representation" "$count" "${variants[@]}"
       done
     done
     ;;

@@ -82,7 +82,11 @@ LADDER_CELLS = (
     "ball-in-cup-catch-random",
     "cheetah-run-mixed",
 )
-RUNGS = {"state": "states", "pixels-encoder": "pixels, state encoder"}
+RUNGS = {
+    "state": "states",
+    "pixels-encoder": "pixels, state encoder",
+    "pixels-encoder-periodic": "pixels, state encoder with periodic angles",
+}
 """The prefix of a ladder results file and the observation it names."""
 BOOTSTRAP_RESAMPLES = 10_000
 
