@@ -18,9 +18,11 @@
 # the generator). Its inputs, each rebuilt where missing: the dynamics ensemble (the zoo's, or
 # `train dynamics` on the cell's states for a task the zoo lacks); the rollout policy eta as
 # the paper chooses it (section 4.2): random on mixed and expert data, and on random data a
-# state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates); the uncertainty
-# as the paper found best (appendix B.2): ens_var on random data, max_var on mixed; the reward
-# of the predicted next state where the task has one (reacher, ball-in-cup), else the ensemble's.
+# state-based offline policy, `train eta` (IQL, seed 0, ETA_STEPS updates; its policy is kept
+# under benchmarks/results/table1/etas/: commit it, a later sitting skips the run); the
+# uncertainty as the paper found best (appendix B.2): ens_var on random data, max_var on
+# mixed; the reward of the predicted next state where the task has one (reacher, ball-in-cup),
+# else the ensemble's.
 # Rungs 2 and 3 (pixels): IQL on the features of a state encoder (`train state-encoder` on the
 # cell's 50k pixel dataset, seed 0, ENCODER_STEPS steps: the frame stack's state, kept in
 # float16 under benchmarks/results/table1/encoders/: commit it), one experiment folder per cell. Rung 2: real, real+oracle (the same kind of imagined transitions,
@@ -30,6 +32,9 @@
 # REPRESENTATION picks the encoder of rungs 2 and 3: "encoder" (the default) or
 # "encoder-periodic" (`--periodic-angles`: the unbounded hinge angles as sine and cosine), each
 # with its own encoders (<cell>, <cell>-periodic) and results (pixels-<REPRESENTATION>_...).
+# ALGO picks the learner of every rung's experiments: iql (the default) or cql, each with its
+# own folders (<cell>-<ALGO>) and results (<rung>_<cell>_<ALGO>.json); CQL's update costs 7-9
+# IQL updates (docs/results/offline-rl.md#updates-per-second), so it is meant for one cell.
 # IMAGINED_TRANSITIONS (unset: as many as the real
 # data), ENCODER_STEPS and a MINARI_DATASETS_PATH of its own make a dry run:
 # STEPS=200 ETA_STEPS=200 ENCODER_STEPS=20 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
@@ -60,6 +65,12 @@ encoder-periodic) encoder_flags=(--periodic-angles) ;;
 *) echo "REPRESENTATION=$representation: expected encoder or encoder-periodic" >&2 && exit 2 ;;
 esac
 encoder_suffix=${representation#encoder}  # "" or -periodic: the encoder's folder names
+algo=${ALGO:-iql}
+case $algo in
+iql) saved_suffix="" ;;  # IQL's saved runs keep the names they were committed under
+cql) saved_suffix=-cql ;;
+*) echo "ALGO=$algo: expected iql or cql" >&2 && exit 2 ;;
+esac
 results=benchmarks/results/table1
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1
 S2P="python -m s2p_gym"
@@ -144,11 +155,18 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
     args+=(--dynamics "$dynamics")
   fi
   if [ "$kind" = random ]; then
-    local eta=$out/eta/$cell
-    finished_run "$eta" "$eta_steps" ||
-      $S2P train eta --dataset "s2p/$cell-states" --seed 0 --steps "$eta_steps" \
-        --eval-every 10000 --eval-episodes 10 --out "$eta" $(resume_flag "$eta")
-    args+=(--policy "$eta")
+    local eta=$out/eta/$cell shipped=$results/etas/$cell
+    if [ ! -f "$shipped/policy.json" ]; then
+      finished_run "$eta" "$eta_steps" ||
+        $S2P train eta --dataset "s2p/$cell-states" --seed 0 --steps "$eta_steps" \
+          --eval-every 10000 --eval-episodes 10 --out "$eta" $(resume_flag "$eta")
+      # Kept at full precision: a rounded eta would roll out other imagined states than the
+      # runs already committed saw.
+      mkdir -p "$shipped"
+      cp "$eta/policy.json" "$eta/policy.safetensors" "$eta/summary.json" "$eta/eval.csv" \
+        "$shipped/"
+    fi
+    args+=(--policy "$shipped")
   else
     args+=(--policy random)
   fi
@@ -176,7 +194,7 @@ StateEncoder.load(sys.argv[1]).save(sys.argv[2], half=True)" "$run" "$shipped" |
 }
 
 saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experiment lives
-  echo "$results/finished/$1/$2"
+  echo "$results/finished/$1/$2$saved_suffix"
 }
 
 restore() {  # restore FOLDER SAVED: an experiment begun on another machine continues here
@@ -210,7 +228,7 @@ PY
 experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment folder to SEEDS
   local cell=$1 name=$2 count=$3  # NAME: state (rungs 0-1) or pixels-<REPRESENTATION> (2-3)
   shift 3
-  local folder=$out/$name/$cell-iql saved dataset=s2p/$cell extra=()
+  local folder=$out/$name/$cell-$algo saved dataset=s2p/$cell extra=()
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
   # A cell that already has the seeds has nothing to train: its datasets are not loaded.
@@ -240,10 +258,10 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
     extra+=(--real100k-dataset "$real100k")
   fi
   [ -f "$folder/experiment.json" ] && extra+=(--resume)
-  $S2P experiment "$dataset" --variants "$@" --seeds "$count" \
+  $S2P experiment "$dataset" --algo "$algo" --variants "$@" --seeds "$count" \
     --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
   save "$folder" "$saved"
-  cp "$folder/results.json" "$results/${name}_${cell//-/_}_iql.json"
+  cp "$folder/results.json" "$results/${name}_${cell//-/_}_$algo.json"
 }
 
 for rung in "${rungs[@]}"; do

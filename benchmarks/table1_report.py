@@ -12,7 +12,7 @@ python benchmarks/table1_report.py runs/table1/reacher-easy-random-iql \
 
 ``--ladder DIR --out FILE`` writes the ladder's report instead (issue 32: the rungs states,
 oracle pixels, S2P pixels on four cells) from the results JSONs committed under DIR
-(``<rung>_<cell>_iql.json`` as ``benchmarks/table1_ladder.sh`` copies them, and d3rlpy's check
+(``<rung>_<cell>_<algo>.json`` as ``benchmarks/table1_ladder.sh`` copies them, and d3rlpy's check
 in ``DIR/peer/``): per cell and variant the final score over seeds, the mean of each seed's
 evaluations from half way on, the paper's figure, and the difference to ``real`` with a 95 %
 bootstrap interval over seeds, read as "helps" (the interval above 0), "hurts" (below) or
@@ -88,6 +88,8 @@ RUNGS = {
     "pixels-encoder-periodic": "pixels, state encoder with periodic angles",
 }
 """The prefix of a ladder results file and the observation it names."""
+LEARNERS = ("iql", "cql")
+"""The learners a ladder results file can name (its suffix; the ladder's ``ALGO``)."""
 BOOTSTRAP_RESAMPLES = 10_000
 
 
@@ -179,7 +181,7 @@ def ladder_plot(path: Path, cell: str, files: dict[str, dict], peers: list[dict]
     line_plot(
         path,
         series,
-        title=f"{cell}: IQL, mean +- std over seeds",
+        title=f"{cell}: IQL unless named, mean +- std over seeds",
         xlabel="gradient steps",
         ylabel="normalised score",
     )
@@ -200,9 +202,12 @@ def ladder_report(directory: Path, out: Path) -> None:
     for cell in LADDER_CELLS:
         key = cell.replace("-", "_")
         files = {
-            observation: json.loads(path.read_text())
+            observation if algo == "iql" else f"{observation}, {algo.upper()}": json.loads(
+                path.read_text()
+            )
             for prefix, observation in RUNGS.items()
-            if (path := directory / f"{prefix}_{key}_iql.json").is_file()
+            for algo in LEARNERS
+            if (path := directory / f"{prefix}_{key}_{algo}.json").is_file()
         }
         peers = peer_runs(directory, cell)
         lines += [f"## {cell}", ""]

@@ -11,13 +11,14 @@
 # resumed run the run that was not interrupted. Environment: KIND (mixed), GENERATOR_STEPS
 # (2000), EVAL_SEED (1000), EVAL_STEPS (2500), GENERATOR (a generator run to reuse instead of
 # training one, e.g. walker-walk's for walker-run), FLOOR_MAPS (1: the camera the tracking
-# view follows as an input, docs/design.md "Floor maps"; for walker and cheetah).
+# view follows as an input, docs/design.md "Floor maps"; for walker and cheetah), THREADS (1:
+# torch threads of the generator's training; 2 where it runs alone on two cores).
 set -euo pipefail
 out=${1:?usage: zoo_queue.sh OUT TASK [TASK ...]}
 shift
 export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1
 S2P="python -m s2p_gym"
-kind=${KIND:-mixed} steps=${GENERATOR_STEPS:-2000}
+kind=${KIND:-mixed} steps=${GENERATOR_STEPS:-2000} threads=${THREADS:-1}
 floor_flag=""
 [[ "${FLOOR_MAPS:-0}" == 1 ]] && floor_flag="--floor-maps"
 eval_seed=${EVAL_SEED:-1000} eval_steps=${EVAL_STEPS:-2500}
@@ -38,7 +39,7 @@ for task in "$@"; do
     $S2P train generator --dataset "$dataset" --out "$run/generator" --steps "$steps" \
       --pose-maps --image-encoder --image-skips --pe-frequencies 6 \
       --adversarial-weight 0 --l1-weight 0 --l2-weight 10 \
-      --checkpoint-every 250 --sample-every 250 --holdout-eval-episodes 2 --threads 1 \
+      --checkpoint-every 250 --sample-every 250 --holdout-eval-episodes 2 --threads "$threads" \
       $floor_flag $(resume_if "$run/generator")
   fi
   [[ -f "$run/held_out.json" ]] ||
