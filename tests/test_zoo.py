@@ -221,12 +221,9 @@ def test_zoo_list_names_the_old_version_an_entry_was_trained_on(tmp_path, monkey
     line = [row for row in out.splitlines() if row.startswith(cartpole.name)][0]
     assert "s2p/cartpole-swingup-mixed-v0" in line
     assert "data drift: generator: trained on s2p/cartpole-swingup-mixed-v0, an old version" in out
-    # The shipped cheetah-run entry was trained on the 120k-step policy's build.
-    shipped = zoo.ZooEntry("cheetah-run", zoo.SHIPPED / "cheetah-run").data_drift()
-    assert len(shipped) == 2
-    for problem in shipped:
-        assert "trained on s2p/cheetah-run-mixed-v0, an old version" in problem
-        assert problem.endswith("today's build is s2p/cheetah-run-mixed-v1")
+    # Every shipped entry was trained on the build `datasets build` makes today.
+    for shipped in zoo.SHIPPED.glob("*/card.json"):
+        assert zoo.ZooEntry(shipped.parent.name, shipped.parent).data_drift() == [], shipped
 
 
 def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkeypatch):
