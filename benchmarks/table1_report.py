@@ -93,6 +93,11 @@ LEARNERS = ("iql", "cql")
 BOOTSTRAP_RESAMPLES = 10_000
 
 
+def ladder_row_label(observation: str, algo: str) -> str:
+    """The observation column of a ladder row: IQL's rows are named by observation alone."""
+    return observation if algo == "iql" else f"{observation}, {algo.upper()}"
+
+
 def bootstrap_difference(values: list[float], reference: list[float], seed: int = 0):
     """The difference of the means and its 95 % bootstrap interval, seeds resampled with
     replacement within each variant."""
@@ -202,9 +207,7 @@ def ladder_report(directory: Path, out: Path) -> None:
     for cell in LADDER_CELLS:
         key = cell.replace("-", "_")
         files = {
-            observation if algo == "iql" else f"{observation}, {algo.upper()}": json.loads(
-                path.read_text()
-            )
+            ladder_row_label(observation, algo): json.loads(path.read_text())
             for prefix, observation in RUNGS.items()
             for algo in LEARNERS
             if (path := directory / f"{prefix}_{key}_{algo}.json").is_file()

@@ -137,8 +137,7 @@ class StateEncoderConfig(StateEncoderArchitecture):
 
 class StateEncoder(nn.Module):
     """Frame stack -> standardised state (:meth:`targets`). ``forward`` takes float images in
-    ``[-1, 1]``;
-    :meth:`encode` takes the loader's ``uint8`` stacks."""
+    ``[-1, 1]``; :meth:`encode` takes the loader's ``uint8`` stacks."""
 
     def __init__(self, config: StateEncoderConfig) -> None:
         super().__init__()
@@ -177,8 +176,7 @@ class StateEncoder(nn.Module):
         if not angles:
             return standard
         raw = states[:, angles]
-        standard = standard.clone()
-        standard[:, angles] = torch.sin(raw)
+        standard[:, angles] = torch.sin(raw)  # a fresh tensor: the inputs stay as they are
         return torch.cat([standard, torch.cos(raw)], 1)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
