@@ -52,7 +52,7 @@ out=${1:?usage: table1_ladder.sh OUT [RUNG...]}
 shift
 rungs=("${@:-0}")
 cells=(${CELLS:-reacher-easy-random cartpole-swingup-random ball-in-cup-catch-random cheetah-run-mixed})
-cells_100k=" ${CELLS_100K:-reacher-easy-random cartpole-swingup-random} "
+cells_100k=" ${CELLS_100K-reacher-easy-random cartpole-swingup-random} "  # set empty: none
 seeds=${SEEDS:-3}
 steps=${STEPS:-100000}
 peer_seeds=(${PEER_SEEDS:-0})
@@ -143,10 +143,25 @@ imagined_id() {  # imagined_id CELL MODE: the name of the imagined data, its rec
   echo "$id"
 }
 
+keep_eta() {  # keep_eta CELL: commit-ready copy of the eta this machine trained, once finished
+  local eta=$out/eta/$1 shipped=$results/etas/$1
+  [ -f "$shipped/policy.json" ] && return 0
+  finished_run "$eta" "$eta_steps" || return 0
+  # Kept at full precision: a rounded eta would roll out other imagined states than the runs
+  # already committed saw. Copied beside, then renamed: a cut copy is never taken for one.
+  rm -rf "$shipped.partial" && mkdir -p "$shipped.partial"
+  cp "$eta/policy.json" "$eta/policy.safetensors" "$eta/summary.json" "$eta/eval.csv" \
+    "$shipped.partial/"
+  mv "$shipped.partial" "$shipped"
+}
+
 imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imagined transitions
   local cell=$1 mode=$2 task=${1%-*} kind=${1##*-} id args=()
   id=$(imagined_id "$cell" "$mode")
-  has_dataset "$id" && return 0
+  if has_dataset "$id"; then
+    [ "$kind" = random ] && keep_eta "$cell"  # the eta that rolled it out, where it is here
+    return 0
+  fi
   states_inputs "$cell"  # eta and a missing ensemble learn from the cell's states
   if ! in_zoo "$task"; then
     local dynamics=$out/dynamics/$cell
@@ -160,11 +175,7 @@ imagined_inputs() {  # imagined_inputs CELL MODE: the ensemble, eta and 50k imag
       finished_run "$eta" "$eta_steps" ||
         $S2P train eta --dataset "s2p/$cell-states" --seed 0 --steps "$eta_steps" \
           --eval-every 10000 --eval-episodes 10 --out "$eta" $(resume_flag "$eta")
-      # Kept at full precision: a rounded eta would roll out other imagined states than the
-      # runs already committed saw.
-      mkdir -p "$shipped"
-      cp "$eta/policy.json" "$eta/policy.safetensors" "$eta/summary.json" "$eta/eval.csv" \
-        "$shipped/"
+      keep_eta "$cell"
     fi
     args+=(--policy "$shipped")
   else
@@ -200,28 +211,46 @@ saved_runs() {  # saved_runs NAME CELL: where the committed copy of an experimen
 restore() {  # restore FOLDER SAVED: an experiment begun on another machine continues here
   local folder saved
   folder=$(realpath -m "$1") saved=$(realpath -m "$2")
-  [ -f "$folder/experiment.json" ] || [ ! -f "$saved/experiment.json" ] && return 0
+  [ -f "$saved/experiment.json" ] || return 0
   mkdir -p "$folder"
-  (cd "$saved" && find . -name '*.json' -print0 | xargs -0 -I{} cp --parents {} "$folder")
+  # Every committed summary this machine lacks (a local folder may be older than the commit);
+  # the record last, so that a cut restore is restored again.
+  (cd "$saved" && find . -path '*/seed*/summary.json' -print0 |
+    xargs -0 -r -I{} cp -n --parents {} "$folder")
+  [ -f "$folder/results.json" ] || cp "$saved/results.json" "$folder/"
+  [ -f "$folder/experiment.json" ] || cp "$saved/experiment.json" "$folder/"
 }
 
 save() {  # save FOLDER SAVED: the record, each finished run's summary and the results
-  local folder saved
+  local folder saved summary
   folder=$(realpath -m "$1") saved=$(realpath -m "$2")
   mkdir -p "$saved"
-  cp "$folder/experiment.json" "$folder/results.json" "$saved/"
-  (cd "$folder" && find . -path '*/seed*/summary.json' -print0 |
-    xargs -0 -I{} cp --parents {} "$saved")
+  # Only runs with all their steps: a committed summary of a cut run, restored on a machine
+  # without its checkpoint, could neither resume nor be retrained.
+  (cd "$folder" && find . -path '*/seed*/summary.json' -print0) |
+    while IFS= read -r -d '' summary; do
+      finished_run "$folder/$(dirname "$summary")" "$steps" &&
+        (cd "$folder" && cp --parents "$summary" "$saved")
+    done
+  cp "$folder/experiment.json" "$saved/experiment.json.partial"
+  mv "$saved/experiment.json.partial" "$saved/experiment.json"
+  cp "$folder/results.json" "$saved/results.json.partial"
+  mv "$saved/results.json.partial" "$saved/results.json"
 }
 
 finished_seeds() {  # finished_seeds FOLDER VARIANT...: the fewest finished runs of a variant
-  python - "$@" <<'PY'
+  python - "$steps" "$algo" "$@" <<'PY'
 import json, sys
 from pathlib import Path
 
-results = Path(sys.argv[1]) / "results.json"
-variants = json.loads(results.read_text())["variants"] if results.is_file() else {}
-print(min(variants.get(name, {}).get("finished", 0) for name in sys.argv[2:]))
+steps, algo, folder, names = int(sys.argv[1]), sys.argv[2], Path(sys.argv[3]), sys.argv[4:]
+results = folder / "results.json"
+payload = json.loads(results.read_text()) if results.is_file() else {"variants": {}}
+train = payload.get("config", {}).get("train", {})
+if payload["variants"] and (train.get("steps"), train.get("algo")) != (steps, algo):
+    print(0)  # other settings: the experiment's --resume names them and stops
+else:
+    print(min(payload["variants"].get(name, {}).get("finished", 0) for name in names))
 PY
 }
 
@@ -231,8 +260,15 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   local folder=$out/$name/$cell-$algo saved dataset=s2p/$cell extra=()
   saved=$(saved_runs "$name" "$cell")
   restore "$folder" "$saved"
-  # A cell that already has the seeds has nothing to train: its datasets are not loaded.
-  (( $(finished_seeds "$folder" "$@") >= count )) && return 0
+  # A cell that already has the seeds has nothing to train: its datasets are not loaded, and
+  # results an interrupted sitting did not save yet are saved now.
+  local finished
+  finished=$(finished_seeds "$folder" "$@") || exit 2
+  if ((finished >= count)); then
+    cmp -s "$folder/results.json" "$saved/results.json" ||
+      save_results "$folder" "$saved" "$name" "$cell"
+    return 0
+  fi
   if [ "$name" = state ]; then
     dataset+=-states extra+=(--observation state)
   else
@@ -260,8 +296,13 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
   [ -f "$folder/experiment.json" ] && extra+=(--resume)
   $S2P experiment "$dataset" --algo "$algo" --variants "$@" --seeds "$count" \
     --steps "$steps" --eval-every 10000 --eval-episodes 10 --out "$folder" "${extra[@]}"
-  save "$folder" "$saved"
-  cp "$folder/results.json" "$results/${name}_${cell//-/_}_$algo.json"
+  save_results "$folder" "$saved" "$name" "$cell"
+}
+
+save_results() {  # save_results FOLDER SAVED NAME CELL: the committed copies and the report's JSON
+  local report=$results/${3}_${4//-/_}_$algo.json
+  save "$1" "$2"
+  cp "$1/results.json" "$report.partial" && mv "$report.partial" "$report"
 }
 
 for rung in "${rungs[@]}"; do

@@ -14,9 +14,13 @@ python benchmarks/table1_report.py runs/table1/reacher-easy-random-iql \
 oracle pixels, S2P pixels on four cells) from the results JSONs committed under DIR
 (``<rung>_<cell>_<algo>.json`` as ``benchmarks/table1_ladder.sh`` copies them, and d3rlpy's check
 in ``DIR/peer/``): per cell and variant the final score over seeds, the mean of each seed's
-evaluations from half way on, the paper's figure, and the difference to ``real`` with a 95 %
-bootstrap interval over seeds, read as "helps" (the interval above 0), "hurts" (below) or
-"no evidence"; one plot per cell with every rung's curves (``docs/images/``).
+evaluations from half way on, the paper's figure, and the difference to ``real`` with two
+95 % intervals over seeds, the bootstrap's and Welch's t-interval, read as "helps" (both above
+0), "hurts" (both below) or "no evidence". At 2-3 seeds a bootstrap resamples so few values
+that its interval is about half as wide as it should be (on two identical learners it reads
+"helps" or "hurts" one time in five, not one in twenty); Welch's interval, from the seeds'
+sample std (ddof 1) and the t distribution, is the honest one there, and the bootstrap is the
+one the issue asked for. One plot per cell with every rung's curves (``docs/images/``).
 
 python benchmarks/table1_report.py --ladder benchmarks/results/table1 \
     --out docs/results/table1-ladder.md
@@ -109,8 +113,39 @@ def bootstrap_difference(values: list[float], reference: list[float], seed: int 
     return float(values.mean() - reference.mean()), float(low), float(high)
 
 
-def reading(low: float, high: float) -> str:
-    return "helps" if low > 0 else "hurts" if high < 0 else "no evidence"
+def welch_interval(values: list[float], reference: list[float]) -> tuple[float, float]:
+    """The 95 % Welch t-interval of the difference of the means (two or more seeds each)."""
+    from scipy import stats
+
+    values, reference = np.asarray(values, float), np.asarray(reference, float)
+    shares = values.var(ddof=1) / len(values), reference.var(ddof=1) / len(reference)
+    difference, error = values.mean() - reference.mean(), float(np.sqrt(sum(shares)))
+    if error == 0:
+        return float(difference), float(difference)
+    freedom = sum(shares) ** 2 / (
+        shares[0] ** 2 / (len(values) - 1) + shares[1] ** 2 / (len(reference) - 1)
+    )
+    half = float(stats.t.ppf(0.975, freedom)) * error
+    return float(difference - half), float(difference + half)
+
+
+def reading(*intervals: tuple[float, float]) -> str:
+    """ "helps" where every interval is above 0, "hurts" where every one is below."""
+    if all(low > 0 for low, _ in intervals):
+        return "helps"
+    return "hurts" if all(high < 0 for _, high in intervals) else "no evidence"
+
+
+def against_real(finals: list[float], reference: list[float]) -> str:
+    """The difference to real, its bootstrap and Welch intervals and their reading."""
+    if len(finals) < 2 or len(reference) < 2:
+        return ""
+    difference, low, high = bootstrap_difference(finals, reference)
+    welch = welch_interval(finals, reference)
+    return (
+        f"{difference:+.1f} [{low:+.1f}, {high:+.1f}], Welch [{welch[0]:+.1f}, {welch[1]:+.1f}]"
+        f": {reading((low, high), welch)}"
+    )
 
 
 def run_scores(run: dict, start: int) -> tuple[float, float]:
@@ -127,10 +162,9 @@ def ladder_rows(results: dict, observation: str) -> list[str]:
         finals, lates = zip(*(run_scores(run, start) for run in entry["runs"]), strict=True)
         per_seed = ", ".join(f"{value:.1f}" for value in finals)
         against = ""
-        if name != "real" and "real" in variants and len(finals) > 1:
+        if name != "real" and "real" in variants:
             reference = [run["final_normalized_score"] for run in variants["real"]["runs"]]
-            difference, low, high = bootstrap_difference(list(finals), reference)
-            against = f"{difference:+.1f} [{low:+.1f}, {high:+.1f}]: {reading(low, high)}"
+            against = against_real(list(finals), reference)
         paper = "-" if entry["paper"] is None else f"{entry['paper']:.2f}"
         rows.append(
             f"| {observation} | {name} | {len(finals)} | {np.mean(finals):.1f} +- "
@@ -179,9 +213,12 @@ def ladder_plot(path: Path, cell: str, files: dict[str, dict], peers: list[dict]
             series.append(
                 Series(f"{observation}: {name}", curve["steps"], curve["mean"], std=curve["std"])
             )
-    if peers:
-        steps = [row["step"] for row in peers[0]["curve"]]
-        scores = np.mean([[row["normalized_score"] for row in p["curve"]] for p in peers], 0)
+    if peers:  # the steps every peer has reached: a run still going has a shorter curve
+        length = min(len(peer["curve"]) for peer in peers)
+        steps = [row["step"] for row in peers[0]["curve"][:length]]
+        scores = np.mean(
+            [[row["normalized_score"] for row in peer["curve"][:length]] for peer in peers], 0
+        )
         series.append(Series(f"states: d3rlpy {peers[0]['algo'].upper()}", steps, list(scores)))
     line_plot(
         path,
@@ -200,8 +237,11 @@ def ladder_report(directory: Path, out: Path) -> None:
         "--out docs/results/table1-ladder.md` from the committed results; what the rungs are "
         "and how to read them: [offline-rl.md](offline-rl.md#the-ladder). Scores are "
         "normalised; final = the last evaluation (10 real episodes); late = each seed's mean "
-        "over its evaluations from half way on; against real = difference of the final means "
-        "with its 95 % bootstrap interval over seeds.",
+        "over its evaluations from half way on; std over seeds with ddof 0; against real = "
+        "difference of the final means with its 95 % bootstrap interval over seeds and "
+        "Welch's 95 % t-interval, read as helps or hurts only where both exclude 0 (at 2-3 "
+        "seeds the bootstrap alone is too narrow: "
+        "[offline-rl.md](offline-rl.md#reading-a-difference-over-three-seeds)).",
         "",
     ]
     for cell in LADDER_CELLS:

@@ -47,6 +47,7 @@ from s2p_gym.data.minari_ids import resolve_dataset_id
 from s2p_gym.data.versions import derived_version
 from s2p_gym.envs.synthetic_env import Imagination
 from s2p_gym.executors import ExecutorConfig, ordered_map
+from s2p_gym.io import weights_sha256
 from s2p_gym.tasks import get_task
 from s2p_gym.zoo import folder_or_entry
 
@@ -524,6 +525,17 @@ def augment(
     spec, source, imagination = prepared["spec"], prepared["source"], prepared["imagination"]
     generator, dynamics = prepared["generator"], prepared["dynamics"]
     rollouts = math.ceil((config.transitions or len(prepared["data"])) / config.horizon)
+    # The models by their weights, not their paths: a model retrained under the same folder
+    # makes other bytes, and an experiment's record tells the two datasets apart by this.
+    models = {
+        "generator_sha256": weights_sha256(generator) if generator else None,
+        "dynamics_sha256": weights_sha256(dynamics),
+        "policy_sha256": (
+            None
+            if policy is not None or config.policy == "random"
+            else weights_sha256(config.policy)
+        ),
+    }
     stats, start = _RolloutStats(), time.perf_counter()
 
     def episodes() -> Iterator:
@@ -535,7 +547,7 @@ def augment(
     def card() -> dict:
         seconds = time.perf_counter() - start
         card = stats.card(config, output, spec.name, imagination, rollouts, seconds)
-        return card | {"compute": prepared["compute"].describe()}
+        return card | {"compute": prepared["compute"].describe(), "models": models}
 
     env_spec = _state_env_spec(source.env_spec) if config.states_only else source.env_spec
     if config.oracle:

@@ -1,7 +1,8 @@
-"""Small file-writing helpers: atomic writes and the pictures people look at."""
+"""Small file helpers: atomic writes, weight hashes and the pictures people look at."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -19,6 +20,7 @@ __all__ = [
     "writer_pid",
     "save_gif",
     "save_strip",
+    "weights_sha256",
     "write_json",
 ]
 
@@ -73,6 +75,27 @@ def writer_pid(name: str, marker: str) -> int | None:
     _, found, rest = name.partition(marker)
     pid = rest.split("-", 1)[0]
     return int(pid) if found and pid.isdigit() else None
+
+
+def weights_sha256(path: str | os.PathLike) -> str:
+    """One SHA-256 over a model's weights: the ``.safetensors`` files of a folder (each name,
+    then its bytes, in name order), a ``.safetensors`` file, or the file a path stem names
+    (``<policies>/reacher-easy/expert``). Records name models by it, so that a model retrained
+    under the same path is told apart."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.safetensors"))
+    else:
+        files = [path if path.suffix == ".safetensors" else path.with_suffix(".safetensors")]
+    if not files or not all(file.is_file() for file in files):
+        raise FileNotFoundError(f"No .safetensors weights at {path}.")
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(file.name.encode())
+        with open(file, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
 
 
 def write_json(path: str | os.PathLike, payload: Any, overwrite: bool = True) -> Path:

@@ -31,7 +31,7 @@ _DEBIAN_PACKAGES = "libegl1 libgl1-mesa-dri (for EGL) or libosmesa6 (for OSMesa)
 
 # "fast" turns off the two passes that dominate software rendering: the shadow map (the suite
 # asks for a 2048x2048 one) and the planar floor reflection. The checkerboard floor, the skybox
-# and the bodies are drawn as before (speeds: docs/results/throughput.md).
+# and the bodies are drawn as the suite draws them (speeds: docs/results/throughput.md).
 RENDER_QUALITIES = ("fast", "suite")
 
 

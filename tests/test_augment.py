@@ -13,10 +13,12 @@ from s2p_gym import zoo
 from s2p_gym.augment import AugmentConfig, augment, augmented_dataset_name
 from s2p_gym.data import versions
 from s2p_gym.data.build import BuildConfig, build_dataset
+from s2p_gym.data.identity import data_identity
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.minari_ids import command_that_makes
 from s2p_gym.data.mixing import MixedSampler
 from s2p_gym.envs.synthetic_env import Imagination, SyntheticEnv, SyntheticVectorEnv
+from s2p_gym.io import weights_sha256
 
 STATES = "s2p/cartpole-swingup-random-states"
 PIXELS = "s2p/cartpole-swingup-random"
@@ -37,6 +39,13 @@ def test_a_states_only_augmentation_stores_flagged_imagined_states(tmp_path, tin
     assert card["dataset_id"] == "s2p/cartpole-swingup-random-states-s2p-v0"
     assert card["synthetic_transitions"] == 12 and card["image_size"] is None
     assert card["penalty"] == 2.0 and np.isfinite(card["uncertainty_mean"])
+    # The models by their weights, so that experiments can tell rebuilt data apart.
+    assert card["models"] == {
+        "generator_sha256": None,
+        "dynamics_sha256": weights_sha256(tmp_path / "dynamics"),
+        "policy_sha256": None,
+    }
+    assert data_identity(card["dataset_id"])["models"] == card["models"]
     dataset = minari.load_dataset(card["dataset_id"])
     assert dataset.observation_space.shape == (5,)  # state vectors, as a states-only build
     assert dataset.env_spec.kwargs["obs_type"] == "state"

@@ -474,6 +474,11 @@ def test_frames_can_stay_on_disk_and_give_the_same_batches(tmp_path, tiny_cartpo
     assert path.stat().st_mtime_ns == written
     np.testing.assert_array_equal(again.frames_chw, in_memory.frames_chw)
     assert not list(path.parent.glob(".*partial"))
+    # A rebuild of the same size under the same id (a new card) is mapped again, not reused.
+    card = tiny_cartpole / "s2p" / "cartpole-swingup-random-v0" / "card.json"
+    card.write_text(card.read_text().replace('"seed": 0', '"seed": 1'))
+    load_offline_data("s2p/cartpole-swingup-random", progress=False, frames_file=path)
+    assert path.stat().st_mtime_ns != written
     with pytest.raises(ValueError, match=r"\.npy"):
         load_offline_data("s2p/cartpole-swingup-random", frames_file=tmp_path / "f.bin")
     states_only = load_offline_data("s2p/cartpole-swingup-random", False, with_frames=False)

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from s2p_gym.cli import COMMANDS, _load, find_command, main
-from s2p_gym.io import atomic_path, frame_strip, save_gif
+from s2p_gym.io import atomic_path, frame_strip, save_gif, weights_sha256
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path):
@@ -36,6 +36,23 @@ def test_atomic_path_refuses_to_overwrite(tmp_path):
     with pytest.raises(FileExistsError, match="--force"):
         atomic_path(target)
     assert target.read_bytes() == b"keep"
+
+
+def test_weights_sha256_names_weights_by_their_bytes(tmp_path):
+    folder = tmp_path / "model"
+    folder.mkdir()
+    (folder / "a.safetensors").write_bytes(b"weights")
+    (folder / "a.json").write_text("{}")  # a config is not weights
+    digest = weights_sha256(folder)
+    # A folder of one weights file, that file, and the stem that names it are one model.
+    assert weights_sha256(folder / "a") == weights_sha256(folder / "a.safetensors") == digest
+    moved = tmp_path / "elsewhere"
+    folder.rename(moved)
+    assert weights_sha256(moved) == digest
+    (moved / "a.safetensors").write_bytes(b"retrained")
+    assert weights_sha256(moved) != digest
+    with pytest.raises(FileNotFoundError, match="No .safetensors weights"):
+        weights_sha256(tmp_path / "missing")
 
 
 def test_gif_and_strip(tmp_path):

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from s2p_gym.data.loader import OfflineData, load_offline_data
 from s2p_gym.envs.wrappers import FrameStacker
+from s2p_gym.io import write_json
 from s2p_gym.offline.adapters import d3rlpy_arrays, export_arrays, load_npz, to_d3rlpy, to_npz
 from s2p_gym.offline.algorithms import (
     BCConfig,
@@ -393,9 +394,10 @@ def test_experiment_resume_continues_a_run_stopped_by_max_minutes(tmp_path, monk
     stopped = dataclasses.replace(config, run=dataclasses.replace(config.run, max_minutes=1.0))
     with monkeypatch.context() as patch:
         patch.setattr(run_module, "time", Clock)
-        run_experiment(stopped, make_source, fake_evaluator)
+        stopped_results = run_experiment(stopped, make_source, fake_evaluator)
     summary = tmp_path / "exp" / "real" / "seed0" / "summary.json"
     assert json.loads(summary.read_text())["steps"] < config.train.steps
+    assert stopped_results["variants"] == {}, "a stopped run is not a finished one"
     resumed = dataclasses.replace(config, run=dataclasses.replace(config.run, resume=True))
     results = run_experiment(resumed, make_source, fake_evaluator)
     assert len(calls) == 2, "the stopped run trains on"
@@ -436,6 +438,54 @@ def test_experiment_resume_refuses_other_settings_naming_them(tmp_path):
     assert saved["config"]["synthetic_dataset"] == "s2p/reacher-easy-random-x"
     report = dataclasses.replace(config, report_only=True)  # asks for real alone, reports all
     assert run_experiment(report)["variants"]["real+s2p"]["finished"] == 2
+
+
+def test_experiment_resume_refuses_data_rebuilt_from_other_models(tmp_path):
+    """The record names each dataset by what made it (models by weight hash, not folder): a
+    seed added later on data rebuilt from another ensemble under the same id is refused."""
+    imagined = tmp_path / "oracle"
+
+    def write_card(dynamics_sha256: str, dynamics_folder: str) -> None:
+        card = {
+            "kind": "s2p",
+            "dataset_id": "s2p/reacher-easy-random-oracle-v0",
+            "source_dataset": "s2p/reacher-easy-random-v0",
+            "synthetic_transitions": 10,
+            "build_seconds": len(dynamics_folder),  # timings are not part of the identity
+            "config": {
+                "seed": 0,
+                "workers": 1,
+                "parallel": {"executor": "local"},
+                "dynamics": dynamics_folder,
+            },
+            "models": {"dynamics_sha256": dynamics_sha256},
+        }
+        write_json(imagined / "card.json", card)
+
+    write_card("aaa", "runs/dynamics")
+    config = tiny_experiment(
+        tmp_path / "exp",
+        variants=("real", "real+oracle"),
+        seeds=1,
+        oracle_dataset=str(imagined),
+    )
+    run_experiment(config, lambda variant, config: tiny_data(), fake_evaluator)
+    record = json.loads((tmp_path / "exp" / "experiment.json").read_text())
+    assert record["data"]["oracle_dataset"]["models"] == {"dynamics_sha256": "aaa"}
+    resume = dataclasses.replace(config.run, resume=True)
+    write_card("aaa", "elsewhere/dynamics")  # the same weights read from another folder
+    grown = dataclasses.replace(config, seeds=2, run=resume)
+    assert (
+        run_experiment(grown, lambda v, c: tiny_data(), fake_evaluator)["variants"]["real+oracle"][
+            "finished"
+        ]
+        == 2
+    )
+    write_card("bbb", "runs/dynamics")  # retrained under the same folder
+    with pytest.raises(ValueError, match=r"data\.oracle_dataset\.models\.dynamics_sha256"):
+        run_experiment(
+            dataclasses.replace(grown, seeds=3), lambda v, c: tiny_data(), fake_evaluator
+        )
 
 
 def test_experiment_flags_set_every_learner_setting(tmp_path):

@@ -7,12 +7,13 @@ package data, in ``s2p_gym/policies/shipped/<task>``): ``expert.*``, ``snapshot_
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+from s2p_gym.io import weights_sha256
 
 KINDS = ("random", "mixed", "expert")
 
@@ -95,12 +96,8 @@ def policy_identity(folder: Path) -> dict:
     steps and expert return (from the folder's ``card.json``) and one SHA-256 over the weight
     files, so that two builds of one id can be told apart when the shipped policies change."""
     card = json.loads((folder / "card.json").read_text())
-    digest = hashlib.sha256()
-    for path in sorted(folder.glob("*.safetensors")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
     return {
         "total_steps": card.get("total_steps"),
         "expert_return_mean": card.get("expert_return_mean"),
-        "weights_sha256": digest.hexdigest(),
+        "weights_sha256": weights_sha256(folder),
     }

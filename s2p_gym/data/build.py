@@ -42,14 +42,13 @@ from s2p_gym.data.behaviour import (
     policy_identity,
     uniform_random_policy,
 )
-from s2p_gym.data.ids import NAMESPACE, DatasetId, split_version
+from s2p_gym.data.ids import CARD_FILE, NAMESPACE, DatasetId, split_version
 from s2p_gym.data.versions import check_buildable, current_version, find_version
 from s2p_gym.executors import ExecutorConfig, ordered_map
 from s2p_gym.io import process_alive, write_json, writer_pid
 from s2p_gym.tasks import TaskSpec, get_task, normalized_score
 
 CODE_URL = "https://github.com/s2p-gym/s2p-gym"
-CARD_FILE = "card.json"
 
 
 def simulator_versions() -> dict[str, str]:

@@ -32,6 +32,8 @@ from s2p_gym.tasks import TASKS
 __all__ = ["NAMESPACE", "FORM", "DatasetId", "dataset_name", "split_version"]
 
 NAMESPACE = "s2p"
+CARD_FILE = "card.json"
+"""The dataset card beside a build's ``data/`` folder: what made it and what it holds."""
 FORM = f"{NAMESPACE}/<task>-<kind>[-states][-s2p][-v<N>]"
 STATES_SUFFIX = "-states"
 AUGMENTED_SUFFIX = "-s2p"

@@ -14,6 +14,7 @@ transpose of every batch, which costs more than the gather.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from s2p_gym.data.ids import NAMESPACE, DatasetId
+from s2p_gym.data.ids import CARD_FILE, NAMESPACE, DatasetId
 
 __all__ = [
     "OfflineData",
@@ -278,14 +279,18 @@ def open_dataset(dataset):
 
 def build_identity(dataset) -> dict:
     """What identifies a build of a Minari dataset (object): its id, counts and requirements
-    (an s2p dataset's name the simulator versions). Files derived from a dataset (memory-mapped
-    frames, encoded features) are keyed by it, so a rebuilt dataset never reads stale ones."""
+    (an s2p dataset's name the simulator versions), and the SHA-256 of its card where it has
+    one (every s2p build writes a new card, so a rebuild of the same size under the same id is
+    told apart). Files derived from a dataset (memory-mapped frames, encoded features) are
+    keyed by it, so a rebuilt dataset never reads stale ones."""
     metadata = dataset.storage.metadata
+    card = Path(dataset.storage.data_path).parent / CARD_FILE
     return {
         "dataset_id": metadata.get("dataset_id"),
         "total_steps": dataset.total_steps,
         "total_episodes": dataset.total_episodes,
         "requirements": list(metadata.get("requirements", [])),
+        "card_sha256": hashlib.sha256(card.read_bytes()).hexdigest() if card.is_file() else None,
     }
 
 

@@ -104,7 +104,7 @@ class S2PPixelEnv(gym.Env):
 
     ## Version history
 
-    - v0: first release (dm_control 1.0.5x, MuJoCo >= 3).
+    - v0: first release (dm_control 1.0.52, MuJoCo 4.0.1: the exact versions pyproject.toml pins).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}

@@ -15,7 +15,7 @@ and its lock, so envs of one model draw one at a time within a thread's context.
 
 - **Threads:** contexts are lent on the main thread only. An OpenGL context stays current on
   the thread that drew with it (EGL then refuses it to any other, to draw or to be freed), so
-  an env drawing on another thread makes, and frees, contexts of its own as before.
+  an env drawing on another thread makes and frees its own contexts.
 - **Fork:** a child forgets its parent's contexts (they are kept alive, never freed, as a
   child cannot use its parent's OpenGL context) and makes its own.
 - **Exit:** dm_control frees the contexts still kept when the process exits.

@@ -47,6 +47,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 
 from s2p_gym.config import Inline, Positional, shown_as
+from s2p_gym.data.identity import data_identity
 from s2p_gym.data.ids import STATES_SUFFIX, DatasetId
 from s2p_gym.data.loader import load_offline_data
 from s2p_gym.data.mixing import MixedSampler
@@ -565,10 +566,13 @@ def _start_experiment(config: ExperimentConfig) -> Path:
         asked_record = _record(config)
         if "representation" not in saved_record:  # recorded before the weights' hash was
             saved_record["representation"] = asked_record["representation"]
+        _share_unknown_identities(saved_record, asked_record)
         saved, asked = _flat_settings(saved_record), _flat_settings(asked_record)
         for name, readers in VARIANT_DATASETS.items():
             if not set(readers) & set(saved_record["variants"]):
-                saved.pop(name, None), asked.pop(name, None)
+                for flat in (saved, asked):
+                    for key in [k for k in flat if k == name or k.startswith(f"data.{name}.")]:
+                        del flat[key]
         differ = sorted(
             name for name in saved.keys() | asked.keys() if saved.get(name) != asked.get(name)
         )
@@ -576,9 +580,15 @@ def _start_experiment(config: ExperimentConfig) -> Path:
             details = "; ".join(
                 f"{name}: saved {saved.get(name)!r}, asked {asked.get(name)!r}" for name in differ
             )
+            other_data = ""
+            if any(name.startswith("data.") for name in differ):
+                other_data = (
+                    " The data.* entries say that a dataset is not the build the finished "
+                    "runs trained on: rebuild it as the record says, or start another --out."
+                )
             raise ValueError(
                 f"{out} holds an experiment with other settings ({details}). Resume it with "
-                "its own settings (experiment.json), or choose another --out."
+                f"its own settings (experiment.json), or choose another --out.{other_data}"
             )
         # What the folder holds: every variant and seed ever asked.
         grown = json.loads(json.dumps(asked_record))
@@ -594,12 +604,42 @@ def _start_experiment(config: ExperimentConfig) -> Path:
 
 
 def _record(config: ExperimentConfig) -> dict[str, Any]:
-    """``experiment.json``: the settings, and the identity of the representation the learners
-    read (its kind and weights' hash: a model retrained in the same folder is another one)."""
+    """``experiment.json``: the settings, the identity of the representation the learners
+    read (its kind and weights' hash: a model retrained in the same folder is another one) and
+    that of every dataset they read (:func:`~s2p_gym.data.identity.data_identity`: a dataset
+    rebuilt from other models or policies under the same id is another one)."""
     representation = None
     if config.latent_model is not None:
         representation = representation_identity(config.latent_model)
-    return {**asdict(config), "representation": representation}
+    return {**asdict(config), "representation": representation, "data": _data_identities(config)}
+
+
+def _data_identities(config: ExperimentConfig) -> dict[str, dict | None]:
+    """The identity of the real dataset and of each variant's own dataset, by setting name;
+    ``None`` for one without a local card."""
+    identities = {"dataset": data_identity(config.dataset)}
+    readers_of = {
+        "synthetic_dataset": config.synthetic_id,
+        "real100k_dataset": config.real100k_id,
+        "oracle_dataset": config.oracle_id,
+        "imagined_dataset": config.imagined_id,
+    }
+    for name, readers in VARIANT_DATASETS.items():
+        if set(readers) & set(config.variants):
+            identities[name] = data_identity(readers_of[name]())
+    return identities
+
+
+def _share_unknown_identities(saved: dict, asked: dict) -> None:
+    """Only identities known on both sides are compared: where one side has none (a record
+    written before records named their data, a dataset not on this machine, a variant not
+    asked this time), it takes the other's."""
+    saved_data, asked_data = saved.setdefault("data", {}), asked["data"]
+    for name in saved_data.keys() | asked_data.keys():
+        if saved_data.get(name) is None:
+            saved_data[name] = asked_data.get(name)
+        if asked_data.get(name) is None:
+            asked_data[name] = saved_data.get(name)
 
 
 def _recorded_representation_kind(config: ExperimentConfig) -> str | None:
@@ -674,7 +714,8 @@ def _recorded_runs(
     recorded = dataclasses.replace(
         config, variants=tuple(record["variants"]), seeds=int(record["seeds"])
     )
-    runs = dict(trained)
+    # A run stopped by --max-minutes is not finished: --resume continues it, the results wait.
+    runs = {job: s for job, s in trained.items() if _has_all_steps(config, s)}
     for variant in recorded.variants:
         for seed in range(recorded.seeds):
             if (variant, seed) not in runs:
@@ -692,7 +733,11 @@ def _finished_summary(config: ExperimentConfig, variant: Variant, seed: int) -> 
     if not path.is_file():
         return None
     summary = json.loads(path.read_text())
-    return summary if summary["steps"] >= config.train.steps else None
+    return summary if _has_all_steps(config, summary) else None
+
+
+def _has_all_steps(config: ExperimentConfig, summary: dict) -> bool:
+    return summary["steps"] >= config.train.steps
 
 
 def _earlier_summary(config: ExperimentConfig, variant: Variant, seed: int) -> dict | None:

@@ -52,8 +52,7 @@ class LatentTrainConfig:
     dataset: str = "s2p/reacher-easy-random"
     """Minari dataset id (pixels + state observations; only pixels and actions are used)."""
     steps: int = 4000
-    """Gradient steps (the paper: 300k, on a GPU; 4000 take about 25 minutes of one CPU core
-    with bf16)."""
+    """Gradient steps (the paper: 300k, on a GPU; the default fits a CPU budget)."""
     batch_size: int = 16
     """Sequences per step (SLAC: 32)."""
     sequence_length: int = 8
