@@ -37,7 +37,9 @@
 # IQL updates (docs/results/offline-rl.md#updates-per-second), so it is meant for one cell.
 # IMAGINED_TRANSITIONS (unset: as many as the real
 # data), ENCODER_STEPS and a MINARI_DATASETS_PATH of its own make a dry run:
-# STEPS=200 ETA_STEPS=200 ENCODER_STEPS=20 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone.
+# STEPS=200 ETA_STEPS=200 ENCODER_STEPS=20 IMAGINED_TRANSITIONS=500 CELLS=... in a scratch clone
+# without the committed runs (rm -r benchmarks/results/table1/finished): a committed experiment
+# asked for other STEPS is resumed, and the experiment refuses other settings by name.
 #
 # Every input is rebuilt from its id and seed where missing: the states-only datasets
 # (`datasets build <cell> --states-only`, the same transitions as the pixel build) and the
@@ -270,6 +272,7 @@ experiment() {  # experiment CELL NAME SEEDS VARIANT... : grow one experiment fo
     return 0
   fi
   if [ "$name" = state ]; then
+    states_inputs "$cell"
     dataset+=-states extra+=(--observation state)
   else
     pixel_inputs "$cell"
@@ -312,7 +315,6 @@ for rung in "${rungs[@]}"; do
     # seed before any gets its third), real first: the column every later rung compares with.
     for ((count = 1; count <= seeds; count++)); do
       for cell in "${cells[@]}"; do
-        states_inputs "$cell"
         experiment "$cell" state "$count" real
       done
     done
@@ -323,9 +325,6 @@ for rung in "${rungs[@]}"; do
     done
     ;;
   1)
-    for cell in "${cells[@]}"; do
-      states_inputs "$cell"
-    done
     for ((count = 1; count <= seeds; count++)); do
       for cell in "${cells[@]}"; do
         experiment "$cell" state "$count" real real+imagined
