@@ -618,15 +618,15 @@ def _data_identities(config: ExperimentConfig) -> dict[str, dict | None]:
     """The identity of the real dataset and of each variant's own dataset, by setting name;
     ``None`` for one without a local card."""
     identities = {"dataset": data_identity(config.dataset)}
-    readers_of = {
-        "synthetic_dataset": config.synthetic_id,
-        "real100k_dataset": config.real100k_id,
-        "oracle_dataset": config.oracle_id,
-        "imagined_dataset": config.imagined_id,
+    read = {  # the ids the default batch sources read (real100k and the oracle's have none)
+        "synthetic_dataset": config.synthetic_id(),
+        "real100k_dataset": config.real100k_dataset,
+        "oracle_dataset": config.oracle_dataset,
+        "imagined_dataset": config.imagined_id(),
     }
     for name, readers in VARIANT_DATASETS.items():
         if set(readers) & set(config.variants):
-            identities[name] = data_identity(readers_of[name]())
+            identities[name] = data_identity(read[name]) if read[name] else None
     return identities
 
 
