@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from s2p_gym.offline.experiment import PAPER_TABLE1
+
 
 def verdict(entry: dict, reference: dict) -> str:
     difference = entry["mean"] - reference["mean"]
@@ -136,15 +138,24 @@ def reading(*intervals: tuple[float, float]) -> str:
     return "hurts" if all(high < 0 for _, high in intervals) else "no evidence"
 
 
-def against_real(finals: list[float], reference: list[float]) -> str:
-    """The difference to real, its bootstrap and Welch intervals and their reading."""
+def compare(finals: list[float], reference: list[float]):
+    """The difference of the means to real, its bootstrap and Welch intervals and their
+    reading; None below two seeds on either side."""
     if len(finals) < 2 or len(reference) < 2:
-        return ""
+        return None
     difference, low, high = bootstrap_difference(finals, reference)
     welch = welch_interval(finals, reference)
+    return difference, (low, high), welch, reading((low, high), welch)
+
+
+def against_real(finals: list[float], reference: list[float]) -> str:
+    """The difference to real, its bootstrap and Welch intervals and their reading."""
+    if (compared := compare(finals, reference)) is None:
+        return ""
+    difference, (low, high), welch, read = compared
     return (
         f"{difference:+.1f} [{low:+.1f}, {high:+.1f}], Welch [{welch[0]:+.1f}, {welch[1]:+.1f}]"
-        f": {reading((low, high), welch)}"
+        f": {read}"
     )
 
 
@@ -229,6 +240,53 @@ def ladder_plot(path: Path, cell: str, files: dict[str, dict], peers: list[dict]
     )
 
 
+SUMMARY_COLUMNS = (
+    ("state", "real", "states: real"),
+    ("state", "real+imagined", "+ imagined states"),
+    ("state", "real100k", "real 100k"),
+    ("pixels-encoder", "real", "pixels: real"),
+    ("pixels-encoder", "real+oracle", "+ oracle frames"),
+    ("pixels-encoder", "real+s2p", "+ S2P frames"),
+)
+"""The summary's columns: the results file's prefix, the variant and the column's title."""
+
+
+def summary_entry(results: dict | None, name: str) -> str:
+    """One summary cell: the final mean +- std over seeds (the count where it is not 3) and,
+    for a variant beside real, the difference to real and its reading."""
+    if results is None or name not in results["variants"]:
+        return ""
+    finals = [run["final_normalized_score"] for run in results["variants"][name]["runs"]]
+    text = f"{np.mean(finals):.1f} +- {np.std(finals):.1f}"
+    if len(finals) != 3:
+        text += f" ({len(finals)} seed{'s' * (len(finals) > 1)})"
+    if name != "real" and "real" in results["variants"]:
+        reference = [run["final_normalized_score"] for run in results["variants"]["real"]["runs"]]
+        if (compared := compare(finals, reference)) is not None:
+            text += f": {compared[0]:+.1f}, {compared[3]}"
+    return text
+
+
+def summary_table(directory: Path) -> list[str]:
+    """One row per cell and one column per rung's variant (IQL), the paper's pixel figures
+    beside: the ladder at a glance, for the README's Table 1."""
+    lines = [
+        "| cell | " + " | ".join(title for *_, title in SUMMARY_COLUMNS) + " | paper (pixels): "
+        "real, + S2P, real 100k |",
+        "|---" * (len(SUMMARY_COLUMNS) + 2) + "|",
+    ]
+    for cell in LADDER_CELLS:
+        files = {}
+        for prefix in dict.fromkeys(prefix for prefix, *_ in SUMMARY_COLUMNS):
+            path = directory / f"{prefix}_{cell.replace('-', '_')}_iql.json"
+            files[prefix] = json.loads(path.read_text()) if path.is_file() else None
+        paper = PAPER_TABLE1[(cell, "iql")]
+        entries = [summary_entry(files[prefix], name) for prefix, name, _ in SUMMARY_COLUMNS]
+        figures = ", ".join(f"{paper[name]:.2f}" for name in ("real", "real+s2p", "real100k"))
+        lines.append(f"| {cell} | " + " | ".join(entries) + f" | {figures} |")
+    return lines
+
+
 def ladder_report(directory: Path, out: Path) -> None:
     lines = [
         "# The Table 1 ladder: results so far",
@@ -242,6 +300,15 @@ def ladder_report(directory: Path, out: Path) -> None:
         "Welch's 95 % t-interval, read as helps or hurts only where both exclude 0 (at 2-3 "
         "seeds the bootstrap alone is too narrow: "
         "[offline-rl.md](offline-rl.md#reading-a-difference-over-three-seeds)).",
+        "",
+    ]
+    lines += [
+        "## At a glance",
+        "",
+        "IQL's final score, mean +- std over seeds (3 unless named); beside real, the "
+        "difference to it and its reading.",
+        "",
+        *summary_table(directory),
         "",
     ]
     for cell in LADDER_CELLS:

@@ -65,4 +65,11 @@ def test_the_ladder_report_averages_peers_over_the_steps_they_all_reached(tmp_pa
     report.ladder_report(results, out)
     text = out.read_text()
     assert "| states | real+imagined | 2 |" in text and "Welch" in text
+    # at a glance: one row per cell, the seed count where it is not 3, the paper's figures
+    glance = next(line for line in text.splitlines() if line.startswith("| reacher-easy-random"))
+    assert glance.startswith(
+        "| reacher-easy-random | 1.5 +- 0.5 (2 seeds) | 3.5 +- 0.5 (2 seeds): +2.0, no evidence |"
+    )
+    assert glance.endswith("| 33.75, 70.45, 55.33 |")
+    assert "| cheetah-run-mixed |  |" in text  # a cell not run: empty entries
     assert (tmp_path / "docs" / "images" / "table1_ladder_reacher_easy_random.png").is_file()
