@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from s2p_gym.data.minari_ids import install_versionless_ids
 from s2p_gym.envs import register_envs
-from s2p_gym.first_load import build_on_first_load
+from s2p_gym.first_load import build_on_first_load, warn_if_other_zoo_models
 from s2p_gym.tasks import TASKS, TaskSpec, get_task, normalized_score
 
 __version__ = "0.1.0"
@@ -18,4 +18,4 @@ __all__ = ["TASKS", "TaskSpec", "get_task", "normalized_score", "register_envs",
 register_envs()
 # minari.load_dataset("s2p/walker-walk-mixed") resolves to the newest local version, and
 # download=True builds a missing one.
-install_versionless_ids(build_on_first_load)
+install_versionless_ids(build_on_first_load, warn_if_other_zoo_models)

@@ -15,23 +15,28 @@ make them, with the zoo's models of the task they borrow from (section 4.4):
 (``zero-shot cheetah-jump``, which writes both).
 ``import s2p_gym`` installs :func:`build_on_first_load` as the builder of
 :mod:`s2p_gym.data.minari_ids`: it runs the pipeline, which sits above the data layer that
-resolves the ids.
+resolves the ids. It also installs :func:`warn_if_other_zoo_models`, which checks every local
+augmented dataset as it loads: one made with the zoo's models before the zoo's entry was
+retrained holds the older models' frames and rewards under the same id.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
+from pathlib import Path
 
 import minari
 
 from s2p_gym import zoo
 from s2p_gym.augment import AugmentConfig, augment
-from s2p_gym.data.build import build_dataset, recipe_config
+from s2p_gym.data.build import build_dataset, local_card, recipe_config
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.minari_ids import command_that_makes, refuse_unbuildable
+from s2p_gym.io import weights_sha256
 
-__all__ = ["build_on_first_load"]
+__all__ = ["build_on_first_load", "warn_if_other_zoo_models"]
 
 
 def build_on_first_load(dataset_id: str) -> str:
@@ -103,3 +108,41 @@ def _augment_with_zoo(target: DatasetId) -> str:
     minari.load_dataset(str(source), download=True)  # built first when missing
     config = AugmentConfig(dataset=str(source), states_only=target.states_only)
     return augment(config)["dataset_id"]
+
+
+def warn_if_other_zoo_models(dataset_id: str, root: Path) -> None:
+    """Warns when the local augmented dataset ``dataset_id`` was made with the zoo's models of
+    its task and the zoo now ships other weights for them (a retrained entry), or when its
+    card predates cards naming their models: its frames and rewards may be an older entry's.
+    Results made on it are on those models; the warning names the command that remakes it."""
+    card = local_card(dataset_id, root)
+    if card is None or card.get("kind") != "s2p" or not zoo.has_entry(card["task"]):
+        return
+    config, recorded = card.get("config", {}), card.get("models")
+    used = ["dynamics"]  # the zoo's where the config named no folder
+    if not (config.get("oracle") or config.get("states_only")):
+        used.append("generator")
+    used = [model for model in used if not config.get(model)]
+    remake = (
+        f"Rerun the augmentation its card's config records, with --force, to remake it with "
+        f"today's (an id that loads with download=True: delete {root / dataset_id} and load it)."
+    )
+    if used and recorded is None:
+        warnings.warn(
+            f"{dataset_id} under {root} records no model hashes (made before dataset cards "
+            f"named their models): it may hold the frames and rewards of an earlier zoo entry "
+            f"of {card['task']}. {remake}",
+            stacklevel=3,
+        )
+        return
+    entry_folder = zoo.entry(card["task"]).folder
+    changed = [
+        model for model in used if recorded[f"{model}_sha256"] != weights_sha256(entry_folder)
+    ]
+    if changed:
+        warnings.warn(
+            f"{dataset_id} under {root} was made with other {' and '.join(changed)} weights than "
+            f"the zoo's {card['task']} entry ships now (it was retrained since): results made on "
+            f"it are on the older models. {remake}",
+            stacklevel=3,
+        )

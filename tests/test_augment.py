@@ -1,6 +1,8 @@
 """``s2p-gym augment --states-only``: Algorithm 1's imagined transitions without frames."""
 
 import dataclasses
+import json
+import warnings
 
 import minari
 import numpy as np
@@ -142,6 +144,21 @@ def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(
     assert augmented.spec.dataset_id == "s2p/cartpole-swingup-random-states-s2p-v0"
     assert minari.load_dataset(STATES).total_steps == 250  # its source, states only
     assert load_offline_data(augmented, progress=False).synthetic.sum() == 250
+    # Loaded again, it is checked against the zoo's weights: today's load silently; a card
+    # naming other weights (the entry retrained since), or none (made before cards named
+    # them), warns.
+    card_path = tmp_path / "minari" / augmented.spec.dataset_id / "card.json"
+    card = json.loads(card_path.read_text())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        minari.load_dataset("s2p/cartpole-swingup-random-states-s2p")
+    retrained = card | {"models": card["models"] | {"dynamics_sha256": "0" * 64}}
+    card_path.write_text(json.dumps(retrained))
+    with pytest.warns(UserWarning, match="other dynamics weights than the zoo's"):
+        minari.load_dataset("s2p/cartpole-swingup-random-states-s2p")
+    card_path.write_text(json.dumps({k: v for k, v in card.items() if k != "models"}))
+    with pytest.warns(UserWarning, match="records no model hashes"):
+        minari.load_dataset("s2p/cartpole-swingup-random-states-s2p")
     monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")  # a task without models
     with pytest.raises(FileNotFoundError, match="--states-only"):
         minari.load_dataset("s2p/walker-run-random-states-s2p", download=True)

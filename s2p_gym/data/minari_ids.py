@@ -34,6 +34,8 @@ from s2p_gym.data.versions import base_name, check_buildable, current_version, v
 
 Builder = Callable[[str], str]
 """Makes the dataset a version-less or versioned s2p id names; returns its versioned id."""
+Check = Callable[[str, Path], None]
+"""Looks at a local build as it loads (its versioned id, the Minari root), e.g. to warn."""
 
 
 def resolve_dataset_id(dataset_id: str, root: Path) -> str:
@@ -134,13 +136,17 @@ def warn_if_prebump(dataset_id: str, root: Path) -> None:
     )
 
 
-def install_versionless_ids(build_missing: Builder | None = None) -> None:
-    """Wraps ``minari.load_dataset`` (once; a later call only replaces the builder); see the
+def install_versionless_ids(
+    build_missing: Builder | None = None, check_loaded: Check | None = None
+) -> None:
+    """Wraps ``minari.load_dataset`` (once; a later call only replaces the hooks); see the
     module docstring. ``build_missing`` makes a missing dataset for ``download=True``; unset,
-    ``download=True`` names the command that makes it."""
+    ``download=True`` names the command that makes it. ``check_loaded`` sees every s2p
+    dataset as it loads (the layer above warns there about models it knows of)."""
     original = minari.load_dataset
     if getattr(original, "resolves_s2p_versionless_ids", False):
         original.build_missing = build_missing  # type: ignore[attr-defined]
+        original.check_loaded = check_loaded  # type: ignore[attr-defined]
         return
 
     @functools.wraps(original)
@@ -168,9 +174,12 @@ def install_versionless_ids(build_missing: Builder | None = None) -> None:
                 )
             resolved = load_dataset.build_missing(dataset_id)
         warn_if_prebump(resolved, datasets_root())
+        if load_dataset.check_loaded is not None:
+            load_dataset.check_loaded(resolved, datasets_root())
         return original(resolved, False)
 
     load_dataset.resolves_s2p_versionless_ids = True  # type: ignore[attr-defined]
     load_dataset.build_missing = build_missing  # type: ignore[attr-defined]
+    load_dataset.check_loaded = check_loaded  # type: ignore[attr-defined]
     minari.load_dataset = load_dataset
     local.load_dataset = load_dataset
