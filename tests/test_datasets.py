@@ -510,7 +510,8 @@ def test_the_version_table_gives_each_dataset_its_current_version():
             defaults.seed,
             defaults.image_size,
         )
-        assert versions.current_version(name) == (1 if name in BUMPED else 0), name
+        expected = 2 if name in ("walker-run-mixed", "walker-run-expert") else int(name in BUMPED)
+        assert versions.current_version(name) == expected, name
     # States-only and augmented datasets follow their pixel build, cheetah-jump cheetah-run.
     for dataset in ("s2p/cheetah-run-mixed-states", "s2p/cheetah-run-mixed-s2p-v0"):
         assert versions.current_id(dataset) == dataset.removesuffix("-v0") + "-v1"

@@ -221,9 +221,14 @@ def test_zoo_list_names_the_old_version_an_entry_was_trained_on(tmp_path, monkey
     line = [row for row in out.splitlines() if row.startswith(cartpole.name)][0]
     assert "s2p/cartpole-swingup-mixed-v0" in line
     assert "data drift: generator: trained on s2p/cartpole-swingup-mixed-v0, an old version" in out
-    # Every shipped entry was trained on the build `datasets build` makes today.
+    # Every shipped entry was trained on the build `datasets build` makes today, except
+    # walker-run's, trained on -v1 (datasets/README.md#versions): `zoo list` says so.
     for shipped in zoo.SHIPPED.glob("*/card.json"):
-        assert zoo.ZooEntry(shipped.parent.name, shipped.parent).data_drift() == [], shipped
+        drift = zoo.ZooEntry(shipped.parent.name, shipped.parent).data_drift()
+        if shipped.parent.name == "walker-run":
+            assert drift and all("walker-run-mixed-v1, an old version" in line for line in drift)
+        else:
+            assert drift == [], shipped
 
 
 def test_an_export_records_the_local_build_of_the_training_data(tmp_path, monkeypatch):

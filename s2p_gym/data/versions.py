@@ -128,6 +128,10 @@ _POLICY_HISTORY: dict[str, tuple[tuple[str, str], ...]] = {
             "32d8af7e817be065e72c8bfe8d1cf699b9604025b091da17a3c5ed1b10ffb0d2",
             "100k-step SAC, shipped in 2a541c0",
         ),
+        (
+            "2016049f18e5b7b4d388bec90e281bfc1f3906190a40ab9f79c9e0bdb59f0ee9",
+            "500k-step SAC, shipped on 2026-12-24",
+        ),
     ),
     "walker-walk": (
         (
