@@ -111,38 +111,44 @@ def _augment_with_zoo(target: DatasetId) -> str:
 
 
 def warn_if_other_zoo_models(dataset_id: str, root: Path) -> None:
-    """Warns when the local augmented dataset ``dataset_id`` was made with the zoo's models of
-    its task and the zoo now ships other weights for them (a retrained entry), or when its
-    card predates cards naming their models: its frames and rewards may be an older entry's.
-    Results made on it are on those models; the warning names the command that remakes it."""
+    """Warns when the local dataset ``dataset_id``, made with zoo models (an augmentation, or
+    the zero-shot walker-run's pixels by walker-walk's generator), was made with other
+    weights than the zoo ships now for them (a retrained entry), or predates cards naming
+    their models: its frames and rewards may be an older entry's. Results made on it are on
+    those models; the warning says how to remake it."""
     card = local_card(dataset_id, root)
-    if card is None or card.get("kind") != "s2p" or not zoo.has_entry(card["task"]):
+    if card is None or not str(card.get("kind", "")).endswith("s2p"):
         return
     config, recorded = card.get("config", {}), card.get("models")
-    used = ["dynamics"]  # the zoo's where the config named no folder
-    if not (config.get("oracle") or config.get("states_only")):
-        used.append("generator")
-    used = [model for model in used if not config.get(model)]
+    if card["kind"] == "s2p":  # an augmentation: the dynamics, and a generator unless none drew
+        entry_task = card["task"]
+        used = ["dynamics"]
+        if not (config.get("oracle") or config.get("states_only")):
+            used.append("generator")
+    else:  # the zero-shot walker-run: walker-walk's generator alone
+        entry_task = card.get("models_of", "walker-walk")
+        used = ["generator"]
+    used = [model for model in used if not config.get(model)]  # the zoo's: no folder named
+    if not used or entry_task is None or not zoo.has_entry(entry_task):
+        return
     remake = (
-        f"Rerun the augmentation its card's config records, with --force, to remake it with "
+        f"Rerun the command its card's config records, with --force, to remake it with "
         f"today's (an id that loads with download=True: delete {root / dataset_id} and load it)."
     )
-    if used and recorded is None:
+    if recorded is None:
         warnings.warn(
             f"{dataset_id} under {root} records no model hashes (made before dataset cards "
             f"named their models): it may hold the frames and rewards of an earlier zoo entry "
-            f"of {card['task']}. {remake}",
+            f"of {entry_task}. {remake}",
             stacklevel=3,
         )
         return
-    entry_folder = zoo.entry(card["task"]).folder
-    changed = [
-        model for model in used if recorded[f"{model}_sha256"] != weights_sha256(entry_folder)
-    ]
+    today = weights_sha256(zoo.entry(entry_task).folder)
+    changed = [model for model in used if recorded.get(f"{model}_sha256") != today]
     if changed:
         warnings.warn(
-            f"{dataset_id} under {root} was made with other {' and '.join(changed)} weights than "
-            f"the zoo's {card['task']} entry ships now (it was retrained since): results made on "
-            f"it are on the older models. {remake}",
+            f"{dataset_id} under {root} was made with other {' and '.join(changed)} weights "
+            f"than the zoo's {entry_task} entry ships now (it was retrained since): results "
+            f"made on it are on the older models. {remake}",
             stacklevel=3,
         )

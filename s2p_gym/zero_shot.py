@@ -37,6 +37,7 @@ from s2p_gym.data.minari_ids import resolve_dataset_id
 from s2p_gym.data.versions import derived_version
 from s2p_gym.devices import resolve_compute
 from s2p_gym.envs.cheetah_jump import TORSO_HEIGHT_INDEX, jump_reward_from_states
+from s2p_gym.io import weights_sha256
 from s2p_gym.models.generator import S2PGenerator, saved_config
 from s2p_gym.models.images import to_model_images, to_uint8_images
 from s2p_gym.models.inference import FrameRenderer
@@ -320,6 +321,10 @@ def walker_run(config: WalkerRunConfig) -> dict:
             "kind": f"{kind}-s2p",
             "source_dataset": config.states_dataset,
             "generator": generator_folder,
+            # By its weights, as augmentation cards name theirs: a retrained walker-walk
+            # entry makes other frames, and loading this dataset then says so.
+            "models": {"generator_sha256": weights_sha256(generator_folder)},
+            "models_of": "walker-walk" if config.generator is None else None,
             "steps": sum(lengths),
             "episodes": count,
             "image_size": renderer.image_size,

@@ -1,5 +1,8 @@
 """Zero-shot tasks: cheetah-jump relabelling + augmentation, walker-run generated pixels."""
 
+import json
+import warnings
+
 import minari
 import numpy as np
 import pytest
@@ -8,6 +11,8 @@ from tiny_models import tiny_dynamics, tiny_generator
 from s2p_gym.augment import AugmentConfig
 from s2p_gym.data.build import BuildConfig, build_dataset
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.first_load import warn_if_other_zoo_models
+from s2p_gym.io import weights_sha256
 from s2p_gym.zero_shot import (
     CheetahJumpConfig,
     WalkerRunConfig,
@@ -74,6 +79,8 @@ def test_walker_run_pixels_start_from_the_real_reset_frame(tmp_path):
         WalkerRunConfig(states_dataset="s2p/walker-run-random-states", generator=generator)
     )
     assert card["dataset_id"] == "s2p/walker-run-random-s2p-v0" and card["steps"] == 500
+    assert card["models"] == {"generator_sha256": weights_sha256(generator)}
+    assert card["models_of"] is None  # a folder named: no zoo entry to compare with
     episode = next(minari.load_dataset("s2p/walker-run-random-s2p-v0").iterate_episodes())
     states = next(minari.load_dataset("s2p/walker-run-random-states").iterate_episodes())
     pixels = episode.observations["pixels"]
@@ -88,3 +95,32 @@ def test_walker_run_pixels_start_from_the_real_reset_frame(tmp_path):
     real_first = env.render_physics_state(states.infos["physics"][0], states.infos["scene"][0])
     env.close()
     np.testing.assert_array_equal(pixels[0], real_first)
+
+
+def test_zero_shot_walker_run_pixels_say_when_the_zoo_generator_changed(tmp_path):
+    from s2p_gym import zoo
+
+    folder = tmp_path / "s2p" / "walker-run-random-s2p-v0"
+    folder.mkdir(parents=True)
+    today = weights_sha256(zoo.entry("walker-walk").folder)
+    card = {
+        "kind": "random-s2p",
+        "task": "walker-run",
+        "config": {"generator": None},
+        "models": {"generator_sha256": today},
+        "models_of": "walker-walk",
+    }
+    (folder / "card.json").write_text(json.dumps(card))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_if_other_zoo_models("s2p/walker-run-random-s2p-v0", tmp_path)
+    for changed, match in (
+        (
+            {"models": {"generator_sha256": "0" * 64}},
+            "other generator weights than the zoo's walker-walk entry",
+        ),
+        ({"models": None}, "records no model hashes"),  # a card from before models were named
+    ):
+        (folder / "card.json").write_text(json.dumps(card | changed))
+        with pytest.warns(UserWarning, match=match):
+            warn_if_other_zoo_models("s2p/walker-run-random-s2p-v0", tmp_path)
