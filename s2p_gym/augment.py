@@ -95,6 +95,12 @@ class AugmentConfig:
     cartpole-swingup, ball-in-cup-catch, whose observed state determines the physics): the
     same imagined transitions with true frames, which separates what the generator's image
     errors cost from what the dynamics model's cost. Not in the paper."""
+    oracle_dynamics: bool = False
+    """Step the imagined transitions with MuJoCo instead of the dynamics ensemble (the tasks
+    of ``--oracle``): the same start states and rollout policy with true next states and
+    rewards (``--reward model`` is then MuJoCo's; no uncertainty, so no penalty), which
+    separates what the ensemble's errors cost from what the rollout policy's transitions
+    cost. Takes no ``--dynamics``. Not in the paper."""
     states_only: bool = False
     """Store the imagined transitions without frames: no generator is loaded and nothing is
     drawn, only the dynamics ensemble runs. The output (default
@@ -337,19 +343,26 @@ def _check(config: AugmentConfig) -> None:
             f"--states-only draws no frames, so it takes no {given}: drop it to imagine "
             "states alone (only --dynamics is used), or drop --states-only to draw frames."
         )
+    if config.oracle_dynamics and config.dynamics:
+        raise ValueError(
+            f"--oracle-dynamics steps MuJoCo in the ensemble's place, so it takes no "
+            f"--dynamics {config.dynamics}: drop one of the two."
+        )
     if config.transitions is not None and config.transitions < 1:
         raise ValueError(f"transitions must be >= 1 (or unset), got {config.transitions}.")
     if config.reward not in REWARD_SOURCES:
         raise ValueError(f"reward must be one of {REWARD_SOURCES}, got {config.reward!r}.")
 
 
-def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str]:
+def resolve_models(config: AugmentConfig, task: str) -> tuple[str | None, str | None]:
     """The generator and dynamics folders: the config's, or the zoo's entry of ``task``
-    (no generator for the oracle nor for states only)."""
+    (no generator for the oracle nor for states only, no dynamics for the oracle's)."""
+    dynamics = (
+        None if config.oracle_dynamics else folder_or_entry(config.dynamics, task, "--dynamics")
+    )
     if config.oracle or config.states_only:  # MuJoCo draws the frames, or none is drawn
-        return None, folder_or_entry(config.dynamics, task, "--dynamics")
-    generator = folder_or_entry(config.generator, task, "--generator")
-    return generator, folder_or_entry(config.dynamics, task, "--dynamics")
+        return None, dynamics
+    return folder_or_entry(config.generator, task, "--generator"), dynamics
 
 
 class _RolloutStats:
@@ -427,6 +440,7 @@ def _prepare(
     spec = _task_spec(config, task)
     generator, dynamics = resolve_models(config, spec.name)
     from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
+    from s2p_gym.envs.state_physics import OracleDynamics, OracleRenderer  # torch, likewise
     from s2p_gym.models.generator import saved_config  # torch, likewise
 
     compute = resolve_compute(config.compute)
@@ -449,13 +463,13 @@ def _prepare(
         )
     if reward_fn is None and config.reward == "next-state":
         reward_fn = spec.next_state_reward_function()
-    renderer = generator
+    renderer, stepper = generator, dynamics
     if config.oracle:
-        from s2p_gym.envs.state_physics import OracleRenderer
-
         renderer = OracleRenderer(spec.name, data.frames_chw.shape[-1])
+    if config.oracle_dynamics:
+        stepper = OracleDynamics(spec.name)
     imagination = Imagination(
-        dynamics,
+        stepper,
         renderer,
         data,
         task=spec.name,
@@ -502,10 +516,18 @@ def augment(
             "Overridden data, policies, start frames or rewards (the zero-shot commands) run "
             "in one process: workers 1, executor local."
         )
-    if config.oracle and not config.name:
+    if (config.oracle or config.oracle_dynamics) and not config.name:
+        default = augmented_dataset_name(config.dataset, config.states_only).removesuffix("-s2p")
+        suffix = "-".join(
+            part
+            for part, used in (
+                ("oracle", config.oracle),
+                ("oracle-dynamics", config.oracle_dynamics),
+            )
+            if used
+        )
         raise ValueError(
-            "An oracle dataset is not the S2P one: name it, e.g. --name "
-            f"{augmented_dataset_name(config.dataset).removesuffix('-s2p')}-oracle."
+            f"An oracle dataset is not the S2P one: name it, e.g. --name {default}-{suffix}."
         )
     if config.reward != "model" and not config.name:
         default = augmented_dataset_name(config.dataset, config.states_only)
@@ -529,7 +551,7 @@ def augment(
     # makes other bytes, and an experiment's record tells the two datasets apart by this.
     models = {
         "generator_sha256": weights_sha256(generator) if generator else None,
-        "dynamics_sha256": weights_sha256(dynamics),
+        "dynamics_sha256": weights_sha256(dynamics) if dynamics else None,
         "policy_sha256": (
             None
             if policy is not None or config.policy == "random"
@@ -550,6 +572,11 @@ def augment(
         return card | {"compute": prepared["compute"].describe(), "models": models}
 
     env_spec = _state_env_spec(source.env_spec) if config.states_only else source.env_spec
+    stepped_by = (
+        "MuJoCo's dynamics (the oracle's)"
+        if config.oracle_dynamics
+        else (f"a dynamics ensemble ({dynamics})")
+    )
     if config.oracle:
         drawn_by = "and MuJoCo's rendering (the oracle)"
     elif config.states_only:
@@ -570,8 +597,8 @@ def augment(
         ref_min_score=spec.random_score,
         ref_max_score=spec.expert_score,
         description=(
-            f"S2P-synthetic transitions imagined from {config.dataset}: a dynamics ensemble "
-            f"({dynamics}) {drawn_by}. Each episode is one rollout after up to "
+            f"S2P-synthetic transitions imagined from {config.dataset}: {stepped_by} "
+            f"{drawn_by}. Each episode is one rollout after up to "
             f"{config.context_frames - 1} real context transitions; infos['synthetic'] marks "
             "the imagined observations, infos['raw_reward'] the unpenalised rewards."
         ),

@@ -120,9 +120,9 @@ def warn_if_other_zoo_models(dataset_id: str, root: Path) -> None:
     if card is None or not str(card.get("kind", "")).endswith("s2p"):
         return
     config, recorded = card.get("config", {}), card.get("models")
-    if card["kind"] == "s2p":  # an augmentation: the dynamics, and a generator unless none drew
-        entry_task = card["task"]
-        used = ["dynamics"]
+    if card["kind"] == "s2p":  # an augmentation: the dynamics unless MuJoCo stepped, and a
+        entry_task = card["task"]  # generator unless none drew
+        used = [] if config.get("oracle_dynamics") else ["dynamics"]
         if not (config.get("oracle") or config.get("states_only")):
             used.append("generator")
     else:  # the zero-shot walker-run: walker-walk's generator alone

@@ -159,6 +159,14 @@ def test_a_states_only_id_is_made_on_first_load_with_the_zoos_dynamics(
     card_path.write_text(json.dumps({k: v for k, v in card.items() if k != "models"}))
     with pytest.warns(UserWarning, match="records no model hashes"):
         minari.load_dataset("s2p/cartpole-swingup-random-states-s2p")
+    stepped_by_mujoco = card | {  # --oracle-dynamics: no zoo model made it
+        "config": card["config"] | {"oracle_dynamics": True},
+        "models": card["models"] | {"dynamics_sha256": None},
+    }
+    card_path.write_text(json.dumps(stepped_by_mujoco))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        minari.load_dataset("s2p/cartpole-swingup-random-states-s2p")
     monkeypatch.setattr(zoo, "SHIPPED", tmp_path / "nothing-shipped")  # a task without models
     with pytest.raises(FileNotFoundError, match="--states-only"):
         minari.load_dataset("s2p/walker-run-random-states-s2p", download=True)

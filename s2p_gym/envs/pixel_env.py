@@ -260,6 +260,28 @@ class S2PPixelEnv(gym.Env):
             observation = self._dm_env.task.get_observation(self._physics)
         return flatten_state(observation, self.spec_row.state_layout)
 
+    def step_from_physics_state(
+        self, physics_state: np.ndarray, action: np.ndarray, scene: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
+        """The flat state and the reward one :meth:`step` after a stored physics state (and
+        scene) under ``action`` (in ``[-1, 1]``): the same control steps and summed reward,
+        without an episode (no termination or time limit is checked). The episode in progress
+        is left exactly as it was."""
+        action = validate_action(action, self.action_space.shape[0])
+        physics_action = to_physics_action(action, self._action_minimum, self._action_maximum)
+        task, physics = self._dm_env.task, self._physics
+        # dm_control's control step is n physics steps; the environment keeps n private
+        sub_steps = round(self._dm_env.control_timestep() / physics.timestep())
+        reward = 0.0
+        with self._at_physics_state(physics_state, scene):
+            for _ in range(self.action_repeat):
+                task.before_step(physics_action, physics)
+                physics.step(sub_steps)
+                task.after_step(physics)
+                reward += task.get_reward(physics) or 0.0
+            state = flatten_state(task.get_observation(physics), self.spec_row.state_layout)
+        return state, float(reward)
+
     # -- internals ------------------------------------------------------------------------
 
     @property

@@ -1,9 +1,11 @@
 """The physics state behind an observed state, for the tasks whose observation determines it.
 
-The oracle of the offline-RL protocol (``s2p-gym augment --oracle``) renders imagined states
-with MuJoCo instead of the generator, which separates what the generator's image errors cost
-from what the dynamics model's errors cost. That needs the physics state (and the scene) of an
-observed state vector, which exists for three tasks of the table:
+The oracles of the offline-RL protocol put MuJoCo in a learned model's place: ``s2p-gym augment
+--oracle`` renders the imagined states instead of the generator (what the generator's image
+errors cost), ``--oracle-dynamics`` steps the imagined transitions instead of the dynamics
+ensemble (what the ensemble's errors cost, apart from what the rollout policy's transitions
+cost). Both need the physics state (and the scene) of an observed state vector, which exists
+for three tasks of the table:
 
 - **reacher-easy**: ``position`` is ``qpos``, ``velocity`` is ``qvel``; the target (the scene)
   is the finger's position, from forward kinematics, plus ``to_target``;
@@ -17,13 +19,16 @@ physics state is not a function of the observation.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import torch
 
 from s2p_gym.envs.pixel_env import S2PPixelEnv
+from s2p_gym.models.dynamics import UNCERTAINTY_TYPES, DynamicsPrediction
 from s2p_gym.models.images import to_model_images
 
-__all__ = ["ORACLE_TASKS", "OracleRenderer", "physics_from_state"]
+__all__ = ["ORACLE_TASKS", "OracleDynamics", "OracleRenderer", "physics_from_state"]
 
 ORACLE_TASKS = ("reacher-easy", "cartpole-swingup", "ball-in-cup-catch")
 """The tasks whose observed state determines the physics state (and scene)."""
@@ -81,8 +86,6 @@ class OracleRenderer:
     @property
     def config(self):
         """The sizes the synthetic env checks a generator's config for."""
-        from types import SimpleNamespace
-
         return SimpleNamespace(image_size=self.image_size, state_dim=self.state_dim)
 
     def __call__(self, states: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
@@ -92,3 +95,50 @@ class OracleRenderer:
             for state in states.detach().cpu().numpy()
         ]
         return to_model_images(np.stack(frames)).to(self.device)
+
+
+class OracleDynamics:
+    """MuJoCo in the dynamics ensemble's place: each imagined step starts the true physics at
+    the observed state and applies the action as the pixel env's :meth:`step` does
+    (:meth:`~s2p_gym.envs.pixel_env.S2PPixelEnv.step_from_physics_state`), with the interface
+    of :meth:`~s2p_gym.models.dynamics.DynamicsEnsemble.predict` on numpy inputs. The
+    prediction is exact, so every uncertainty is 0 (no penalty) and ``member`` is -1. For
+    :data:`ORACLE_TASKS` only."""
+
+    def __init__(self, task: str) -> None:
+        self.env = S2PPixelEnv(task, obs_type="state")
+        physics_from_state(self.env, np.zeros(self.env.spec_row.state_dim))  # fails early
+        self.config = SimpleNamespace(
+            state_dim=self.env.spec_row.state_dim, action_dim=self.env.action_space.shape[0]
+        )
+
+    def to(self, device) -> OracleDynamics:
+        """MuJoCo runs on the CPU wherever the imagination's tensors live."""
+        return self
+
+    def eval(self) -> OracleDynamics:
+        """Nothing trains: the imagination's ``.eval()`` is a no-op here."""
+        return self
+
+    def predict(
+        self, states: np.ndarray, actions: np.ndarray, generator=None
+    ) -> DynamicsPrediction:
+        """The true next states ``(B, ns)`` and rewards ``(B,)`` of ``states`` under
+        ``actions``; ``generator`` is unused (MuJoCo is deterministic)."""
+        states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
+        if states.ndim != 2 or actions.ndim != 2 or len(states) != len(actions):
+            raise ValueError(
+                f"Expected states (B, {self.config.state_dim}) and actions "
+                f"(B, {self.config.action_dim}), got {states.shape} and {actions.shape}."
+            )
+        steps = []
+        for state, action in zip(states, actions, strict=True):
+            physics_state, scene = physics_from_state(self.env, state)
+            steps.append(self.env.step_from_physics_state(physics_state, action, scene))
+        zeros = np.zeros(len(states), np.float32)
+        return DynamicsPrediction(
+            next_state=np.stack([state for state, _ in steps]).astype(np.float32),
+            reward=np.array([reward for _, reward in steps], np.float32),
+            member=np.full(len(states), -1, np.int64),
+            uncertainty={kind: zeros for kind in UNCERTAINTY_TYPES},
+        )
