@@ -438,7 +438,7 @@ def _prepare(
     import minari
 
     spec = _task_spec(config, task)
-    generator, dynamics = resolve_models(config, spec.name)
+    generator, dynamics = resolve_models(config, spec.model_task)  # cheetah-jump: cheetah-run's
     from s2p_gym.devices import resolve_compute  # torch: off the cheap `import s2p_gym` path
     from s2p_gym.envs.state_physics import OracleDynamics, OracleRenderer  # torch, likewise
     from s2p_gym.models.generator import saved_config  # torch, likewise

@@ -35,6 +35,7 @@ from s2p_gym.data.build import build_dataset, local_card, recipe_config
 from s2p_gym.data.ids import DatasetId
 from s2p_gym.data.minari_ids import command_that_makes, refuse_unbuildable
 from s2p_gym.io import weights_sha256
+from s2p_gym.tasks import get_task
 
 __all__ = ["build_on_first_load", "warn_if_other_zoo_models"]
 
@@ -121,7 +122,7 @@ def warn_if_other_zoo_models(dataset_id: str, root: Path) -> None:
         return
     config, recorded = card.get("config", {}), card.get("models")
     if card["kind"] == "s2p":  # an augmentation: the dynamics unless MuJoCo stepped, and a
-        entry_task = card["task"]  # generator unless none drew
+        entry_task = get_task(card["task"]).model_task  # generator unless none drew
         used = [] if config.get("oracle_dynamics") else ["dynamics"]
         if not (config.get("oracle") or config.get("states_only")):
             used.append("generator")

@@ -141,21 +141,17 @@ def cheetah_jump(config: CheetahJumpConfig) -> dict:
     refuse_overwrite(relabelled, config.augment.force)  # both, before any work
     refuse_overwrite(f"{augmented}-v{version}", config.augment.force)
     real_card = _relabel(config, relabelled, kind)
-    generator, dynamics = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
+    generator, _ = resolve_models(config.augment, "cheetah-run")  # trained on cheetah-run
     # a generator with floor maps tracks its camera from the start frames' physics states
     with_physics = generator is not None and saved_config(generator).floor_maps
     data = load_offline_data(relabelled, with_physics=with_physics)
     start_frames = np.flatnonzero(data.states[:, TORSO_HEIGHT_INDEX] > config.min_height)
     if len(start_frames) == 0:
         raise ValueError(f"No state of {source_id} has a torso height > {config.min_height}.")
+    # the models as the user named them: unset, the zoo's cheetah-run entry, which the card
+    # then records as the zoo's (a retrained entry is warned about on load)
     synthetic_card = augment(
-        replace(
-            config.augment,
-            dataset=relabelled,
-            name=augmented,
-            generator=generator,
-            dynamics=dynamics,
-        ),
+        replace(config.augment, dataset=relabelled, name=augmented),
         data=data,
         start_frames=start_frames,
         reward_fn=jump_reward_from_states,

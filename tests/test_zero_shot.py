@@ -59,6 +59,7 @@ def test_cheetah_jump_relabels_and_augments_from_high_states(tmp_path):
     np.testing.assert_array_equal(relabelled.rewards, expected)
     augmented = minari.load_dataset("s2p/cheetah-jump-random-s2p-v0")
     assert cards["augmented"]["synthetic_transitions"] == 8
+    assert cards["augmented"]["config"]["dynamics"] == dynamics  # as named, not resolved
     for episode in augmented.iterate_episodes():
         flags = episode.infos["synthetic"]
         start = int(episode.infos["source_frame"][0])
@@ -124,3 +125,25 @@ def test_zero_shot_walker_run_pixels_say_when_the_zoo_generator_changed(tmp_path
         (folder / "card.json").write_text(json.dumps(card | changed))
         with pytest.warns(UserWarning, match=match):
             warn_if_other_zoo_models("s2p/walker-run-random-s2p-v0", tmp_path)
+
+
+def test_cheetah_jump_augmentations_say_when_the_cheetah_run_entry_changed(tmp_path):
+    from s2p_gym import zoo
+
+    folder = tmp_path / "s2p" / "cheetah-jump-mixed-s2p-v1"
+    folder.mkdir(parents=True)
+    today = weights_sha256(zoo.entry("cheetah-run").folder)
+    card = {  # what zero-shot cheetah-jump's augmentation records with the zoo's models
+        "kind": "s2p",
+        "task": "cheetah-jump",
+        "config": {"generator": None, "dynamics": None},
+        "models": {"generator_sha256": today, "dynamics_sha256": today},
+    }
+    (folder / "card.json").write_text(json.dumps(card))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_if_other_zoo_models("s2p/cheetah-jump-mixed-s2p-v1", tmp_path)
+    retrained = card | {"models": {"generator_sha256": "0" * 64, "dynamics_sha256": today}}
+    (folder / "card.json").write_text(json.dumps(retrained))
+    with pytest.warns(UserWarning, match="other generator weights than the zoo's cheetah-run"):
+        warn_if_other_zoo_models("s2p/cheetah-jump-mixed-s2p-v1", tmp_path)
