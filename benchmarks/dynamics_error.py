@@ -55,25 +55,37 @@ def main() -> None:
     ensemble = DynamicsEnsemble.load(dynamics)
     states, true_next = data.states[frames], data.states[next_frames]
     prediction = ensemble.predict(states, data.actions[imagined], np.random.default_rng(args.seed))
+    state_error = np.abs(prediction.next_state - true_next) / scale
+    reward_error = np.abs(prediction.reward - data.rewards[imagined])
     record = {
         "dataset": args.dataset,
         "dynamics": str(dynamics),
         "transitions": len(imagined),
-        "state_error": (np.abs(prediction.next_state - true_next).mean(0) / scale).tolist(),
+        "state_error": state_error.mean(0).tolist(),
+        "state_error_p99": np.quantile(state_error, 0.99, 0).tolist(),
         "true_step": (np.abs(true_next - states).mean(0) / scale).tolist(),
-        "reward_error": float(np.abs(prediction.reward - data.rewards[imagined]).mean()),
+        "reward_error": float(reward_error.mean()),
+        "reward_error_p99": float(np.quantile(reward_error, 0.99)),
         "true_reward": float(data.rewards[imagined].mean()),
         "predicted_reward": float(prediction.reward.mean()),
+        "true_reward_range": [
+            float(data.rewards[imagined].min()),
+            float(data.rewards[imagined].max()),
+        ],
+        "predicted_reward_range": [float(prediction.reward.min()), float(prediction.reward.max())],
         "uncertainty": {
             kind: float(prediction.uncertainty[kind].mean()) for kind in UNCERTAINTY_TYPES
         },
     }
     print("per state component, in real-state stds:")
     print("  ensemble's error:", np.round(record["state_error"], 3))
+    print("  its 99th centile:", np.round(record["state_error_p99"], 3))
     print("  true step:       ", np.round(record["true_step"], 3))
     print(
         f"reward: true {record['true_reward']:.3f}, predicted {record['predicted_reward']:.3f}, "
-        f"mean absolute error {record['reward_error']:.3f}; uncertainty "
+        f"mean absolute error {record['reward_error']:.3f} (99th centile "
+        f"{record['reward_error_p99']:.3f}); range true {record['true_reward_range']}, "
+        f"predicted {record['predicted_reward_range']}; uncertainty "
         + ", ".join(f"{kind} {value:.3f}" for kind, value in record["uncertainty"].items())
     )
     if args.json:

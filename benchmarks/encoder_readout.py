@@ -7,7 +7,9 @@ held-out-style R^2 and the mean absolute error (in the encoder's standardised un
 features against the states that made the frames: on every frame of the real dataset, and on
 the imagined next frames of each augmented dataset (its ``synthetic`` transitions). The
 features come from the experiments' cache (``cached_features``: encoded once per model and
-dataset build).
+dataset build). For reacher, whose target is part of the drawn scene, it also measures how far
+the target an imagined next state implies (finger plus ``to_target``) lies from its start
+state's: 0 in the real physics, where the target never moves within an episode.
 
 python benchmarks/encoder_readout.py \
     --encoder benchmarks/results/table1/encoders/reacher-easy-random \
@@ -28,6 +30,8 @@ import torch
 
 from s2p_gym.data.build import task_of_dataset
 from s2p_gym.data.loader import load_offline_data
+from s2p_gym.envs.pixel_env import S2PPixelEnv
+from s2p_gym.envs.state_physics import physics_from_state
 from s2p_gym.offline.latent_features import cached_features, load_representation
 from s2p_gym.tasks import get_task
 
@@ -44,7 +48,22 @@ def readout(features: np.ndarray, targets: np.ndarray) -> dict[str, list[float]]
     return {"r2": r2.round(3).tolist(), "mae": np.abs(features - targets).mean(0).round(3).tolist()}
 
 
-def frames_read(encoder_dir: str, dataset_id: str, imagined: bool) -> dict:
+def target_shift(task: str, starts: np.ndarray, next_states: np.ndarray) -> dict | None:
+    """Reacher: the distance (m) between the target each next state implies and its start's."""
+    if task != "reacher-easy":
+        return None
+    env = S2PPixelEnv(task, obs_type="state")
+    shift = np.array(
+        [
+            np.linalg.norm(physics_from_state(env, after)[1] - physics_from_state(env, before)[1])
+            for before, after in zip(starts, next_states, strict=True)
+        ]
+    )
+    env.close()
+    return {"mean": float(shift.mean()), "p90": float(np.quantile(shift, 0.9))}
+
+
+def frames_read(encoder_dir: str, dataset_id: str, task: str, imagined: bool) -> dict:
     """The readout of ``dataset_id``'s frames: all of them, or its imagined next frames."""
     encoder = load_representation(encoder_dir, device="cpu")
     features = cached_features(encoder_dir, dataset_id).features
@@ -57,7 +76,11 @@ def frames_read(encoder_dir: str, dataset_id: str, imagined: bool) -> dict:
         frames = np.arange(len(data.states))
     with torch.no_grad():
         targets = encoder.targets(torch.as_tensor(data.states[frames])).numpy()
-    return {"dataset": dataset_id, "frames": len(frames)} | readout(features[frames], targets)
+    record = {"dataset": dataset_id, "frames": len(frames)}
+    if imagined:
+        starts = data.states[data.obs_index[data.synthetic]]
+        record["target_shift"] = target_shift(task, starts, data.states[frames])
+    return record | readout(features[frames], targets)
 
 
 def markdown(task: str, rows: list[dict]) -> str:
@@ -80,12 +103,16 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="write the readout here too")
     args = parser.parse_args()
     task = task_of_dataset(args.real).name
-    rows = [frames_read(args.encoder, args.real, imagined=False) | {"label": "real, all"}]
+    rows = [frames_read(args.encoder, args.real, task, imagined=False) | {"label": "real, all"}]
     for dataset_id in args.imagined:
-        row = frames_read(args.encoder, dataset_id, imagined=True)
+        row = frames_read(args.encoder, dataset_id, task, imagined=True)
         rows.append(row | {"label": f"imagined, {dataset_id}"})
     print("R^2 (mean absolute error, standardised) per state component\n")
     print(markdown(task, rows))
+    for row in rows:
+        if row.get("target_shift"):
+            shift = row["target_shift"]
+            print(f"{row['label']}: target shift {shift['mean']:.4f} m (p90 {shift['p90']:.4f})")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         record = {"encoder": args.encoder, "task": task, "rows": rows}
