@@ -495,6 +495,30 @@ def _prepare(
     }
 
 
+def _output_name(config: AugmentConfig) -> str:
+    """The output id without version: ``--name``, which a dataset other than the S2P one
+    (an oracle's, rewards from the next state) must give, else the S2P dataset's."""
+    default = augmented_dataset_name(config.dataset, config.states_only)
+    if config.name:
+        return config.name
+    oracles = [
+        flag
+        for flag, used in (("oracle", config.oracle), ("oracle-dynamics", config.oracle_dynamics))
+        if used
+    ]
+    if oracles:
+        raise ValueError(
+            "An oracle dataset is not the S2P one: name it, e.g. --name "
+            f"{default.removesuffix('-s2p')}-{'-'.join(oracles)}."
+        )
+    if config.reward != "model":
+        raise ValueError(
+            "Rewards computed from the next state are not the S2P dataset's: name it, e.g. "
+            f"--name {default}-next-state-reward."
+        )
+    return default
+
+
 def augment(
     config: AugmentConfig,
     data=None,
@@ -516,28 +540,9 @@ def augment(
             "Overridden data, policies, start frames or rewards (the zero-shot commands) run "
             "in one process: workers 1, executor local."
         )
-    if (config.oracle or config.oracle_dynamics) and not config.name:
-        default = augmented_dataset_name(config.dataset, config.states_only).removesuffix("-s2p")
-        suffix = "-".join(
-            part
-            for part, used in (
-                ("oracle", config.oracle),
-                ("oracle-dynamics", config.oracle_dynamics),
-            )
-            if used
-        )
-        raise ValueError(
-            f"An oracle dataset is not the S2P one: name it, e.g. --name {default}-{suffix}."
-        )
-    if config.reward != "model" and not config.name:
-        default = augmented_dataset_name(config.dataset, config.states_only)
-        raise ValueError(
-            "Rewards computed from the next state are not the S2P dataset's: name it, e.g. "
-            f"--name {default}-next-state-reward."
-        )
+    name = _output_name(config)
     if config.reward == "next-state":  # a task without one fails here, before any loading
         _task_spec(config, task).next_state_reward_function()
-    name = config.name or augmented_dataset_name(config.dataset, config.states_only)
     # The newest local version of a version-less source, once: the output takes its version,
     # and the workers and the card read that same one.
     config = replace(config, dataset=resolve_dataset_id(config.dataset, datasets_root()))
